@@ -1,0 +1,3 @@
+from amr_ray.cli import main
+
+raise SystemExit(main())

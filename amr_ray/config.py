@@ -1,0 +1,210 @@
+"""Typed experiment config. The defaults are the paper's protocol (SPEC §1-§3).
+
+This is the one place that knows the defaults. A config is validated in full before
+anything starts; `ConfigError` carries one line that names the offending field.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+
+class ConfigError(ValueError):
+    """A bad config: the message is one line that names the field."""
+
+
+class _Section(BaseModel):
+    # strict: "10" is not an int, 1 is not a bool; extra="forbid": typos are errors.
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _finite(cls, v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError("must be a finite number")
+        return v
+
+
+class GAConfig(_Section):
+    generations: int = Field(75, gt=0)
+    population: int = Field(10, gt=0)
+    parents: int = Field(5, gt=0)
+    elites: int = Field(0, ge=0)
+    mutation_rate: float = Field(0.25, ge=0.0, le=1.0)
+    mutation_scale: float = Field(0.1, ge=0.0)
+    baseline_per_generation: int = Field(2, ge=0)
+    init_range: float = Field(1.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _counts(self) -> GAConfig:
+        if self.parents > self.population:
+            raise ValueError("parents: must be <= population")
+        if self.parents < 2 and self.population > self.elites:
+            raise ValueError("parents: crossover needs at least 2 parents")
+        if self.elites > self.population:
+            raise ValueError("elites: must be <= population")
+        if self.elites > self.parents:
+            raise ValueError("elites: must be <= parents (elites are the best parents)")
+        if self.baseline_per_generation > self.population:
+            raise ValueError("baseline_per_generation: must be <= population (paired seeds)")
+        return self
+
+
+class AgentConfig(_Section):
+    episodes: int = Field(200, gt=0)
+    max_episode_steps: int = Field(2000, gt=0)
+    actor_hidden: int = Field(30, gt=0)
+    critic_hidden: int = Field(50, gt=0)
+    actor_lr: float = Field(0.001, gt=0.0)
+    critic_lr: float = Field(0.002, gt=0.0)
+    gamma: float = Field(0.9, ge=0.0, le=1.0)
+    tau: float = Field(0.01, gt=0.0, le=1.0)
+    batch_size: int = Field(32, gt=0)
+    buffer_size: int = Field(10_000, gt=0)
+    learning_starts: int = Field(1000, ge=1)
+    noise_start: float = Field(3.0, ge=0.0)
+    noise_end: float = Field(0.0, ge=0.0)
+
+
+class AMRConfig(_Section):
+    beta: float = 1.0
+    # Which entropy feature: softmax entropy of the raw observation (SPEC §2).
+    entropy: Literal["softmax"] = "softmax"
+
+
+class RayConfig(_Section):
+    # None: use what the cluster (or the embedded Ray) offers.
+    num_cpus: int | None = Field(None, gt=0)
+    cpus_per_trial: float = Field(1.0, gt=0.0)
+    max_failures: int = Field(2, ge=0)
+    checkpoint_every: int = Field(10, gt=0)
+    reuse_actors: bool = True
+
+
+class FaultConfig(_Section):
+    """Fault injection for tests: crash a trial at a given episode."""
+
+    # Crash trials whose member index is in this list...
+    members: list[int] = Field(default_factory=list)
+    generation: int = Field(0, ge=0)
+    arm: Literal["amr", "baseline"] = "amr"
+    at_episode: int = Field(1, ge=0)
+    # ...on their first `times` attempts (a large number: crash every attempt).
+    times: int = Field(1, ge=0)
+
+
+class ExperimentConfig(_Section):
+    name: str = Field("amr", min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    env: str = "Reacher-v5"
+    seed: int = Field(0, ge=0)
+    storage: str = "./results"
+    ga: GAConfig = Field(default_factory=GAConfig)
+    agent: AgentConfig = Field(default_factory=AgentConfig)
+    amr: AMRConfig = Field(default_factory=AMRConfig)
+    ray: RayConfig = Field(default_factory=RayConfig)
+    fault: FaultConfig = Field(default_factory=FaultConfig)
+
+    @field_validator("env")
+    @classmethod
+    def _known_env(cls, v: str) -> str:
+        import gymnasium as gym
+
+        if v not in gym.registry:
+            raise ValueError(f"unknown gymnasium env id {v!r}")
+        return v
+
+    @property
+    def trials_per_generation(self) -> int:
+        return self.ga.population + self.ga.baseline_per_generation
+
+
+def _one_line(err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    msg = first["msg"]
+    # model validators put the field name at the start of the message.
+    if first["type"] == "value_error":
+        msg = msg.removeprefix("Value error, ")
+        head, sep, rest = msg.partition(": ")
+        if sep and " " not in head:
+            loc = f"{loc}.{head}" if loc else head
+            msg = rest
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    got = first.get("input")
+    shown = "" if first["type"] in ("extra_forbidden", "missing") or isinstance(got, dict) else f" (got {got!r})"
+    return f"config error: {loc or '<root>'}: {msg}{shown}"
+
+
+def parse_value(text: str) -> Any:
+    """A `--set` value: YAML scalar syntax, so `10` is an int and `1e-3` a float."""
+    try:
+        v = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+    if isinstance(v, str):
+        # YAML 1.1 leaves '1e-3' a string; accept it as a float like a person would.
+        try:
+            return float(v)
+        except ValueError:
+            return v
+    return v
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    out = dict(data)
+    for item in overrides:
+        path, sep, raw = item.partition("=")
+        if not sep or not path:
+            raise ConfigError(f"config error: --set {item!r}: expected key.path=value")
+        node = out
+        parts = path.split(".")
+        for p in parts[:-1]:
+            child = node.get(p)
+            if child is None:
+                child = {}
+            elif not isinstance(child, dict):
+                raise ConfigError(f"config error: {path}: {p} is not a section")
+            node[p] = dict(child)
+            node = node[p]
+        node[parts[-1]] = parse_value(raw)
+    return out
+
+
+def from_dict(data: dict[str, Any]) -> ExperimentConfig:
+    try:
+        return ExperimentConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(_one_line(e)) from None
+
+
+def load_config(path: str | Path | None, overrides: list[str] | None = None) -> ExperimentConfig:
+    data: Any = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except FileNotFoundError:
+            raise ConfigError(f"config error: {p}: no such file") from None
+        except OSError as e:
+            raise ConfigError(f"config error: {p}: cannot read ({e.strerror})") from None
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            mark = getattr(e, "problem_mark", None)
+            where = f" at line {mark.line + 1}" if mark is not None else ""
+            raise ConfigError(f"config error: {p}: not valid YAML{where}") from None
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise ConfigError(f"config error: {p}: top level must be a mapping")
+    return from_dict(apply_overrides(data, overrides or []))
+
+
+def to_dict(cfg: ExperimentConfig) -> dict[str, Any]:
+    return cfg.model_dump(mode="json")
