@@ -1,0 +1,100 @@
+"""`amr-ray bench`: the real trial loop (AMR on) for N env steps on one core, as JSON.
+
+steps_per_s is the steady state: env steps per second over the episodes that run wholly
+after learning has started (compilation and the no-learning warm-up excluded); warmup_s is
+process start to the first learning step, which includes imports and any compilation or
+compiled-code cache loading.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import sys
+import time
+
+import numpy as np
+
+
+def process_start_time() -> float:
+    """Wall-clock time at which this process started (Linux /proc), else now."""
+    try:
+        with open("/proc/self/stat") as f:
+            start_ticks = int(f.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/stat") as f:
+            btime = next(int(line.split()[1]) for line in f if line.startswith("btime"))
+        return btime + start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, StopIteration, ValueError, IndexError):
+        return time.time()
+
+
+def single_core() -> None:
+    """One core and one BLAS/torch thread, as a Tune trial with {"cpu": 1} runs."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    torch = sys.modules.get("torch")  # the learner does not need torch: never import it here
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+def bench(env_id: str, steps: int, seed: int = 0) -> dict[str, float | int | str]:
+    from amr_ray.config import AgentConfig, AMRConfig
+    from amr_ray.learner.ddpg import AgentRun, make_env
+
+    single_core()
+    probe = make_env(env_id, AgentConfig().max_episode_steps)
+    ep_len = probe.spec.max_episode_steps if probe.spec else None
+    probe.close()
+    cfg = AgentConfig(episodes=max(1, math.ceil(steps / (ep_len or 1000))))
+    genome = np.random.default_rng(seed).uniform(-1.0, 1.0, 25)
+    run = AgentRun(env_id, cfg, AMRConfig(), genome, seed)
+    t_start = process_start_time()
+    steady_steps = 0
+    steady_s = 0.0
+    t_run = time.time()
+    while not run.done and run.env_steps < steps:
+        learning_before = run.agent.updates > 0
+        rec = run.run_episode()
+        if learning_before:  # the episode in which learning (and compiling) began is out
+            steady_steps += rec.steps
+            steady_s += rec.wall_s
+    run.close()
+    return {
+        "env": env_id,
+        "steps": run.env_steps,
+        "steps_per_s": steady_steps / steady_s if steady_s else float("nan"),
+        "warmup_s": (run.agent.first_update_wall or math.nan) - t_start,
+        "run_s": time.time() - t_run,
+        "total_s": time.time() - t_start,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "updates": run.agent.updates,
+    }
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--env", default="HalfCheetah-v5", help="gymnasium env id")
+    p.add_argument("--steps", type=int, default=20_000, help="environment steps to run")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+
+    if args.env not in gym.registry:
+        print(f"bench: unknown gymnasium env id {args.env!r}", file=sys.stderr)
+        return 2
+    if args.steps <= 0:
+        print("bench: --steps must be positive", file=sys.stderr)
+        return 2
+    out = bench(args.env, args.steps, args.seed)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:>12}: {v:.3f}" if isinstance(v, float) else f"{k:>12}: {v}")
+    return 0

@@ -1,0 +1,341 @@
+"""The genetic algorithm of SPEC §3 as pure code.
+
+numpy and the standard library only: no Ray, no I/O, no global random state. Every random
+draw comes from an explicit `np.random.Generator`, and each generation's generator is
+derived from nothing but (experiment seed, generation) -- see `generation_rng`. So the same
+GA config and seed give the same generation-0 genomes, the same trial seeds in every
+generation and, given the same fitness values, the same selection, lineage and genomes,
+however often the run was saved and restored in between.
+
+Draw order inside a generation (part of the determinism contract): first the P trial seeds,
+then, member by member, the genome (generation 0: uniform init; later: two parents, the
+crossover mask, the mutation mask, the mutation noise).
+
+Degenerate generations never crash nor hang: if fewer than K AMR members of the previous
+generation have a finite fitness, only those are parents. With 2 or more of them the
+usual crossover + mutation applies; with exactly 1, every child is a mutated copy of it;
+with none, the generation is drawn afresh like generation 0 (parent_ids empty). Elites are
+capped at the number of valid parents.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from amr_ray.config import GAConfig
+
+GENOME_SIZE = 25  # W1 (4x4, row = hidden unit), b1 (4), W2 (4), b2 (1)
+EPS = 1e-8  # the eps of the crossover weights w_i = f_i - min_j f_j + eps
+SEED_BOUND = 2**31  # trial seeds are ints in [0, 2**31)
+
+Arm = Literal["amr", "baseline"]
+FloatArray = npt.NDArray[np.float64]
+
+
+def member_key(generation: int, arm: str, member: int) -> str:
+    return f"g{generation:03d}-{arm}-{member:02d}"
+
+
+@dataclass(frozen=True)
+class Member:
+    """One agent of a generation: what a trial needs to run it, plus its lineage."""
+
+    key: str
+    generation: int
+    member: int
+    arm: Arm
+    genome: tuple[float, ...] | None  # None for the baseline arm
+    seed: int
+    parent_ids: tuple[str, ...]
+    mutated_genes: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "key": self.key,
+            "generation": self.generation,
+            "member": self.member,
+            "arm": self.arm,
+            "genome": None if self.genome is None else list(self.genome),
+            "seed": self.seed,
+            "parent_ids": list(self.parent_ids),
+            "mutated_genes": self.mutated_genes,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Member:
+        genome = d["genome"]
+        return cls(
+            key=str(d["key"]),
+            generation=int(d["generation"]),
+            member=int(d["member"]),
+            arm=d["arm"],
+            genome=None if genome is None else tuple(float(g) for g in genome),
+            seed=int(d["seed"]),
+            parent_ids=tuple(str(p) for p in d["parent_ids"]),
+            mutated_genes=int(d["mutated_genes"]),
+        )
+
+
+def as_fitness(value: Any) -> float:
+    """A reported fitness for selection: anything non-finite or unusable is -inf."""
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return -math.inf
+    return f if math.isfinite(f) else -math.inf
+
+
+# --- pure operators ----------------------------------------------------------------------
+
+
+def generation_rng(seed: int, generation: int) -> np.random.Generator:
+    """The one generator of a generation, derived only from (experiment seed, generation)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, generation]))
+
+
+def select_parents(fitness: npt.ArrayLike, k: int) -> npt.NDArray[np.intp]:
+    """Indices of the (up to) k fittest entries, best first.
+
+    Non-finite fitness (-inf for failed agents, NaN, +inf) is never selected, so fewer than
+    k indices come back when fewer than k entries are finite. Ties go to the lower index.
+    """
+    f = np.asarray(fitness, dtype=np.float64)
+    order = np.argsort(-f, kind="stable")  # stable: equal fitness keeps index order
+    return order[np.isfinite(f[order])][:k]
+
+
+def crossover_weights(fitness: npt.ArrayLike, eps: float = EPS) -> FloatArray:
+    """w_i = f_i - min_j f_j + eps: positive for negative fitness, uniform when all equal."""
+    f = np.asarray(fitness, dtype=np.float64)
+    if f.size == 0 or not np.all(np.isfinite(f)):
+        raise ValueError("crossover_weights: needs finite fitness values")
+    if eps <= 0:
+        raise ValueError("crossover_weights: eps must be > 0")
+    return f - f.min() + eps
+
+
+def draw_two_parents(weights: FloatArray, rng: np.random.Generator) -> tuple[int, int]:
+    """Two distinct indices, each drawn with probability proportional to its weight.
+
+    A is drawn from all weights, B from the remaining ones (renormalised).
+    """
+    if weights.size < 2:
+        raise ValueError("draw_two_parents: needs at least 2 parents")
+    a = int(rng.choice(weights.size, p=weights / weights.sum()))
+    rest = weights.copy()
+    rest[a] = 0.0
+    b = int(rng.choice(weights.size, p=rest / rest.sum()))
+    return a, b
+
+
+def crossover(
+    parent_a: Sequence[float],
+    parent_b: Sequence[float],
+    w_a: float,
+    w_b: float,
+    rng: np.random.Generator,
+) -> FloatArray:
+    """Gene-wise: each gene from A with probability w_a / (w_a + w_b), else from B."""
+    a = np.asarray(parent_a, dtype=np.float64)
+    b = np.asarray(parent_b, dtype=np.float64)
+    if a.shape != b.shape:
+        raise ValueError("crossover: parents differ in length")
+    from_a = rng.random(a.shape) < w_a / (w_a + w_b)
+    return np.where(from_a, a, b)
+
+
+def mutate(
+    genome: Sequence[float], rate: float, scale: float, rng: np.random.Generator
+) -> tuple[FloatArray, int]:
+    """Each gene, with probability `rate`, gets + U(-scale, scale). Returns (genome, count)."""
+    g = np.asarray(genome, dtype=np.float64)
+    hit = rng.random(g.shape) < rate
+    noise = rng.uniform(-scale, scale, g.shape)  # drawn for every gene: fixed draw count
+    return np.where(hit, g + noise, g), int(hit.sum())
+
+
+def random_genome(init_range: float, rng: np.random.Generator) -> FloatArray:
+    return rng.uniform(-init_range, init_range, GENOME_SIZE)
+
+
+def trial_seeds(n: int, rng: np.random.Generator) -> list[int]:
+    return [int(s) for s in rng.integers(0, SEED_BOUND, size=n)]
+
+
+# --- generations -------------------------------------------------------------------------
+
+# (genome, parent_ids, mutated_genes) of one AMR member
+_Child = tuple[FloatArray, tuple[str, ...], int]
+
+
+def _members(ga: GAConfig, generation: int, seeds: list[int], amr: list[_Child]) -> list[Member]:
+    out = [
+        Member(
+            key=member_key(generation, "amr", j),
+            generation=generation,
+            member=j,
+            arm="amr",
+            genome=tuple(float(x) for x in genome),
+            seed=seeds[j],
+            parent_ids=parents,
+            mutated_genes=mutated,
+        )
+        for j, (genome, parents, mutated) in enumerate(amr)
+    ]
+    out += [
+        Member(
+            key=member_key(generation, "baseline", j),
+            generation=generation,
+            member=j,
+            arm="baseline",
+            genome=None,
+            seed=seeds[j],  # paired control: the seed of AMR member j
+            parent_ids=(),
+            mutated_genes=0,
+        )
+        for j in range(ga.baseline_per_generation)
+    ]
+    return out
+
+
+def initial_generation(ga: GAConfig, seed: int) -> list[Member]:
+    """Generation 0: P genomes uniform in [-init_range, init_range], then B baselines."""
+    rng = generation_rng(seed, 0)
+    seeds = trial_seeds(ga.population, rng)
+    amr = [(random_genome(ga.init_range, rng), (), 0) for _ in range(ga.population)]
+    return _members(ga, 0, seeds, amr)
+
+
+def next_generation(
+    ga: GAConfig,
+    seed: int,
+    generation: int,
+    previous: Sequence[Member],
+    fitness: Mapping[str, float],
+) -> list[Member]:
+    """Breed `generation` from the AMR members of the previous one and their fitness.
+
+    A key missing from `fitness`, or with a non-finite value, counts as failed (-inf).
+    Members 0..elites-1 are the elites (best first), the rest are children.
+    """
+    if generation < 1 or any(m.generation != generation - 1 for m in previous):
+        raise ValueError(f"next_generation: previous must be generation {generation - 1}")
+    rng = generation_rng(seed, generation)
+    seeds = trial_seeds(ga.population, rng)
+
+    amr = [m for m in previous if m.arm == "amr" and m.genome is not None]
+    f = np.array([as_fitness(fitness.get(m.key)) for m in amr], dtype=np.float64)
+    chosen = select_parents(f, ga.parents)
+    parents = [amr[i] for i in chosen]
+    genomes = [np.asarray(p.genome, dtype=np.float64) for p in parents]
+
+    n_elites = min(ga.elites, len(parents))
+    children: list[_Child] = [(genomes[i], (parents[i].key,), 0) for i in range(n_elites)]
+    weights = crossover_weights(f[chosen]) if len(parents) >= 2 else None
+    for _ in range(ga.population - n_elites):
+        if weights is not None:
+            a, b = draw_two_parents(weights, rng)
+            genome = crossover(genomes[a], genomes[b], weights[a], weights[b], rng)
+            lineage: tuple[str, ...] = (parents[a].key, parents[b].key)
+        elif parents:  # a single valid parent: mutated copies of it
+            genome, lineage = genomes[0], (parents[0].key,)
+        else:  # no valid parent at all: start afresh
+            children.append((random_genome(ga.init_range, rng), (), 0))
+            continue
+        genome, mutated = mutate(genome, ga.mutation_rate, ga.mutation_scale, rng)
+        children.append((genome, lineage, mutated))
+    return _members(ga, generation, seeds, children)
+
+
+# --- the state machine -------------------------------------------------------------------
+
+
+def _summary(generation: int, members: Sequence[Member], fitness: Mapping[str, float]) -> dict:
+    out: dict[str, Any] = {"generation": generation}
+    for arm in ("amr", "baseline"):
+        values = [fitness[m.key] for m in members if m.arm == arm]
+        ok = [v for v in values if math.isfinite(v)]
+        out[arm] = {
+            "n": len(values),
+            "failed": len(values) - len(ok),
+            "best": max(ok) if ok else None,
+            "mean": sum(ok) / len(ok) if ok else None,
+        }
+    return out
+
+
+class Evolution:
+    """Generation after generation: record each member's fitness, then breed the next.
+
+    The state (`to_state`) is plain JSON: failed fitness (-inf) is stored as null.
+    """
+
+    def __init__(self, ga: GAConfig, seed: int) -> None:
+        self.ga = ga
+        self.seed = seed
+        self.generation = 0
+        self.members: list[Member] = initial_generation(ga, seed)
+        self.fitness: dict[str, float] = {}  # of the current generation, -inf = failed
+        self.summaries: list[dict[str, Any]] = []  # one per completed generation
+
+    @property
+    def finished(self) -> bool:
+        return self.generation >= self.ga.generations
+
+    @property
+    def generation_complete(self) -> bool:
+        return not self.finished and all(m.key in self.fitness for m in self.members)
+
+    def member(self, key: str) -> Member | None:
+        """The current generation's member with this key, or None."""
+        return next((m for m in self.members if m.key == key), None)
+
+    def record(self, key: str, fitness: Any) -> bool:
+        """Record a member's fitness once; a second report is ignored (returns False)."""
+        if self.member(key) is None:
+            raise KeyError(f"{key} is not a member of generation {self.generation}")
+        if key in self.fitness:
+            return False
+        self.fitness[key] = as_fitness(fitness)
+        return True
+
+    def advance(self) -> None:
+        """Close the complete generation and breed the next (none after the last)."""
+        if not self.generation_complete:
+            raise RuntimeError(f"generation {self.generation} is not complete")
+        self.summaries.append(_summary(self.generation, self.members, self.fitness))
+        previous, fitness = self.members, self.fitness
+        self.generation += 1
+        self.fitness = {}
+        self.members = (
+            []
+            if self.finished
+            else next_generation(self.ga, self.seed, self.generation, previous, fitness)
+        )
+
+    def to_state(self) -> dict[str, Any]:
+        return {
+            "ga": self.ga.model_dump(mode="json"),
+            "seed": self.seed,
+            "generation": self.generation,
+            "members": [m.to_dict() for m in self.members],
+            "fitness": {k: (v if math.isfinite(v) else None) for k, v in self.fitness.items()},
+            "summaries": self.summaries,
+        }
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any]) -> Evolution:
+        evo = cls.__new__(cls)
+        evo.ga = GAConfig.model_validate(state["ga"])
+        evo.seed = int(state["seed"])
+        evo.generation = int(state["generation"])
+        evo.members = [Member.from_dict(m) for m in state["members"]]
+        evo.fitness = {k: as_fitness(v) for k, v in state["fitness"].items()}
+        evo.summaries = list(state["summaries"])
+        return evo

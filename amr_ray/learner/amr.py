@@ -1,0 +1,58 @@
+"""Augmented Memory Replay (SPEC §2): the transition features and the 4-4-1 AMR network.
+
+features x = [|delta|, r, H(s), H(s')], H(v) = Shannon entropy (nats) of softmax(v);
+A = W2 . tanh(W1 x + b1) + b2, and the reward stored in replay is r' = r + beta * A.
+The genome is the network flattened: W1 (4x4, row = hidden unit) | b1 (4) | W2 (4) | b2 (1).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+N_FEATURES = 4
+N_HIDDEN = 4
+GENOME_SIZE = N_HIDDEN * N_FEATURES + N_HIDDEN + N_HIDDEN + 1  # 25
+
+
+@nb.njit(cache=True)
+def softmax_entropy(v: np.ndarray) -> float:
+    """H(softmax(v)) = logsumexp(v) - sum_i softmax(v)_i v_i, stable for any scale of v."""
+    m = v.max()
+    e = np.exp(v - m)
+    z = e.sum()
+    return np.log(z) + m - (e * v).sum() / z
+
+
+@nb.njit(cache=True)
+def augmentation(genome: np.ndarray, features: np.ndarray) -> float:
+    """A(x) of the AMR network whose weights are `genome`."""
+    w1 = genome[: N_HIDDEN * N_FEATURES].reshape((N_HIDDEN, N_FEATURES))
+    b1 = genome[N_HIDDEN * N_FEATURES : N_HIDDEN * N_FEATURES + N_HIDDEN]
+    w2 = genome[N_HIDDEN * N_FEATURES + N_HIDDEN : GENOME_SIZE - 1]
+    b2 = genome[GENOME_SIZE - 1]
+    return (w2 * np.tanh(w1 @ features + b1)).sum() + b2
+
+
+def genome_to_network(genome: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(W1 (4, 4), b1 (4,), W2 (4,), b2) views of a 25-float genome."""
+    g = check_genome(genome)
+    k = N_HIDDEN * N_FEATURES
+    return g[:k].reshape(N_HIDDEN, N_FEATURES), g[k : k + N_HIDDEN], g[k + N_HIDDEN : -1], g[-1]
+
+
+def network_to_genome(
+    w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: float
+) -> np.ndarray:
+    return np.concatenate(
+        [np.asarray(w1, float).reshape(-1), np.ravel(b1), np.ravel(w2), [float(b2)]]
+    )
+
+
+def check_genome(genome: np.ndarray | list[float]) -> np.ndarray:
+    g = np.ascontiguousarray(genome, dtype=np.float64)
+    if g.shape != (GENOME_SIZE,):
+        raise ValueError(f"an AMR genome has {GENOME_SIZE} floats, got shape {g.shape}")
+    if not np.all(np.isfinite(g)):
+        raise ValueError("an AMR genome must be finite")
+    return g

@@ -1,0 +1,163 @@
+"""Atomic, write-once file I/O for a results store, over pyarrow.fs.
+
+A store is opened from a local path or any URI `pyarrow.fs.FileSystem.from_uri` understands
+(`s3://bucket/prefix`, `gs://...`, `file:///...`). For S3 the endpoint comes from the
+environment (`AWS_ENDPOINT_URL`, honoured by Arrow) or the query string
+(`s3://bucket/prefix?endpoint_override=http://host:9000`).
+
+Visibility rules (SPEC §4):
+- local disk: write a hidden temp name beside the final file, then link it to the final name
+  (a rename that never replaces: the first writer wins), then drop the temp name;
+- object stores: one `open_output_stream` to the final key; the object appears only when the
+  upload completes.
+Write-once means: when the final file exists, nothing is written.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from dataclasses import dataclass
+
+import pyarrow.fs as pafs
+
+from amr_ray.results.schema import is_hidden, temp_name
+
+
+def _has_scheme(uri: str) -> bool:
+    head, sep, _ = uri.partition("://")
+    return bool(sep) and head.isalnum() and len(head) > 1
+
+
+def open_filesystem(uri: str) -> tuple[pafs.FileSystem, str]:
+    """(filesystem, base path) for a local path or a URI."""
+    if not _has_scheme(uri):
+        return pafs.LocalFileSystem(), os.path.abspath(os.path.expanduser(uri))
+    if uri.startswith("s3://"):
+        base, sep, query = uri.partition("?")
+        # Small objects as a single PutObject (the final key appears only when complete);
+        # also avoids multipart quirks of S3 look-alikes.
+        if "allow_delayed_open" not in query:
+            query = f"{query}&allow_delayed_open=true" if query else "allow_delayed_open=true"
+        uri = f"{base}?{query}"
+    fs, path = pafs.FileSystem.from_uri(uri)
+    return fs, path.rstrip("/")
+
+
+@dataclass
+class Store:
+    """A results root on some filesystem; every path argument is relative to the root."""
+
+    fs: pafs.FileSystem
+    root: str
+    uri: str
+
+    @classmethod
+    def open(cls, uri: str) -> Store:
+        fs, root = open_filesystem(uri)
+        return cls(fs=fs, root=root, uri=uri)
+
+    @property
+    def is_local(self) -> bool:
+        return isinstance(self.fs, pafs.LocalFileSystem)
+
+    def path(self, rel: str) -> str:
+        return f"{self.root}/{rel}" if rel else self.root
+
+    def child(self, rel: str) -> Store:
+        """The store rooted at `rel` below this one."""
+        base, sep, query = self.uri.partition("?")
+        return Store(fs=self.fs, root=self.path(rel), uri=f"{base.rstrip('/')}/{rel}{sep}{query}")
+
+    # -- reading -----------------------------------------------------------------------------
+    def exists(self, rel: str = "") -> bool:
+        return self.fs.get_file_info(self.path(rel)).type != pafs.FileType.NotFound
+
+    def is_dir(self, rel: str = "") -> bool:
+        return self.fs.get_file_info(self.path(rel)).type == pafs.FileType.Directory
+
+    def read_bytes(self, rel: str) -> bytes | None:
+        try:
+            with self.fs.open_input_stream(self.path(rel)) as f:
+                return f.read()
+        except (FileNotFoundError, OSError):
+            return None
+
+    def list_files(self, rel: str = "", suffix: str = "") -> list[str]:
+        """Relative paths of the visible files below `rel` (recursive), sorted."""
+        sel = pafs.FileSelector(self.path(rel), recursive=True, allow_not_found=True)
+        try:
+            infos = self.fs.get_file_info(sel)
+        except (FileNotFoundError, NotADirectoryError):
+            return []
+        start = len(self.root) + 1
+        out = [
+            i.path[start:]
+            for i in infos
+            if i.type == pafs.FileType.File and i.path.endswith(suffix)
+        ]
+        return sorted(p for p in out if not is_hidden(p))
+
+    def list_dirs(self, rel: str = "") -> list[str]:
+        """Names of the visible directories directly below `rel`."""
+        sel = pafs.FileSelector(self.path(rel), recursive=False, allow_not_found=True)
+        try:
+            infos = self.fs.get_file_info(sel)
+        except (FileNotFoundError, NotADirectoryError):
+            return []
+        names = [i.base_name for i in infos if i.type == pafs.FileType.Directory]
+        return sorted(n for n in names if not n.startswith((".", "_")))
+
+    # -- writing -----------------------------------------------------------------------------
+    def write_once(self, rel: str, data: bytes) -> bool:
+        """Write `rel` unless it exists. True if this call wrote it."""
+        if self.exists(rel):
+            return False
+        final = self.path(rel)
+        if self.is_local:
+            return _local_write_once(final, data)
+        parent = final.rpartition("/")[0]
+        self.fs.create_dir(parent, recursive=True)
+        with self.fs.open_output_stream(final) as out:
+            out.write(data)
+        return True
+
+    def overwrite(self, rel: str, data: bytes) -> None:
+        """Replace `rel` atomically (for live files such as status.json)."""
+        final = self.path(rel)
+        if self.is_local:
+            os.makedirs(os.path.dirname(final), exist_ok=True)
+            tmp = temp_name(final)
+            _write_synced(tmp, data)
+            os.replace(tmp, final)
+            return
+        self.fs.create_dir(final.rpartition("/")[0], recursive=True)
+        with self.fs.open_output_stream(final) as out:
+            out.write(data)
+
+
+def _write_synced(path: str, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _local_write_once(final: str, data: bytes) -> bool:
+    os.makedirs(os.path.dirname(final), exist_ok=True)
+    tmp = temp_name(final)
+    try:
+        _write_synced(tmp, data)
+        try:
+            os.link(tmp, final)  # atomic, and fails instead of replacing
+        except FileExistsError:
+            return False
+        except OSError:
+            # Filesystems without hard links: a plain rename (the exists check above stands).
+            if os.path.exists(final):
+                return False
+            os.rename(tmp, final)
+        return True
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
