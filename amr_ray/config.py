@@ -137,7 +137,11 @@ def _one_line(err: ValidationError) -> str:
     if first["type"] == "extra_forbidden":
         msg = "unknown key"
     got = first.get("input")
-    shown = "" if first["type"] in ("extra_forbidden", "missing") or isinstance(got, dict) else f" (got {got!r})"
+    shown = (
+        ""
+        if first["type"] in ("extra_forbidden", "missing") or isinstance(got, dict)
+        else f" (got {got!r})"
+    )
     return f"config error: {loc or '<root>'}: {msg}{shown}"
 
 

@@ -41,9 +41,7 @@ def genome_to_network(genome: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return g[:k].reshape(N_HIDDEN, N_FEATURES), g[k : k + N_HIDDEN], g[k + N_HIDDEN : -1], g[-1]
 
 
-def network_to_genome(
-    w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: float
-) -> np.ndarray:
+def network_to_genome(w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: float) -> np.ndarray:
     return np.concatenate(
         [np.asarray(w1, float).reshape(-1), np.ravel(b1), np.ravel(w2), [float(b2)]]
     )

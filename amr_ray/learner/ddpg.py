@@ -102,7 +102,9 @@ class DDPGAgent:
             a = a + self.rng.normal(0.0, sigma, size=a.shape[0])
         return np.clip(a, self.low, self.high)
 
-    def augment(self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool) -> float:
+    def augment(
+        self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool
+    ) -> float:
         """A(|delta|, r, H(s), H(s')) with the current networks; 0 for the baseline."""
         if self.genome is None:
             return 0.0
@@ -114,7 +116,9 @@ class DDPGAgent:
         x = np.array([abs(delta), r, softmax_entropy(s), softmax_entropy(s2)])
         return augmentation(self.genome, x)
 
-    def remember(self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool) -> float:
+    def remember(
+        self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool
+    ) -> float:
         """Store the transition with r' = r + beta * A in replay; returns A."""
         aug = self.augment(s, a, r, s2, terminated)
         self.replay.add(s, a, r + self.beta * aug, s2, terminated)

@@ -27,9 +27,7 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(
-        self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool
-    ) -> None:
+    def add(self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool) -> None:
         i = self.pos
         self.obs[i] = s
         self.actions[i] = a

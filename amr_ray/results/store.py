@@ -34,7 +34,7 @@ def open_filesystem(uri: str) -> tuple[pafs.FileSystem, str]:
     if not _has_scheme(uri):
         return pafs.LocalFileSystem(), os.path.abspath(os.path.expanduser(uri))
     if uri.startswith("s3://"):
-        base, sep, query = uri.partition("?")
+        base, _, query = uri.partition("?")
         # Small objects as a single PutObject (the final key appears only when complete);
         # also avoids multipart quirks of S3 look-alikes.
         if "allow_delayed_open" not in query:

@@ -1,0 +1,169 @@
+"""The compiled DDPG math against torch autograd and torch.optim.Adam (float64)."""
+
+import numpy as np
+import pytest
+import torch
+
+from amr_ray.learner import kernels
+from amr_ray.learner.ddpg import init_mlp
+
+OBS, ACT, HA, HC, B = 5, 2, 7, 9, 6
+LOW = np.array([-2.0, -0.5])
+HIGH = np.array([2.0, 1.5])
+
+
+def torch_mlp(theta, n_in, n_hidden, n_out):
+    w1, b1, w2, b2 = (
+        torch.tensor(p.copy(), requires_grad=True)
+        for p in kernels.unpack(theta, n_in, n_hidden, n_out)
+    )
+    return [w1, b1, w2, b2]
+
+
+def t_actor(p, s):
+    w1, b1, w2, b2 = p
+    u = torch.tanh(torch.relu(s @ w1 + b1) @ w2 + b2)
+    low, high = torch.tensor(LOW), torch.tensor(HIGH)
+    return low + (u + 1) * 0.5 * (high - low)
+
+
+def t_critic(p, s, a):
+    w1, b1, w2, b2 = p
+    return torch.relu(torch.cat([s, a], 1) @ w1 + b1) @ w2 + b2
+
+
+def flat(grads):
+    return np.concatenate([g.detach().numpy().ravel() for g in grads])
+
+
+@pytest.fixture
+def nets():
+    rng = np.random.default_rng(3)
+    actor = init_mlp(rng, OBS, HA, ACT)
+    critic = init_mlp(rng, OBS + ACT, HC, 1)
+    s = rng.standard_normal((B, OBS))
+    a = rng.uniform(LOW, HIGH, (B, ACT))
+    y = rng.standard_normal((B, 1))
+    return actor, critic, s, a, y
+
+
+def test_unpack_views_write_through():
+    theta = np.zeros(kernels.mlp_size(3, 4, 2))
+    w1, b1, w2, b2 = kernels.unpack(theta, 3, 4, 2)
+    assert (w1.shape, b1.shape, w2.shape, b2.shape) == ((3, 4), (4,), (4, 2), (2,))
+    b2[:] = 7.0
+    assert theta[-2:].tolist() == [7.0, 7.0]
+
+
+def test_actor_forward_matches_torch_and_bounds(nets):
+    actor, _, s, _, _ = nets
+    a = kernels.actor_forward(actor, s, HA, LOW, HIGH)[3]
+    expected = t_actor(torch_mlp(actor, OBS, HA, ACT), torch.tensor(s)).detach().numpy()
+    np.testing.assert_allclose(a, expected, rtol=1e-12)
+    big = kernels.actor_forward(actor * 100, s, HA, LOW, HIGH)[3]
+    assert np.all(big >= LOW) and np.all(big <= HIGH)
+    np.testing.assert_allclose(kernels.act(actor, s[0], HA, LOW, HIGH), a[0], rtol=1e-12)
+
+
+def test_critic_grad_matches_autograd(nets):
+    _, critic, s, a, y = nets
+    grad, loss = kernels.critic_grad(critic, np.concatenate([s, a], 1), y, HC)
+    p = torch_mlp(critic, OBS + ACT, HC, 1)
+    t_loss = ((t_critic(p, torch.tensor(s), torch.tensor(a)) - torch.tensor(y)) ** 2).mean()
+    t_loss.backward()
+    assert loss == pytest.approx(t_loss.item(), rel=1e-12)
+    np.testing.assert_allclose(grad, flat(q.grad for q in p), rtol=1e-10, atol=1e-14)
+
+
+def test_actor_grad_matches_autograd(nets):
+    actor, critic, s, _, _ = nets
+    grad, loss = kernels.actor_grad(actor, critic, s, HA, HC, LOW, HIGH)
+    pa = torch_mlp(actor, OBS, HA, ACT)
+    pc = torch_mlp(critic, OBS + ACT, HC, 1)
+    st = torch.tensor(s)
+    j = -t_critic(pc, st, t_actor(pa, st)).mean()
+    j.backward()
+    assert loss == pytest.approx(j.item(), rel=1e-12)
+    np.testing.assert_allclose(grad, flat(q.grad for q in pa), rtol=1e-10, atol=1e-14)
+
+
+def test_adam_matches_torch():
+    rng = np.random.default_rng(0)
+    theta = rng.standard_normal(11)
+    m, v = np.zeros(11), np.zeros(11)
+    tp = torch.tensor(theta.copy(), requires_grad=True)
+    opt = torch.optim.Adam([tp], lr=0.01)
+    for step in range(1, 6):
+        g = rng.standard_normal(11)
+        kernels.adam_step(theta, g, m, v, step, 0.01)
+        tp.grad = torch.tensor(g)
+        opt.step()
+    np.testing.assert_allclose(theta, tp.detach().numpy(), rtol=1e-12)
+
+
+def test_soft_update():
+    target, source = np.zeros(3), np.ones(3)
+    kernels.soft_update(target, source, 0.01)
+    np.testing.assert_allclose(target, 0.01)
+
+
+def test_td_error_by_hand(nets):
+    actor, critic, s, a, _ = nets
+    actor_t, critic_t = actor * 0.5, critic * 0.7
+    pa, pc, pct = (
+        torch_mlp(actor_t, OBS, HA, ACT),
+        torch_mlp(critic, OBS + ACT, HC, 1),
+        torch_mlp(critic_t, OBS + ACT, HC, 1),
+    )
+    s0, a0, s1 = torch.tensor(s[:1]), torch.tensor(a[:1]), torch.tensor(s[1:2])
+    for term in (0.0, 1.0):
+        q2 = t_critic(pct, s1, t_actor(pa, s1)).item()
+        expected = 0.3 + 0.9 * (1 - term) * q2 - t_critic(pc, s0, a0).item()
+        got = kernels.td_error(
+            actor_t, critic, critic_t, s[0], a[0], 0.3, s[1], term, HA, HC, LOW, HIGH, 0.9
+        )
+        assert got == pytest.approx(expected, rel=1e-12)
+
+
+def test_ddpg_update_order_critic_actor_targets(nets):
+    """One update equals: critic Adam step, then actor step on the *new* critic, then targets."""
+    actor, critic, s, a, y = nets
+    rng = np.random.default_rng(1)
+    r = rng.standard_normal((B, 1))
+    term = np.array([[0.0], [1.0], [0.0], [0.0], [1.0], [0.0]])
+    s2 = rng.standard_normal((B, OBS))
+    at, ct = actor + 0.01, critic - 0.01
+    zeros = [
+        np.zeros_like(actor),
+        np.zeros_like(actor),
+        np.zeros_like(critic),
+        np.zeros_like(critic),
+    ]
+    got = [x.copy() for x in (actor, critic, at, ct)]
+    closs, aloss = kernels.ddpg_update(
+        *got, *zeros, 1, s, a, r, s2, term, HA, HC, LOW, HIGH, 0.9, 0.01, 1e-3, 2e-3
+    )
+
+    # the same step by hand with torch
+    pa, pc = torch_mlp(actor, OBS, HA, ACT), torch_mlp(critic, OBS + ACT, HC, 1)
+    pat, pct = torch_mlp(at, OBS, HA, ACT), torch_mlp(ct, OBS + ACT, HC, 1)
+    st, s2t = torch.tensor(s), torch.tensor(s2)
+    with torch.no_grad():
+        yt = torch.tensor(r) + 0.9 * (1 - torch.tensor(term)) * t_critic(
+            pct, s2t, t_actor(pat, s2t)
+        )
+    copt = torch.optim.Adam(pc, lr=2e-3)
+    aopt = torch.optim.Adam(pa, lr=1e-3)
+    lc = ((t_critic(pc, st, torch.tensor(a)) - yt) ** 2).mean()
+    lc.backward()
+    copt.step()
+    la = -t_critic(pc, st, t_actor(pa, st)).mean()
+    aopt.zero_grad()
+    la.backward()
+    aopt.step()
+    assert closs == pytest.approx(lc.item(), rel=1e-12)
+    assert aloss == pytest.approx(la.item(), rel=1e-10)
+    np.testing.assert_allclose(got[0], flat(pa), rtol=1e-10)
+    np.testing.assert_allclose(got[1], flat(pc), rtol=1e-10)
+    np.testing.assert_allclose(got[2], 0.99 * at + 0.01 * flat(pa), rtol=1e-10)
+    np.testing.assert_allclose(got[3], 0.99 * ct + 0.01 * flat(pc), rtol=1e-10)
