@@ -127,7 +127,7 @@ def test_td_error_by_hand(nets):
 
 def test_ddpg_update_order_critic_actor_targets(nets):
     """One update equals: critic Adam step, then actor step on the *new* critic, then targets."""
-    actor, critic, s, a, y = nets
+    actor, critic, s, a, _ = nets
     rng = np.random.default_rng(1)
     r = rng.standard_normal((B, 1))
     term = np.array([[0.0], [1.0], [0.0], [0.0], [1.0], [0.0]])

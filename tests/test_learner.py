@@ -78,7 +78,7 @@ def test_replay_fifo_wraps_around():
 
 def test_replay_samples_uniformly_with_replacement_from_filled_rows():
     rb = ReplayBuffer(100, 1, 1)
-    for i in range(10):
+    for _ in range(10):
         rb.add(np.zeros(1), np.zeros(1), 0.0, np.zeros(1), False)
     idx = rb.sample_indices(np.random.default_rng(0), 10_000)
     assert idx.min() == 0 and idx.max() == 9

@@ -137,8 +137,8 @@ class DDPGAgent:
         self.updates += 1
         return kernels.replay_update(
             self.actor, self.critic, self.actor_target, self.critic_target,
-            self.adam["m_actor"], self.adam["v_actor"], self.adam["m_critic"], self.adam["v_critic"],
-            self.updates,
+            self.adam["m_actor"], self.adam["v_actor"],
+            self.adam["m_critic"], self.adam["v_critic"], self.updates,
             rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.terminated, idx,
             cfg.actor_hidden, cfg.critic_hidden, self.low, self.high,
             cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr,

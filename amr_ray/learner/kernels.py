@@ -83,7 +83,7 @@ def td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, hi
 @_jit
 def critic_grad(critic, x, y, hc):
     """Gradient of L = mean((Q(x) - y)^2) w.r.t. the flat critic vector, and L."""
-    w1, b1, w2, b2 = unpack(critic, x.shape[1], hc, 1)
+    w2 = unpack(critic, x.shape[1], hc, 1)[2]
     z, h, q = critic_forward(critic, x, hc)
     err = q - y
     dq = err * (2.0 / x.shape[0])
@@ -102,13 +102,13 @@ def actor_grad(actor, critic, s, ha, hc, low, high):
     """Gradient of J = -mean(Q(s, mu(s))) w.r.t. the flat actor vector, and J."""
     z1, h, u, a = actor_forward(actor, s, ha, low, high)
     x = np.concatenate((s, a), axis=1)
-    cw1, cb1, cw2, cb2 = unpack(critic, x.shape[1], hc, 1)
-    z, hq, q = critic_forward(critic, x, hc)
+    cw1, _, cw2, _ = unpack(critic, x.shape[1], hc, 1)
+    z, _, q = critic_forward(critic, x, hc)
     dq = np.full(q.shape, -1.0 / s.shape[0])
     dx = ((dq @ cw2.T) * (z > 0.0)) @ cw1.T
     da = dx[:, s.shape[1] :]
     du = da * (0.5 * (high - low)) * (1.0 - u * u)
-    w1, b1, w2, b2 = unpack(actor, s.shape[1], ha, low.shape[0])
+    w2 = unpack(actor, s.shape[1], ha, low.shape[0])[2]
     grad = np.empty_like(actor)
     g_w1, g_b1, g_w2, g_b2 = unpack(grad, s.shape[1], ha, low.shape[0])
     g_w2[:] = h.T @ du
