@@ -10,6 +10,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from amr_ray.learner.kernels import td_error
+
 N_FEATURES = 4
 N_HIDDEN = 4
 GENOME_SIZE = N_HIDDEN * N_FEATURES + N_HIDDEN + N_HIDDEN + 1  # 25
@@ -32,6 +34,21 @@ def augmentation(genome: np.ndarray, features: np.ndarray) -> float:
     w2 = genome[N_HIDDEN * N_FEATURES + N_HIDDEN : GENOME_SIZE - 1]
     b2 = genome[GENOME_SIZE - 1]
     return (w2 * np.tanh(w1 @ features + b1)).sum() + b2
+
+
+@nb.njit(cache=True)
+def features(delta: float, r: float, s: np.ndarray, s2: np.ndarray) -> np.ndarray:
+    """x = [|delta|, r, H(s), H(s')]."""
+    return np.array([abs(delta), r, softmax_entropy(s), softmax_entropy(s2)])
+
+
+@nb.njit(cache=True)
+def transition_augmentation(
+    genome, actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma
+):
+    """A for one observed transition, its TD error taken with the current networks."""
+    delta = td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma)
+    return augmentation(genome, features(delta, r, s, s2))
 
 
 def genome_to_network(genome: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:

@@ -36,7 +36,7 @@ import numpy as np
 
 from amr_ray.config import AgentConfig, AMRConfig
 from amr_ray.learner import kernels
-from amr_ray.learner.amr import augmentation, check_genome, softmax_entropy
+from amr_ray.learner.amr import check_genome, transition_augmentation
 from amr_ray.learner.replay import ReplayBuffer
 
 
@@ -97,10 +97,8 @@ class DDPGAgent:
         self.replay = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
 
     def act(self, s: np.ndarray, sigma: float) -> np.ndarray:
-        a = kernels.act(self.actor, s, self.cfg.actor_hidden, self.low, self.high)
-        if sigma > 0.0:
-            a = a + self.rng.normal(0.0, sigma, size=a.shape[0])
-        return np.clip(a, self.low, self.high)
+        noise = sigma * self.rng.standard_normal(self.low.shape[0])
+        return kernels.explore(self.actor, s, noise, self.cfg.actor_hidden, self.low, self.high)
 
     def augment(
         self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool
@@ -109,12 +107,11 @@ class DDPGAgent:
         if self.genome is None:
             return 0.0
         cfg = self.cfg
-        delta = kernels.td_error(
-            self.actor_target, self.critic, self.critic_target, s, a, r, s2, float(terminated),
+        return transition_augmentation(
+            self.genome, self.actor_target, self.critic, self.critic_target,
+            s, a, r, s2, float(terminated),
             cfg.actor_hidden, cfg.critic_hidden, self.low, self.high, cfg.gamma,
         )  # fmt: skip
-        x = np.array([abs(delta), r, softmax_entropy(s), softmax_entropy(s2)])
-        return augmentation(self.genome, x)
 
     def remember(
         self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool

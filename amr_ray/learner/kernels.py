@@ -70,6 +70,12 @@ def act(theta, obs, n_hidden, low, high):
 
 
 @_jit
+def explore(theta, obs, noise, n_hidden, low, high):
+    """clip(mu(s) + noise, low, high) for one observation."""
+    return np.minimum(np.maximum(act(theta, obs, n_hidden, low, high) + noise, low), high)
+
+
+@_jit
 def td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma):
     """delta = r + gamma * (1 - terminated) * Q'(s', mu'(s')) - Q(s, a) for one transition."""
     s2b = s2.reshape((1, s2.shape[0]))

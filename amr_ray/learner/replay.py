@@ -38,7 +38,11 @@ class ReplayBuffer:
         self.size = min(self.size + 1, self.capacity)
 
     def sample_indices(self, rng: np.random.Generator, batch_size: int) -> np.ndarray:
-        return rng.integers(0, self.size, size=batch_size)
+        """Uniform with replacement over the filled rows: floor(u * size), u ~ U[0, 1).
+
+        (Generator.integers costs ~6x Generator.random for a batch of 32 here.)
+        """
+        return (rng.random(batch_size) * self.size).astype(np.int64)
 
     def state_dict(self) -> dict[str, Any]:
         n = self.size

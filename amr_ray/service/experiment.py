@@ -1,0 +1,186 @@
+"""`amr-ray run`: validate the config, start or join Ray, run (or resume) the GA on Tune.
+
+Where Ray comes from:
+- `--local`: an embedded Ray with `ray.init(num_cpus=2)` (the 2-core test mode);
+- under `ray job submit` (RAY_ADDRESS is set for the entrypoint): join that cluster;
+- otherwise: an embedded local Ray with `ray.num_cpus` (default: all cores).
+
+Where things are written: Tune's experiment state under `<storage>/<name>/` and the results
+store at `<storage>/<name>/results` (SPEC §4). `storage` is a local path or a URI pyarrow.fs
+understands; on a multi-node cluster it must be shared (s3://, gs://, or an NFS path),
+because trials checkpoint to it from whichever node they run on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import uuid
+from typing import Any
+
+from amr_ray.config import ConfigError, ExperimentConfig, load_config, to_dict
+
+# Tune's own per-trial CSV/JSON/TensorBoard loggers are not used: results go to Parquet.
+_TUNE_ENV = {
+    "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS": "1",
+    "TUNE_MAX_PENDING_TRIALS_PG": "64",
+    "RAY_AIR_NEW_OUTPUT": "0",
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="experiment YAML (see tune_configs/)")
+    p.add_argument("--local", action="store_true", help="embedded Ray with num_cpus=2")
+    p.add_argument("--resume", action="store_true", help="continue the experiment of this name")
+    p.add_argument("--storage", help="results/experiment root: a path or URI (s3://...)")
+    p.add_argument("--name", help="experiment name (default: the config's name)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a config value, e.g. --set ga.generations=3 (repeatable)",
+    )
+
+
+def resolve_config(args: argparse.Namespace) -> ExperimentConfig:
+    overrides = list(args.overrides)
+    if args.storage:
+        overrides.append(f"storage={args.storage}")
+    if args.name:
+        overrides.append(f"name={args.name}")
+    cfg = load_config(args.config, overrides)
+    if "://" not in cfg.storage:
+        # Tune needs an absolute local path; the driver's cwd is not the workers'.
+        cfg = cfg.model_copy(update={"storage": os.path.abspath(cfg.storage)})
+    return cfg
+
+
+def _join(base: str, *parts: str) -> str:
+    return "/".join([base.rstrip("/"), *parts])
+
+
+def experiment_path(cfg: ExperimentConfig) -> str:
+    return _join(cfg.storage, cfg.name)
+
+
+def results_path(cfg: ExperimentConfig) -> str:
+    return _join(cfg.storage, cfg.name, "results")
+
+
+def _init_ray(cfg: ExperimentConfig, local: bool) -> str:
+    import ray
+
+    common: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
+    if local:
+        ray.init(num_cpus=2, include_dashboard=False, **common)
+        return "local Ray (num_cpus=2)"
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init(**common)
+        return f"Ray cluster at {os.environ['RAY_ADDRESS']}"
+    ray.init(num_cpus=cfg.ray.num_cpus, include_dashboard=False, **common)
+    return f"embedded Ray ({int(ray.cluster_resources().get('CPU', 0))} CPUs)"
+
+
+def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
+    """A new Tuner, or the restored one when `resume` and a state exists. Returns (tuner, resumed)."""
+    from ray import tune
+
+    from amr_ray.evolution.searcher import EvolutionSearcher
+    from amr_ray.results.writer import ResultsWriter
+    from amr_ray.service.progress import ConsoleProgress
+    from amr_ray.service.trial import amr_trial
+
+    trainable = tune.with_resources(amr_trial, {"cpu": cfg.ray.cpus_per_trial})
+    path = experiment_path(cfg)
+    if tune.Tuner.can_restore(path):
+        if not resume:
+            raise ConfigError(
+                f"config error: name: an experiment {cfg.name!r} exists at {path}; "
+                "pass --resume to continue it or choose another --name"
+            )
+        return tune.Tuner.restore(path, trainable, resume_unfinished=True), True
+
+    run_id = uuid.uuid4().hex[:12]
+    searcher = EvolutionSearcher(cfg, run_id=run_id)
+    callbacks = [
+        searcher.observer(),
+        ResultsWriter(results_path(cfg), to_dict(cfg), run_id),
+        ConsoleProgress(cfg.ga.generations, cfg.trials_per_generation),
+    ]
+    tuner = tune.Tuner(
+        trainable,
+        tune_config=tune.TuneConfig(
+            search_alg=searcher,
+            num_samples=-1,  # the searcher says when the GA is over (Searcher.FINISHED)
+            max_concurrent_trials=cfg.trials_per_generation,
+            reuse_actors=cfg.ray.reuse_actors,
+        ),
+        run_config=tune.RunConfig(
+            name=cfg.name,
+            storage_path=cfg.storage,
+            failure_config=tune.FailureConfig(max_failures=cfg.ray.max_failures),
+            checkpoint_config=tune.CheckpointConfig(num_to_keep=1),
+            callbacks=callbacks,
+            verbose=0,
+        ),
+    )
+    return tuner, False
+
+
+def run(args: argparse.Namespace) -> int:
+    t0 = time.monotonic()
+    try:
+        cfg = resolve_config(args)
+    except ConfigError as e:
+        print(e, file=sys.stderr)
+        return 2
+    for k, v in _TUNE_ENV.items():
+        os.environ.setdefault(k, v)
+
+    where = _init_ray(cfg, args.local)
+    try:
+        try:
+            tuner, resumed = build_tuner(cfg, args.resume)
+        except ConfigError as e:
+            print(e, file=sys.stderr)
+            return 2
+        total = cfg.ga.generations * cfg.trials_per_generation
+        print(
+            f"amr-ray: {'resuming' if resumed else 'starting'} {cfg.name!r} on {cfg.env}: "
+            f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
+            f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
+            f"{cfg.agent.episodes} episodes, on {where}",
+            flush=True,
+        )
+        print(f"amr-ray: results -> {results_path(cfg)}", flush=True)
+        grid = tuner.fit()
+    finally:
+        import ray
+
+        ray.shutdown()
+    return _finish(cfg, grid, time.monotonic() - t0)
+
+
+def _finish(cfg: ExperimentConfig, grid: Any, wall_s: float) -> int:
+    from amr_ray.results.query import generation_summary
+
+    n_err = sum(1 for r in grid if r.error is not None)
+    summary = generation_summary(results_path(cfg))
+    done = len(summary)
+    print(
+        f"amr-ray: {done}/{cfg.ga.generations} generations complete, {len(grid)} trials "
+        f"({n_err} errored) in {wall_s:.0f}s; results at {results_path(cfg)}",
+        flush=True,
+    )
+    if done < cfg.ga.generations:
+        print(
+            f"amr-ray: stopped before the end; continue with: amr-ray run {cfg.name}.yaml "
+            f"--resume --name {cfg.name} --storage {cfg.storage}",
+            file=sys.stderr,
+        )
+        return 130
+    return 0

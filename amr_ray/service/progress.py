@@ -1,0 +1,106 @@
+"""What a person sees on the console while a GA runs: one line per finished trial and one
+summary line per finished generation, instead of Tune's tables."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import defaultdict
+from typing import Any, TextIO
+
+from ray.tune import Callback
+
+
+def _fmt_s(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    s = int(s)
+    return f"{s // 3600}h{s // 60 % 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def _mean(xs: list[float]) -> float:
+    return sum(xs) / len(xs) if xs else math.nan
+
+
+class ConsoleProgress(Callback):
+    """Counts trials by generation and arm from Tune's trial events."""
+
+    def __init__(self, generations: int, per_generation: int, out: TextIO | None = None) -> None:
+        self.generations = generations
+        self.per_generation = per_generation
+        self._out = out
+        self._reset()
+
+    def _reset(self) -> None:
+        self.t0 = time.monotonic()
+        self.done: dict[int, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+        self.failed: dict[int, int] = defaultdict(int)
+        self.running: set[str] = set()
+        self.finished_here = 0  # trials finished by this driver process (for the ETA)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # pickled with the Tuner for --resume: counters restart with the new driver
+        return {"generations": self.generations, "per_generation": self.per_generation}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._out = None
+        self._reset()
+
+    def _print(self, line: str) -> None:
+        print(line, file=self._out or sys.stdout, flush=True)
+
+    @staticmethod
+    def _member(trial: Any) -> dict[str, Any]:
+        return (trial.config or {}).get("member", {})
+
+    def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self.running.add(trial.trial_id)
+
+    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        res = trial.last_result or {}
+        ok = res.get("status") == "ok" and math.isfinite(res.get("fitness", math.nan))
+        self._finish(trial, res.get("fitness") if ok else None, res.get("status", "error"))
+
+    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._finish(trial, None, "error")
+
+    def _finish(self, trial: Any, fitness: float | None, status: str) -> None:
+        self.running.discard(trial.trial_id)
+        m = self._member(trial)
+        g, arm = int(m.get("generation", -1)), m.get("arm", "?")
+        if fitness is None:
+            self.failed[g] += 1
+        else:
+            self.done[g][arm].append(float(fitness))
+        self.finished_here += 1
+        n_done = sum(len(v) for v in self.done[g].values()) + self.failed[g]
+        shown = f"{fitness:.1f}" if fitness is not None else status
+        self._print(
+            f"gen {g + 1}/{self.generations}  {m.get('key', trial.trial_id)} {shown:>9}  "
+            f"[{n_done}/{self.per_generation} done, {len(self.running)} running, "
+            f"{self.failed[g]} failed]  elapsed {_fmt_s(time.monotonic() - self.t0)}"
+            f"  ETA {self._eta(g, n_done)}"
+        )
+        if n_done == self.per_generation:
+            self._print(self.generation_line(g))
+
+    def _eta(self, g: int, n_done: int) -> str:
+        remaining = (self.generations - g - 1) * self.per_generation + self.per_generation - n_done
+        per_trial = (time.monotonic() - self.t0) / max(self.finished_here, 1)
+        return _fmt_s(remaining * per_trial)
+
+    def generation_line(self, g: int) -> str:
+        amr, base = self.done[g]["amr"], self.done[g]["baseline"]
+        line = (
+            f"== generation {g + 1}/{self.generations}: AMR best {max(amr, default=math.nan):.1f}"
+            f" mean {_mean(amr):.1f} (n={len(amr)})"
+        )
+        if base:
+            b = _mean(base)
+            gain = (_mean(amr) - b) / abs(b) * 100 if b else math.nan
+            line += f" | baseline mean {b:.1f} (n={len(base)}) | AMR vs baseline {gain:+.1f}%"
+        if self.failed[g]:
+            line += f" | {self.failed[g]} failed"
+        return line

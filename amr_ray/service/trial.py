@@ -1,0 +1,116 @@
+"""The Tune trainable: one DDPG/AMR agent per trial, on one CPU.
+
+It reports every episode with `ray.tune.report` and checkpoints the whole agent (networks,
+optimisers, replay, RNG, episode counter, episode history) every `ray.checkpoint_every`
+episodes, so a retried trial resumes where its last checkpoint stood and ends with the same
+fitness as an uninterrupted one. The last report carries the episode history, which the
+driver-side results writer turns into Parquet: the trial itself writes no results.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from ray import tune
+
+from amr_ray.config import ExperimentConfig, FaultConfig, from_dict
+from amr_ray.learner.ddpg import AgentRun
+
+STATE_FILE = "agent.pkl"
+
+
+class InjectedFault(RuntimeError):
+    """Raised by the fault-injection switch (`fault.*` in the config), for tests."""
+
+
+def _single_thread() -> None:
+    # One CPU per trial: keep BLAS (and torch, if something imported it) on one thread.
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    import sys
+
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+def _should_crash(fault: FaultConfig, member: dict[str, Any], episode: int) -> bool:
+    if member["member"] not in fault.members or member["arm"] != fault.arm:
+        return False
+    if member["generation"] != fault.generation or episode != fault.at_episode:
+        return False
+    # attempts are counted in the trial's own directory, which survives its retries
+    marker = Path(tune.get_context().get_trial_dir()) / "injected_faults"
+    done = int(marker.read_text()) if marker.exists() else 0
+    if done >= fault.times:
+        return False
+    marker.write_text(str(done + 1))
+    return True
+
+
+def _restore(run: AgentRun) -> None:
+    ckpt = tune.get_checkpoint()
+    if ckpt is None:
+        return
+    with ckpt.as_directory() as d, open(os.path.join(d, STATE_FILE), "rb") as f:
+        run.load_state_dict(pickle.load(f))
+
+
+def _report(metrics: dict[str, Any], run: AgentRun | None) -> None:
+    if run is None:
+        tune.report(metrics)
+        return
+    with tempfile.TemporaryDirectory(prefix="amr-ckpt-") as d:
+        with open(os.path.join(d, STATE_FILE), "wb") as f:
+            pickle.dump(run.state_dict(), f, protocol=pickle.HIGHEST_PROTOCOL)
+        tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(d))
+
+
+def amr_trial(config: dict[str, Any]) -> None:
+    t0 = time.perf_counter()
+    _single_thread()
+    exp: ExperimentConfig = from_dict(config["experiment"])
+    member = config["member"]
+    run = AgentRun(exp.env, exp.agent, exp.amr, member["genome"], member["seed"])
+    _restore(run)
+    import ray
+
+    node_id = ray.get_runtime_context().get_node_id()
+    ids = {k: member[k] for k in ("key", "generation", "member", "arm")}
+    learner_s = sum(r.wall_s for r in run.history)
+    try:
+        while not run.done:
+            if exp.fault.members and _should_crash(exp.fault, member, run.episode):
+                raise InjectedFault(f"injected fault in {member['key']} at episode {run.episode}")
+            rec = run.run_episode()
+            learner_s += rec.wall_s
+            res = run.result()
+            metrics: dict[str, Any] = {
+                **ids,
+                **rec.to_dict(),
+                "episode_wall_s": rec.wall_s,
+                "fitness": res.fitness,
+                "augmented_fitness": res.augmented_fitness,
+                "env_steps": res.env_steps,
+                "learner_s": learner_s,
+                "trial_wall_s": time.perf_counter() - t0,
+                "node_id": node_id,
+                "status": res.status,
+                "trial_done": run.done,
+            }
+            del metrics["wall_s"]
+            if run.done:
+                metrics["history"] = [r.to_dict() for r in res.history]
+                _report(metrics, None)
+            elif run.episode % exp.ray.checkpoint_every == 0:
+                _report(metrics, run)
+            else:
+                _report(metrics, None)
+    finally:
+        run.close()
