@@ -86,16 +86,15 @@ class RayConfig(_Section):
     reuse_actors: bool = True
 
 
-class FaultConfig(_Section):
-    """Fault injection for tests: crash a trial at a given episode."""
+class FaultRule(_Section):
+    """Fault injection, for tests: crash one member's trial when it reaches an episode."""
 
-    # Crash trials whose member index is in this list...
-    members: list[int] = Field(default_factory=list)
     generation: int = Field(0, ge=0)
+    member: int = Field(0, ge=0)
     arm: Literal["amr", "baseline"] = "amr"
     at_episode: int = Field(1, ge=0)
-    # ...on their first `times` attempts (a large number: crash every attempt).
-    times: int = Field(1, ge=0)
+    # crash on the first `times` attempts (retries included); a large number: every attempt
+    times: int = Field(1, ge=1)
 
 
 class ExperimentConfig(_Section):
@@ -107,7 +106,7 @@ class ExperimentConfig(_Section):
     agent: AgentConfig = Field(default_factory=AgentConfig)
     amr: AMRConfig = Field(default_factory=AMRConfig)
     ray: RayConfig = Field(default_factory=RayConfig)
-    fault: FaultConfig = Field(default_factory=FaultConfig)
+    faults: list[FaultRule] = Field(default_factory=list)
 
     @field_validator("env")
     @classmethod

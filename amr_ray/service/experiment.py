@@ -14,6 +14,7 @@ because trials checkpoint to it from whichever node they run on.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 import time
@@ -25,6 +26,8 @@ from amr_ray.config import ConfigError, ExperimentConfig, load_config, to_dict
 # Tune's own per-trial CSV/JSON/TensorBoard loggers are not used: results go to Parquet.
 _TUNE_ENV = {
     "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS": "1",
+    # every checkpoint forces an experiment snapshot (num_to_keep=1): wanted, for --resume
+    "TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S": "0",
     "TUNE_MAX_PENDING_TRIALS_PG": "64",
     "RAY_AIR_NEW_OUTPUT": "0",
 }
@@ -85,12 +88,18 @@ def _init_ray(cfg: ExperimentConfig, local: bool) -> str:
     return f"embedded Ray ({int(ray.cluster_resources().get('CPU', 0))} CPUs)"
 
 
+def trial_name(trial: Any) -> str:
+    """Trials are named by their member key (g003-amr-07), not by their whole config."""
+    key = (trial.config or {}).get("member", {}).get("key", "trial")
+    return f"{key}_{trial.trial_id}"
+
+
 def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
     """A new Tuner, or the restored one when `resume` and a state exists. Returns (tuner, resumed)."""
     from ray import tune
 
     from amr_ray.evolution.searcher import EvolutionSearcher
-    from amr_ray.results.writer import ResultsWriter
+    from amr_ray.results.writer import ResultsCallback
     from amr_ray.service.progress import ConsoleProgress
     from amr_ray.service.trial import amr_trial
 
@@ -108,7 +117,7 @@ def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
     searcher = EvolutionSearcher(cfg, run_id=run_id)
     callbacks = [
         searcher.observer(),
-        ResultsWriter(results_path(cfg), to_dict(cfg), run_id),
+        ResultsCallback(results_path(cfg), run_id=run_id, experiment=to_dict(cfg)),
         ConsoleProgress(cfg.ga.generations, cfg.trials_per_generation),
     ]
     tuner = tune.Tuner(
@@ -118,6 +127,8 @@ def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
             num_samples=-1,  # the searcher says when the GA is over (Searcher.FINISHED)
             max_concurrent_trials=cfg.trials_per_generation,
             reuse_actors=cfg.ray.reuse_actors,
+            trial_name_creator=trial_name,
+            trial_dirname_creator=trial_name,
         ),
         run_config=tune.RunConfig(
             name=cfg.name,
@@ -141,6 +152,9 @@ def run(args: argparse.Namespace) -> int:
     for k, v in _TUNE_ENV.items():
         os.environ.setdefault(k, v)
 
+    # With the auto loggers off, Tune's ResultGrid finds no result.json per trial and says
+    # so for every trial; the results are in the Parquet store instead.
+    logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
     where = _init_ray(cfg, args.local)
     try:
         try:
@@ -166,20 +180,25 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _finish(cfg: ExperimentConfig, grid: Any, wall_s: float) -> int:
-    from amr_ray.results.query import generation_summary
+    from amr_ray.results.query import Results
 
-    n_err = sum(1 for r in grid if r.error is not None)
-    summary = generation_summary(results_path(cfg))
-    done = len(summary)
+    res = Results.open(results_path(cfg))
+    try:
+        prog = res.progress()
+        trials = res.trials()
+    finally:
+        res.close()
+    done = prog["generations_complete"]
+    learner = float(trials["learner_s"].sum()) if len(trials) else 0.0
     print(
-        f"amr-ray: {done}/{cfg.ga.generations} generations complete, {len(grid)} trials "
-        f"({n_err} errored) in {wall_s:.0f}s; results at {results_path(cfg)}",
+        f"amr-ray: {done}/{cfg.ga.generations} generations complete: {prog['ok']} trials ok, "
+        f"{prog['failed']} failed, in {wall_s:.0f}s ({learner:.0f}s of it learning); "
+        f"results at {results_path(cfg)}",
         flush=True,
     )
     if done < cfg.ga.generations:
         print(
-            f"amr-ray: stopped before the end; continue with: amr-ray run {cfg.name}.yaml "
-            f"--resume --name {cfg.name} --storage {cfg.storage}",
+            "amr-ray: stopped before the end; run the same command with --resume to continue",
             file=sys.stderr,
         )
         return 130

@@ -36,7 +36,7 @@ class ConsoleProgress(Callback):
         self.t0 = time.monotonic()
         self.done: dict[int, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
         self.failed: dict[int, int] = defaultdict(int)
-        self.running: set[str] = set()
+        self.running = 0
         self.finished_here = 0  # trials finished by this driver process (for the ETA)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -55,19 +55,17 @@ class ConsoleProgress(Callback):
     def _member(trial: Any) -> dict[str, Any]:
         return (trial.config or {}).get("member", {})
 
-    def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        self.running.add(trial.trial_id)
-
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         res = trial.last_result or {}
         ok = res.get("status") == "ok" and math.isfinite(res.get("fitness", math.nan))
-        self._finish(trial, res.get("fitness") if ok else None, res.get("status", "error"))
+        self._finish(trials, trial, res.get("fitness") if ok else None, res.get("status", "error"))
 
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        self._finish(trial, None, "error")
+        self._finish(trials, trial, None, "error")
 
-    def _finish(self, trial: Any, fitness: float | None, status: str) -> None:
-        self.running.discard(trial.trial_id)
+    def _finish(self, trials: list, trial: Any, fitness: float | None, status: str) -> None:
+        # (on_trial_start is not called for trials that reuse an actor: count from the list)
+        self.running = sum(1 for t in trials if t.status == "RUNNING" and t is not trial)
         m = self._member(trial)
         g, arm = int(m.get("generation", -1)), m.get("arm", "?")
         if fitness is None:
@@ -79,7 +77,7 @@ class ConsoleProgress(Callback):
         shown = f"{fitness:.1f}" if fitness is not None else status
         self._print(
             f"gen {g + 1}/{self.generations}  {m.get('key', trial.trial_id)} {shown:>9}  "
-            f"[{n_done}/{self.per_generation} done, {len(self.running)} running, "
+            f"[{n_done}/{self.per_generation} done, {self.running} running, "
             f"{self.failed[g]} failed]  elapsed {_fmt_s(time.monotonic() - self.t0)}"
             f"  ETA {self._eta(g, n_done)}"
         )

@@ -18,14 +18,14 @@ from typing import Any
 
 from ray import tune
 
-from amr_ray.config import ExperimentConfig, FaultConfig, from_dict
+from amr_ray.config import ExperimentConfig, FaultRule, from_dict
 from amr_ray.learner.ddpg import AgentRun
 
 STATE_FILE = "agent.pkl"
 
 
 class InjectedFault(RuntimeError):
-    """Raised by the fault-injection switch (`fault.*` in the config), for tests."""
+    """Raised by the fault-injection switch (`faults` in the config), for tests."""
 
 
 def _single_thread() -> None:
@@ -40,18 +40,18 @@ def _single_thread() -> None:
         torch.set_num_threads(1)
 
 
-def _should_crash(fault: FaultConfig, member: dict[str, Any], episode: int) -> bool:
-    if member["member"] not in fault.members or member["arm"] != fault.arm:
-        return False
-    if member["generation"] != fault.generation or episode != fault.at_episode:
-        return False
-    # attempts are counted in the trial's own directory, which survives its retries
-    marker = Path(tune.get_context().get_trial_dir()) / "injected_faults"
-    done = int(marker.read_text()) if marker.exists() else 0
-    if done >= fault.times:
-        return False
-    marker.write_text(str(done + 1))
-    return True
+def _should_crash(faults: list[FaultRule], member: dict[str, Any], episode: int) -> bool:
+    where = (member["generation"], member["member"], member["arm"], episode)
+    for rule in faults:
+        if (rule.generation, rule.member, rule.arm, rule.at_episode) != where:
+            continue
+        # attempts are counted in the trial's own directory, which survives its retries
+        marker = Path(tune.get_context().get_trial_dir()) / "injected_faults"
+        done = int(marker.read_text()) if marker.exists() else 0
+        if done < rule.times:
+            marker.write_text(str(done + 1))
+            return True
+    return False
 
 
 def _restore(run: AgentRun) -> None:
@@ -86,15 +86,16 @@ def amr_trial(config: dict[str, Any]) -> None:
     learner_s = sum(r.wall_s for r in run.history)
     try:
         while not run.done:
-            if exp.fault.members and _should_crash(exp.fault, member, run.episode):
+            if exp.faults and _should_crash(exp.faults, member, run.episode):
                 raise InjectedFault(f"injected fault in {member['key']} at episode {run.episode}")
             rec = run.run_episode()
             learner_s += rec.wall_s
             res = run.result()
+            episode = rec.to_dict()
+            episode["episode_wall_s"] = episode.pop("wall_s")
             metrics: dict[str, Any] = {
                 **ids,
-                **rec.to_dict(),
-                "episode_wall_s": rec.wall_s,
+                **episode,
                 "fitness": res.fitness,
                 "augmented_fitness": res.augmented_fitness,
                 "env_steps": res.env_steps,
@@ -104,7 +105,6 @@ def amr_trial(config: dict[str, Any]) -> None:
                 "status": res.status,
                 "trial_done": run.done,
             }
-            del metrics["wall_s"]
             if run.done:
                 metrics["history"] = [r.to_dict() for r in res.history]
                 _report(metrics, None)

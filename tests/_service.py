@@ -1,0 +1,110 @@
+"""Running `amr-ray run` for real in a subprocess, with its own Ray temp dir, and reading
+what it wrote."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import duckdb
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "tune_configs" / "smoke.yaml"
+
+# A smaller-than-smoke experiment for the failure tests: 2 generations x (3 AMR + 1 baseline).
+TINY = [
+    "ga.generations=2",
+    "ga.population=3",
+    "ga.parents=2",
+    "ga.baseline_per_generation=1",
+    "agent.episodes=6",
+    "agent.learning_starts=100",
+    "ray.checkpoint_every=2",
+]
+
+
+@contextmanager
+def ray_tmpdir() -> Iterator[str]:
+    """A short private RAY_TMPDIR (Ray's unix sockets must fit in 107 bytes)."""
+    d = tempfile.mkdtemp(prefix="amr-ray-", dir="/tmp")
+    try:
+        yield d
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def amr_env(tmp: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env.pop("RAY_ADDRESS", None)
+    env["RAY_TMPDIR"] = tmp
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def amr_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "amr_ray", *args]
+
+
+def run_amr(*args: str, tmp: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        amr_cmd(*args), env=amr_env(tmp), capture_output=True, text=True, timeout=timeout
+    )
+
+
+def start_amr(*args: str, tmp: str, log: Path) -> subprocess.Popen[bytes]:
+    """A driver in its own session, so that what it spawns can be killed with it."""
+    out = log.open("wb")
+    return subprocess.Popen(
+        amr_cmd(*args),
+        env=amr_env(tmp),
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+
+
+def kill_session(proc: subprocess.Popen[bytes], sig: int = signal.SIGKILL) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except ProcessLookupError:
+        pass
+    proc.wait(timeout=60)
+
+
+def reap_session(pgid: int, grace_s: float = 20.0) -> None:
+    """Wait for the processes of a killed driver's session to exit; kill what remains."""
+    deadline = time.monotonic() + grace_s
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.5)
+    try:
+        os.killpg(pgid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def table(results: Path, name: str) -> pd.DataFrame:
+    files = list((results / name).glob("generation=*/*.parquet"))
+    if not files:
+        return pd.DataFrame()
+    glob = str(results / name / "*" / "*.parquet")
+    return duckdb.sql(
+        "SELECT * FROM read_parquet($glob, hive_partitioning = true, union_by_name = true)",
+        params={"glob": glob},
+    ).df()
+
+
+def count_files(results: Path, name: str) -> int:
+    return len(list((results / name).glob("generation=*/*.parquet")))

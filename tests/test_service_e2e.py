@@ -1,0 +1,143 @@
+"""`amr-ray run` end to end on a real embedded Ray (`--local`: ray.init(num_cpus=2)).
+
+The smoke experiment's results; a driver killed with SIGKILL mid-generation and resumed;
+injected trial crashes that are retried, and one that keeps crashing recorded as an error.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from tests._service import (
+    SMOKE,
+    TINY,
+    count_files,
+    kill_session,
+    ray_tmpdir,
+    reap_session,
+    run_amr,
+    start_amr,
+    table,
+)
+
+pytestmark = pytest.mark.e2e
+
+KEYS = ["generation", "member", "arm"]
+
+
+def check_complete(results, generations: int, population: int, baseline: int) -> tuple:
+    trials, episodes = table(results, "trials"), table(results, "episodes")
+    assert len(trials) == generations * (population + baseline)
+    assert not trials.duplicated(KEYS).any() and trials["trial_id"].is_unique
+    for g in range(generations):
+        sub = trials[trials.generation == g]
+        assert sorted(sub[sub.arm == "amr"].member) == list(range(population))
+        assert sorted(sub[sub.arm == "baseline"].member) == list(range(baseline))
+    # each trial's episodes are there once, and its fitness is the sum of their raw returns
+    assert not episodes.duplicated(["trial_id", "episode"]).any()
+    ok = trials[trials.status == "ok"]
+    sums = episodes.groupby("trial_id")["return"].sum()
+    np.testing.assert_allclose(ok.set_index("trial_id").fitness, sums[ok.trial_id], rtol=1e-9)
+    # lineage: every parent of generation g+1 is an AMR trial of generation g
+    by_id = trials.set_index("trial_id")
+    for _, row in trials[(trials.generation > 0) & (trials.arm == "amr")].iterrows():
+        parents = list(row.parent_ids)
+        assert parents, row.trial_id
+        for p in parents:
+            assert by_id.loc[p, "generation"] == row.generation - 1
+            assert by_id.loc[p, "arm"] == "amr"
+    # baseline j shares its seed with AMR member j: a paired control
+    for g in range(generations):
+        sub = trials[trials.generation == g].set_index(["arm", "member"])
+        for j in range(baseline):
+            assert sub.loc[("baseline", j), "seed"] == sub.loc[("amr", j), "seed"]
+    return trials, episodes
+
+
+@pytest.fixture(scope="module")
+def tiny_clean(tmp_path_factory):
+    """An uninterrupted tiny run: the reference the failure runs are compared with."""
+    storage = tmp_path_factory.mktemp("clean")
+    with ray_tmpdir() as tmp:
+        p = run_amr("run", str(SMOKE), "--local", "--storage", str(storage), "--name", "clean",
+                    *sum((["--set", s] for s in TINY), []), tmp=tmp)  # fmt: skip
+    assert p.returncode == 0, p.stdout + p.stderr
+    trials, _ = check_complete(storage / "clean" / "results", 2, 3, 1)
+    return trials.set_index("trial_id")
+
+
+def test_smoke_experiment(tmp_path):
+    t0 = time.monotonic()
+    with ray_tmpdir() as tmp:
+        p = run_amr("run", str(SMOKE), "--local", "--storage", str(tmp_path), tmp=tmp)
+    wall = time.monotonic() - t0
+    assert p.returncode == 0, p.stdout + p.stderr
+    # a person can follow it: generation lines, AMR vs baseline, no Tune tables
+    assert "== generation 3/3" in p.stdout and "AMR vs baseline" in p.stdout
+    assert "Trial status" not in p.stdout and "+----" not in p.stdout
+    trials, episodes = check_complete(tmp_path / "smoke" / "results", 3, 4, 2)
+    assert (trials.status == "ok").all()
+    assert set(episodes.groupby("trial_id").size()) == {20}
+    assert (trials.env_id == "Reacher-v5").all() and (trials.episodes == 20).all()
+    print(f"smoke wall time {wall:.1f}s")
+
+
+def test_driver_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path, tiny_clean):
+    args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "killed",
+            *sum((["--set", s] for s in TINY), [])]  # fmt: skip
+    results = tmp_path / "killed" / "results"
+    with ray_tmpdir() as tmp:
+        driver = start_amr(*args, tmp=tmp, log=tmp_path / "first.log")
+        deadline = time.monotonic() + 300
+        # kill it mid-generation 1: some but not all of its trials written
+        while count_files(results, "trials") < 5 and time.monotonic() < deadline:
+            assert driver.poll() is None, (tmp_path / "first.log").read_text()
+            time.sleep(0.2)
+        written = count_files(results, "trials")
+        assert 5 <= written < 8, written
+        driver.kill()  # SIGKILL the driver alone, as a crash would
+        driver.wait(timeout=30)
+        reap_session(driver.pid)
+
+        p = run_amr(*args, "--resume", tmp=tmp)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "resuming" in p.stdout
+    trials, _ = check_complete(results, 2, 3, 1)
+    # deterministic GA + trials restored from checkpoints: the same run as an uninterrupted one
+    got = trials.set_index("trial_id")
+    assert (got.status == "ok").all()
+    np.testing.assert_allclose(got.fitness[tiny_clean.index], tiny_clean.fitness, rtol=1e-12)
+    assert (
+        got.parent_ids[tiny_clean.index].map(list).tolist()
+        == tiny_clean.parent_ids.map(list).tolist()
+    )
+
+
+def test_crashing_trials_are_retried_or_recorded_as_errors(tmp_path, tiny_clean):
+    faults = (
+        "faults=[{generation: 0, member: 1, at_episode: 3, times: 1},"
+        " {generation: 0, member: 2, at_episode: 1, times: 99}]"
+    )
+    with ray_tmpdir() as tmp:
+        p = run_amr("run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "faulty",
+                    *sum((["--set", s] for s in TINY), []), "--set", "ray.max_failures=2",
+                    "--set", faults, tmp=tmp)  # fmt: skip
+    assert p.returncode == 0, p.stdout + p.stderr
+    trials, _ = check_complete(tmp_path / "faulty" / "results", 2, 3, 1)
+    t = trials.set_index("trial_id")
+    # crashed once at episode 3, resumed from its episode-2 checkpoint: same result as clean
+    assert t.loc["g000-amr-01", "status"] == "ok"
+    assert t.loc["g000-amr-01", "fitness"] == pytest.approx(
+        tiny_clean.loc["g000-amr-01", "fitness"], rel=1e-12
+    )
+    # crashed on every attempt: an error row, never a parent, and the GA went on
+    assert t.loc["g000-amr-02", "status"] == "error"
+    assert "injected fault" in t.loc["g000-amr-02", "error"]
+    assert np.isnan(t.loc["g000-amr-02", "fitness"])
+    gen1 = trials[(trials.generation == 1) & (trials.arm == "amr")]
+    assert len(gen1) == 3 and (gen1.status == "ok").all()
+    assert not any("g000-amr-02" in list(p) for p in gen1.parent_ids)
+    assert "1 failed" in p.stdout
