@@ -3,6 +3,7 @@ what it wrote."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -72,12 +73,9 @@ def start_amr(*args: str, tmp: str, log: Path) -> subprocess.Popen[bytes]:
     )
 
 
-def kill_session(proc: subprocess.Popen[bytes], sig: int = signal.SIGKILL) -> None:
-    try:
-        os.killpg(proc.pid, sig)
-    except ProcessLookupError:
-        pass
-    proc.wait(timeout=60)
+def sets(overrides: list[str]) -> list[str]:
+    """["a=1", "b=2"] -> ["--set", "a=1", "--set", "b=2"]"""
+    return [arg for o in overrides for arg in ("--set", o)]
 
 
 def reap_session(pgid: int, grace_s: float = 20.0) -> None:
@@ -89,10 +87,8 @@ def reap_session(pgid: int, grace_s: float = 20.0) -> None:
         except ProcessLookupError:
             return
         time.sleep(0.5)
-    try:
+    with contextlib.suppress(ProcessLookupError):
         os.killpg(pgid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
 
 
 def table(results: Path, name: str) -> pd.DataFrame:

@@ -15,10 +15,10 @@ from tests._service import (
     SMOKE,
     TINY,
     count_files,
-    kill_session,
     ray_tmpdir,
     reap_session,
     run_amr,
+    sets,
     start_amr,
     table,
 )
@@ -63,7 +63,7 @@ def tiny_clean(tmp_path_factory):
     storage = tmp_path_factory.mktemp("clean")
     with ray_tmpdir() as tmp:
         p = run_amr("run", str(SMOKE), "--local", "--storage", str(storage), "--name", "clean",
-                    *sum((["--set", s] for s in TINY), []), tmp=tmp)  # fmt: skip
+                    *sets(TINY), tmp=tmp)  # fmt: skip
     assert p.returncode == 0, p.stdout + p.stderr
     trials, _ = check_complete(storage / "clean" / "results", 2, 3, 1)
     return trials.set_index("trial_id")
@@ -87,7 +87,7 @@ def test_smoke_experiment(tmp_path):
 
 def test_driver_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path, tiny_clean):
     args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "killed",
-            *sum((["--set", s] for s in TINY), [])]  # fmt: skip
+            *sets(TINY)]  # fmt: skip
     results = tmp_path / "killed" / "results"
     with ray_tmpdir() as tmp:
         driver = start_amr(*args, tmp=tmp, log=tmp_path / "first.log")
@@ -123,7 +123,7 @@ def test_crashing_trials_are_retried_or_recorded_as_errors(tmp_path, tiny_clean)
     )
     with ray_tmpdir() as tmp:
         p = run_amr("run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "faulty",
-                    *sum((["--set", s] for s in TINY), []), "--set", "ray.max_failures=2",
+                    *sets(TINY), "--set", "ray.max_failures=2",
                     "--set", faults, tmp=tmp)  # fmt: skip
     assert p.returncode == 0, p.stdout + p.stderr
     trials, _ = check_complete(tmp_path / "faulty" / "results", 2, 3, 1)

@@ -95,7 +95,7 @@ def trial_name(trial: Any) -> str:
 
 
 def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
-    """A new Tuner, or the restored one when `resume` and a state exists. Returns (tuner, resumed)."""
+    """A new Tuner, or the restored one when `resume` and a state exists; and if restored."""
     from ray import tune
 
     from amr_ray.evolution.searcher import EvolutionSearcher
