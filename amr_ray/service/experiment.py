@@ -105,12 +105,7 @@ def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
 
     trainable = tune.with_resources(amr_trial, {"cpu": cfg.ray.cpus_per_trial})
     path = experiment_path(cfg)
-    if tune.Tuner.can_restore(path):
-        if not resume:
-            raise ConfigError(
-                f"config error: name: an experiment {cfg.name!r} exists at {path}; "
-                "pass --resume to continue it or choose another --name"
-            )
+    if resume and tune.Tuner.can_restore(path):
         return tune.Tuner.restore(path, trainable, resume_unfinished=True), True
 
     run_id = uuid.uuid4().hex[:12]
@@ -142,10 +137,23 @@ def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
     return tuner, False
 
 
+def check_fresh(cfg: ExperimentConfig, resume: bool) -> None:
+    """Refuse to start a new run over an existing one (before anything starts)."""
+    from ray.tune import Tuner
+
+    path = experiment_path(cfg)
+    if not resume and Tuner.can_restore(path):
+        raise ConfigError(
+            f"config error: name: an experiment {cfg.name!r} exists at {path}; "
+            "pass --resume to continue it or choose another --name"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         cfg = resolve_config(args)
+        check_fresh(cfg, args.resume)
     except ConfigError as e:
         print(e, file=sys.stderr)
         return 2
@@ -157,11 +165,7 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
     where = _init_ray(cfg, args.local)
     try:
-        try:
-            tuner, resumed = build_tuner(cfg, args.resume)
-        except ConfigError as e:
-            print(e, file=sys.stderr)
-            return 2
+        tuner, resumed = build_tuner(cfg, args.resume)
         total = cfg.ga.generations * cfg.trials_per_generation
         print(
             f"amr-ray: {'resuming' if resumed else 'starting'} {cfg.name!r} on {cfg.env}: "

@@ -1,0 +1,143 @@
+"""Config: the paper's defaults, overrides, and one clear line for every bad config."""
+
+import subprocess
+import sys
+
+import pytest
+
+from amr_ray.cli import main
+from amr_ray.config import ConfigError, from_dict, load_config, parse_value
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def test_defaults_are_the_papers_protocol():
+    c = from_dict({})
+    assert (c.ga.generations, c.ga.population, c.ga.parents, c.ga.elites) == (75, 10, 5, 0)
+    assert (c.ga.mutation_rate, c.ga.mutation_scale) == (0.25, 0.1)
+    a = c.agent
+    assert (a.episodes, a.max_episode_steps, a.actor_hidden, a.critic_hidden) == (200, 2000, 30, 50)
+    assert (a.actor_lr, a.critic_lr, a.gamma, a.tau) == (0.001, 0.002, 0.9, 0.01)
+    assert (a.batch_size, a.buffer_size, a.noise_start, a.noise_end) == (32, 10_000, 3.0, 0.0)
+    assert c.amr.beta == 1.0
+
+
+@pytest.mark.parametrize("name", ["smoke", "reacher", "swimmer", "halfcheetah", "ant"])
+def test_shipped_configs_load(name):
+    c = load_config(ROOT / "tune_configs" / f"{name}.yaml")
+    if name != "smoke":
+        assert (c.ga.generations, c.ga.population, c.agent.episodes) == (75, 10, 200)
+
+
+def test_overrides_use_dotted_paths_and_yaml_scalars():
+    c = load_config(
+        None,
+        ["ga.population=12", "agent.actor_lr=1e-4", "env=Pendulum-v1", "ray.reuse_actors=false"],
+    )
+    assert c.ga.population == 12 and c.agent.actor_lr == 1e-4 and c.env == "Pendulum-v1"
+    assert c.ray.reuse_actors is False
+    assert parse_value("3") == 3 and parse_value("1e-3") == 0.001 and parse_value("abc") == "abc"
+
+
+BAD = [
+    (["nope=1"], "nope: unknown key"),
+    (["ga.populaton=3"], "ga.populaton: unknown key"),
+    (["ga.population=ten"], "ga.population:"),
+    (["ga.population=2.5"], "ga.population:"),
+    (["ray.reuse_actors=3"], "ray.reuse_actors:"),
+    (["ga.parents=11"], "ga.parents: must be <= population"),
+    (["ga.mutation_rate=1.5"], "ga.mutation_rate:"),
+    (["ga.mutation_rate=-0.1"], "ga.mutation_rate:"),
+    (["agent.gamma=2"], "agent.gamma:"),
+    (["agent.episodes=0"], "agent.episodes:"),
+    (["ga.generations=-1"], "ga.generations:"),
+    (["agent.buffer_size=0"], "agent.buffer_size:"),
+    ([".nan=1"], "config error"),
+    (["agent.actor_lr=.nan"], "agent.actor_lr:"),
+    (["amr.beta=.inf"], "amr.beta:"),
+    (["env=NoSuchEnv-v9"], "env: unknown gymnasium env id 'NoSuchEnv-v9'"),
+    (["ga.baseline_per_generation=20"], "ga.baseline_per_generation:"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "message"), BAD)
+def test_bad_values_name_the_field(overrides, message):
+    with pytest.raises(ConfigError) as e:
+        load_config(None, overrides)
+    line = str(e.value)
+    assert "\n" not in line and line.startswith("config error: ")
+    assert message in line
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        load_config(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("ga: [1, 2\n  population: 3\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)
+    lst = tmp_path / "list.yaml"
+    lst.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="top level must be a mapping"):
+        load_config(lst)
+    unreadable = tmp_path / "dir.yaml"
+    unreadable.mkdir()
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(unreadable)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--set", "ga.parents=11"],
+        ["--set", "ga.mutation_rate=2"],
+        ["--set", "agent.episodes=0"],
+        ["--set", "env=Nope-v1"],
+        ["--set", "foo.bar=1"],
+    ],
+)
+def test_run_with_a_bad_config_starts_nothing_and_writes_nothing(tmp_path, capsys, args):
+    import ray
+
+    storage = tmp_path / "store"
+    code = main(
+        ["run", str(ROOT / "tune_configs" / "smoke.yaml"), "--storage", str(storage), *args]
+    )
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and err.startswith("config error: "), err
+    assert not ray.is_initialized()
+    assert not storage.exists()
+
+
+def test_run_missing_file_exits_2_with_one_line(tmp_path):
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "amr_ray",
+            "run",
+            str(tmp_path / "nope.yaml"),
+            "--storage",
+            str(tmp_path / "s"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert p.returncode == 2
+    assert p.stderr.strip().splitlines() == [
+        f"config error: {tmp_path / 'nope.yaml'}: no such file"
+    ]
+    assert "Traceback" not in p.stderr and not (tmp_path / "s").exists()
+
+
+def test_existing_experiment_needs_resume(tmp_path, capsys):
+    exp = tmp_path / "smoke"
+    exp.mkdir()
+    # what Tune leaves behind for a restorable experiment
+    (exp / "tuner.pkl").write_bytes(b"")
+    (exp / "experiment_state-2026-01-01_00-00-00.json").write_text("{}")
+    code = main(["run", str(ROOT / "tune_configs" / "smoke.yaml"), "--storage", str(tmp_path)])
+    assert code == 2
+    assert "pass --resume" in capsys.readouterr().err
