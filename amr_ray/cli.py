@@ -1,56 +1,43 @@
-"""`amr-ray run | report | dashboard | bench`: argument parsing only."""
+"""`amr-ray run | report | dashboard | bench`: argument parsing only.
+
+Each command's module is imported only when that command runs, so `amr-ray bench` does not
+pay for Ray and `amr-ray run` reports a bad config before Ray is imported.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
+COMMANDS = {
+    "run": ("amr_ray.service.experiment", "run a GA experiment on Ray Tune"),
+    "report": ("amr_ray.views.report", "compare AMR with the baseline; write figures"),
+    "dashboard": ("amr_ray.views.dashboard", "serve the dashboard over a results store"),
+    "bench": ("amr_ray.bench", "time one trial's learner loop on one core"),
+}
 
-def build_parser() -> argparse.ArgumentParser:
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="amr-ray",
         description="Evolve Augmented Replay Memory for DDPG agents with a GA on Ray Tune.",
     )
-    sub = p.add_subparsers(dest="command", required=True)
-
-    from amr_ray import bench
-
-    b = sub.add_parser("bench", help="time one trial's learner loop on one core")
-    bench.add_arguments(b)
-    b.set_defaults(func=bench.run)
-
-    try:
-        from amr_ray.service import experiment
-    except ImportError:  # pragma: no cover - during development only
-        experiment = None
-    if experiment is not None:
-        r = sub.add_parser("run", help="run a GA experiment on Ray Tune")
-        experiment.add_arguments(r)
-        r.set_defaults(func=experiment.run)
-
-    try:
-        from amr_ray.views import report
-    except ImportError:  # pragma: no cover
-        report = None
-    if report is not None:
-        rp = sub.add_parser("report", help="compare AMR with the baseline; write figures")
-        report.add_arguments(rp)
-        rp.set_defaults(func=report.run)
-
-    try:
-        from amr_ray.views import dashboard
-    except ImportError:  # pragma: no cover
-        dashboard = None
-    if dashboard is not None:
-        d = sub.add_parser("dashboard", help="serve the live dashboard over a results store")
-        dashboard.add_arguments(d)
-        d.set_defaults(func=dashboard.run)
+    sub = p.add_subparsers(dest="command", required=True, metavar="{" + ",".join(COMMANDS) + "}")
+    for name, (module, help_text) in COMMANDS.items():
+        sp = sub.add_parser(name, help=help_text)
+        if name == command:
+            mod = importlib.import_module(module)
+            mod.add_arguments(sp)
+            sp.set_defaults(func=mod.run)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if a in COMMANDS), None)
+    args = build_parser(command).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

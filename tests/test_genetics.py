@@ -136,17 +136,19 @@ def test_member_dict_roundtrip_is_json() -> None:
     assert Member.from_dict(d) == m
 
 
-def _children_of(ga: GAConfig, fitness_values: list[float], seed: int = 5) -> tuple:
+def _children_of(
+    ga: GAConfig, fitness_values: list[float], seed: int = 5
+) -> tuple[list[Member], list[Member]]:
+    """Generation 0 and the generation 1 bred from it with these AMR fitness values."""
     gen0 = initial_generation(ga, seed)
     fitness = {m.key: v for m, v in zip(amr(gen0), fitness_values, strict=True)}
-    gen1 = next_generation(ga, seed, 1, gen0, fitness)
-    return gen0, fitness, gen1
+    return gen0, next_generation(ga, seed, 1, gen0, fitness)
 
 
 def test_children_come_from_the_top_k_and_genes_from_their_parents() -> None:
     ga = ga_config(population=40)
     values = list(np.random.default_rng(0).normal(size=40) * 100)
-    gen0, fitness, gen1 = _children_of(ga, values)
+    gen0, gen1 = _children_of(ga, values)
     by_key = {m.key: m for m in gen0}
     top = {gen0[i].key for i in np.argsort(values)[::-1][:5]}
     for child in amr(gen1):
@@ -163,7 +165,7 @@ def test_children_come_from_the_top_k_and_genes_from_their_parents() -> None:
 
 def test_mutated_fraction_matches_rate() -> None:
     ga = ga_config(population=400, mutation_rate=0.3, baseline_per_generation=0)
-    _, _, gen1 = _children_of(ga, list(range(400)))
+    _, gen1 = _children_of(ga, list(range(400)))
     mutated = sum(m.mutated_genes for m in gen1)
     assert binomial_ok(mutated, 400 * GENOME_SIZE, 0.3)
 
@@ -173,7 +175,7 @@ def test_crossover_weights_decide_the_genes() -> None:
     # weights: best 100 + eps, second eps -> gene-wise almost always from the best
     values = [0.0] * 398 + [-100.0, 0.0]
     values[0] = 100.0
-    gen0, _, gen1 = _children_of(ga, values)
+    gen0, gen1 = _children_of(ga, values)
     best = np.array(gen0[0].genome)
     for child in gen1:
         assert set(child.parent_ids) == {gen0[0].key, gen0[1].key}
@@ -184,7 +186,7 @@ def test_crossover_weights_decide_the_genes() -> None:
 @pytest.mark.parametrize("values", [[-500.0 - i for i in range(10)], [-3.0] * 10])
 def test_negative_and_equal_fitness_breed(values: list[float]) -> None:
     ga = ga_config()
-    gen0, _, gen1 = _children_of(ga, values)
+    gen0, gen1 = _children_of(ga, values)
     parents = {k for m in amr(gen1) for k in m.parent_ids}
     assert parents <= {m.key for m in gen0[:5]}  # ties and negatives: top 5 by index
     assert len(parents) >= 3
@@ -193,7 +195,7 @@ def test_negative_and_equal_fitness_breed(values: list[float]) -> None:
 def test_failed_members_are_never_parents() -> None:
     ga = ga_config(population=10, parents=5)
     values = [math.nan, -math.inf, 1.0, math.nan, 2.0, -math.inf, 0.5, -math.inf, 3.0, math.nan]
-    gen0, _, gen1 = _children_of(ga, values)
+    gen0, gen1 = _children_of(ga, values)
     ok = {gen0[i].key for i in (2, 4, 6, 8)}
     for child in amr(gen1):
         assert set(child.parent_ids) <= ok
@@ -203,7 +205,7 @@ def test_one_valid_parent_gives_mutated_copies() -> None:
     ga = ga_config()
     values = [-math.inf] * 10
     values[3] = -12.0
-    gen0, _, gen1 = _children_of(ga, values)
+    gen0, gen1 = _children_of(ga, values)
     parent = np.array(gen0[3].genome)
     for child in amr(gen1):
         assert child.parent_ids == (gen0[3].key,)
@@ -227,7 +229,7 @@ def test_no_valid_parent_gives_fresh_genomes() -> None:
 def test_elites_are_copied_unchanged() -> None:
     ga = ga_config(elites=2)
     values = [float(v) for v in [5, 1, 9, 3, 7, 0, 2, 8, 4, 6]]
-    gen0, _, gen1 = _children_of(ga, values)
+    gen0, gen1 = _children_of(ga, values)
     assert gen1[0].genome == gen0[2].genome and gen1[0].parent_ids == (gen0[2].key,)
     assert gen1[1].genome == gen0[7].genome and gen1[1].parent_ids == (gen0[7].key,)
     assert gen1[0].mutated_genes == gen1[1].mutated_genes == 0
@@ -238,7 +240,7 @@ def test_elites_capped_by_valid_parents() -> None:
     ga = ga_config(elites=3)
     values = [-math.inf] * 10
     values[4] = 1.0
-    gen0, _, gen1 = _children_of(ga, values)
+    gen0, gen1 = _children_of(ga, values)
     assert gen1[0].genome == gen0[4].genome and gen1[0].mutated_genes == 0
     assert all(c.parent_ids == (gen0[4].key,) for c in amr(gen1))
     assert len(amr(gen1)) == 10

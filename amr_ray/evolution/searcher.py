@@ -186,10 +186,9 @@ class EvolutionSearcher(Searcher):
     def _reconcile(self, view: list[tuple[str, str | None, bool]]) -> None:
         evo = self._evolution
         for trial_id, key, live in view:
-            if live and key is not None and evo.member(key) is not None:
-                if key not in evo.fitness:
-                    self._trial_keys[trial_id] = key
-                    self._running.setdefault(key, set()).add(trial_id)
+            if live and key is not None and evo.member(key) is not None and key not in evo.fitness:
+                self._trial_keys[trial_id] = key
+                self._running.setdefault(key, set()).add(trial_id)
         lost = [k for k in self._unconfirmed if k not in self._running]
         if lost:
             logger.warning("re-issuing %d member(s) lost in the restart: %s", len(lost), lost)

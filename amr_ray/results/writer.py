@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import os
+import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from datetime import UTC, datetime
@@ -47,6 +48,7 @@ from amr_ray.results.store import Store
 log = logging.getLogger(__name__)
 
 _ERROR_MAX_CHARS = 2000
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 _WRITE_ATTEMPTS = 3
 
 
@@ -160,9 +162,15 @@ def trial_row(
             return _float(math.fsum(float(e.get(field) or 0.0) for e in eps))
         return _float(last.get("fitness" if field == "return" else "augmented_fitness"))
 
-    wall = _float(last.get("time_total_s"))
-    if wall is None:
-        wall = _float(last.get("learner_s"))
+    # Tune's time_total_s adds up across restores; the trial's own clocks are fallbacks
+    wall = next(
+        (
+            w
+            for k in ("time_total_s", "trial_wall_s", "learner_s")
+            if (w := _float(last.get(k))) is not None
+        ),
+        None,
+    )
     return {
         **_ids(config, tune_trial_id),
         "env_id": _str(experiment.get("env", last.get("env_id"))),
@@ -437,9 +445,12 @@ class ResultsWriter:
         n = sum(1 for g, _ in self._written.values() if g == gen)
         if n < self.trials_per_generation:
             return False
-        write_generation_marker(self.store, gen, self.trials_per_generation)
-        self._complete.add(gen)
-        return True
+        if write_generation_marker(self.store, gen, self.trials_per_generation) or (
+            self.store.exists(generation_marker(gen))
+        ):
+            self._complete.add(gen)
+            return True
+        return False
 
     # status -------------------------------------------------------------------------------
     def set_running(self, running: Mapping[str, int]) -> None:
@@ -503,7 +514,7 @@ def _error_text(trial: Any) -> str:
             text = None
     if not text:
         return f"trial failed after {getattr(trial, 'num_failures', 0)} failure(s)"
-    last = text.rsplit("Failure # ", 1)[-1].strip()
+    last = _ANSI.sub("", text.rsplit("Failure # ", 1)[-1]).strip()
     return last[-_ERROR_MAX_CHARS:]
 
 

@@ -22,6 +22,7 @@ import uuid
 from typing import Any
 
 from amr_ray.config import ConfigError, ExperimentConfig, load_config, to_dict
+from amr_ray.results.schema import results_uri
 
 # Tune's own per-trial CSV/JSON/TensorBoard loggers are not used: results go to Parquet.
 _TUNE_ENV = {
@@ -62,16 +63,14 @@ def resolve_config(args: argparse.Namespace) -> ExperimentConfig:
     return cfg
 
 
-def _join(base: str, *parts: str) -> str:
-    return "/".join([base.rstrip("/"), *parts])
-
-
 def experiment_path(cfg: ExperimentConfig) -> str:
-    return _join(cfg.storage, cfg.name)
+    """Tune's experiment directory: `<storage>/<name>` (a URI's query string kept last)."""
+    base, sep, query = cfg.storage.partition("?")
+    return f"{base.rstrip('/')}/{cfg.name}{sep}{query}"
 
 
 def results_path(cfg: ExperimentConfig) -> str:
-    return _join(cfg.storage, cfg.name, "results")
+    return results_uri(cfg.storage, cfg.name)
 
 
 def _init_ray(cfg: ExperimentConfig, local: bool) -> str:

@@ -1,0 +1,670 @@
+"""Read-only queries over a results store, shared by `amr-ray report` and the dashboard.
+
+Local stores are read with DuckDB's `read_parquet(..., hive_partitioning=true,
+union_by_name=true)`; object stores (s3://, gs://) with pyarrow.fs (DuckDB's httpfs is not
+available offline) and then queried by DuckDB over the Arrow tables. Either way every value
+that comes from outside is a bound parameter, never SQL text. Reads work on a missing or empty
+store, on a run in progress (partial generations) and on files with extra or missing columns
+(conformed to the schema of `amr_ray.results.schema`).
+
+Statistics (documented choices):
+- AMR and baseline statistics use trials with status 'ok' only (failed trials are counted).
+- std is the sample standard deviation (n-1); null for fewer than two trials.
+- improvement % = (AMR mean - baseline) / |baseline| * 100, against the pooled baseline
+  (every ok baseline trial of the run: the baseline does not evolve) and, alongside, against
+  the same generation's baseline.
+- paired comparison: AMR member j vs baseline member j of the same generation and seed,
+  difference of fitness; percentile bootstrap CI of the mean difference with an explicitly
+  seeded `np.random.Generator`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import duckdb
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from amr_ray.results.schema import (
+    EPISODES,
+    EPISODES_SCHEMA,
+    GENERATIONS,
+    RUN_MANIFEST,
+    STATUS,
+    TRIALS,
+    TRIALS_SCHEMA,
+    gene_names,
+    generation_of,
+)
+from amr_ray.results.store import Store
+
+__all__ = [
+    "FileCache",
+    "Improvement",
+    "Paired",
+    "Results",
+    "RunInfo",
+    "bootstrap_mean_ci",
+    "fingerprint",
+    "list_runs",
+    "store_exists",
+]
+
+
+# -- runs ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunInfo:
+    name: str
+    uri: str  # the results directory
+    run_id: str | None = None
+    env_id: str | None = None
+    generations: int | None = None  # planned G
+    trials_per_generation: int | None = None
+    population: int | None = None
+    baseline_per_generation: int | None = None
+    manifest: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def label(self) -> str:
+        return f"{self.name} ({self.env_id})" if self.env_id else self.name
+
+
+def _read_json(store: Store, rel: str) -> dict[str, Any] | None:
+    data = store.read_bytes(rel)
+    if data is None:
+        return None
+    try:
+        obj = json.loads(data)
+    except ValueError:
+        return None
+    return obj if isinstance(obj, dict) else None
+
+
+def _is_results_dir(store: Store) -> bool:
+    return store.exists(RUN_MANIFEST) or store.is_dir(TRIALS)
+
+
+def _run_name(store: Store, manifest: dict[str, Any]) -> str:
+    if manifest.get("name"):
+        return str(manifest["name"])
+    parts = [p for p in store.root.split("/") if p]
+    if len(parts) >= 2 and parts[-1] == "results":
+        return parts[-2]
+    return parts[-1] if parts else store.uri
+
+
+def _run_info(store: Store) -> RunInfo:
+    m = _read_json(store, RUN_MANIFEST) or {}
+
+    def num(key: str) -> int | None:
+        v = m.get(key)
+        return int(v) if isinstance(v, int | float) else None
+
+    return RunInfo(
+        name=_run_name(store, m),
+        uri=store.uri,
+        run_id=m.get("run_id"),
+        env_id=m.get("env_id"),
+        generations=num("generations"),
+        trials_per_generation=num("trials_per_generation"),
+        population=num("population"),
+        baseline_per_generation=num("baseline_per_generation"),
+        manifest=m,
+    )
+
+
+def store_exists(root: str) -> bool:
+    return Store.open(root).exists()
+
+
+def list_runs(root: str) -> list[RunInfo]:
+    """The results dirs under `root`: `root` itself, `root/results`, or `root/<name>/results`."""
+    store = Store.open(root)
+    if not store.exists():
+        return []
+    if _is_results_dir(store):
+        return [_run_info(store)]
+    found: list[Store] = []
+    if _is_results_dir(store.child("results")):
+        found.append(store.child("results"))
+    for name in store.list_dirs():
+        for cand in (store.child(f"{name}/results"), store.child(name)):
+            if _is_results_dir(cand):
+                found.append(cand)
+                break
+    infos = [_run_info(s) for s in found]
+    return sorted(infos, key=lambda r: (r.name, r.uri))
+
+
+# -- loading ---------------------------------------------------------------------------------
+def _conform(table: pa.Table, schema: pa.Schema) -> pa.Table:
+    """Add missing schema columns as nulls, cast known ones to their type, keep extra ones."""
+    for f in schema:
+        if f.name not in table.column_names:
+            table = table.append_column(f.name, pa.nulls(table.num_rows, f.type))
+            continue
+        col = table.column(f.name)
+        if col.type != f.type:
+            with contextlib.suppress(pa.ArrowInvalid, pa.ArrowNotImplementedError):
+                table = table.set_column(
+                    table.column_names.index(f.name), f.name, col.cast(f.type, safe=False)
+                )
+    return table
+
+
+def _read_files(store: Store, files: Sequence[str], schema: pa.Schema) -> pa.Table:
+    if store.is_local:
+        con = duckdb.connect()
+        try:
+            got = con.sql(
+                "SELECT * FROM read_parquet(?, hive_partitioning = true, union_by_name = true)",
+                params=[[store.path(f) for f in files]],
+            ).to_arrow_table()
+        finally:
+            con.close()
+    else:
+        parts = []
+        for rel in files:
+            t = pq.read_table(store.path(rel), filesystem=store.fs)
+            if "generation" not in t.column_names:
+                gen = generation_of(rel)
+                t = t.append_column("generation", pa.array([gen] * t.num_rows, pa.int64()))
+            parts.append(t)
+        got = pa.concat_tables(parts, promote_options="permissive")
+    return _conform(got, schema)
+
+
+class FileCache:
+    """Tables already read, by file: result files are immutable, so a long-lived reader
+    (the dashboard) reads only the files that appeared since its last look."""
+
+    _MAX_CHUNKS = 16
+
+    def __init__(self) -> None:
+        self._chunks: dict[tuple[str, str], list[tuple[frozenset[str], pa.Table]]] = {}
+        self._lock = threading.Lock()
+
+    def load(self, store: Store, table: str, schema: pa.Schema) -> pa.Table:
+        files = store.list_files(table, ".parquet")
+        if not files:
+            return schema.empty_table()
+        key = (store.uri, table)
+        with self._lock:
+            chunks = self._chunks.get(key, [])
+            have = frozenset().union(*(paths for paths, _ in chunks))
+            if not have <= set(files):  # files vanished (store replaced): start over
+                chunks, have = [], frozenset()
+            new = [f for f in files if f not in have]
+            if new:
+                chunks = [*chunks, (frozenset(new), _read_files(store, new, schema))]
+            if len(chunks) > self._MAX_CHUNKS:
+                chunks = [(have | frozenset(new), _concat([t for _, t in chunks], schema))]
+            self._chunks[key] = chunks
+            return _concat([t for _, t in chunks], schema)
+
+
+def _concat(tables: list[pa.Table], schema: pa.Schema) -> pa.Table:
+    if len(tables) == 1:
+        return tables[0]
+    return _conform(pa.concat_tables(tables, promote_options="permissive"), schema)
+
+
+def _load_table(
+    store: Store, table: str, schema: pa.Schema, cache: FileCache | None = None
+) -> pa.Table:
+    if cache is not None:
+        return cache.load(store, table, schema)
+    files = store.list_files(table, ".parquet")
+    return _read_files(store, files, schema) if files else schema.empty_table()
+
+
+def fingerprint(uri: str) -> tuple[Any, ...]:
+    """Changes whenever the store's content does (files written, trials running, state);
+    not on every status.json heartbeat."""
+    store = Store.open(uri)
+    status = _read_json(store, STATUS) or {}
+    return (
+        len(store.list_files(TRIALS, ".parquet")),
+        len(store.list_files(EPISODES, ".parquet")),
+        len(store.list_files(GENERATIONS, ".json")),
+        *(status.get(k) for k in ("state", "generation", "running", "written")),
+    )
+
+
+# -- results ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Improvement:
+    generation: int
+    amr_mean: float
+    baseline_mean: float | None  # same generation
+    pct_vs_generation: float | None
+    baseline_pooled: float | None
+    pct_vs_pooled: float | None
+    complete: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Paired:
+    n: int
+    mean_diff: float
+    ci_low: float
+    ci_high: float
+    ci: float
+    mean_amr: float
+    mean_baseline: float
+    pct: float | None  # mean_diff / |mean_baseline| * 100
+    wins: int  # pairs where AMR > baseline
+    first_generation: int
+    last_generation: int
+    n_boot: int
+    seed: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _pct(value: float | None, ref: float | None) -> float | None:
+    if value is None or ref is None or not math.isfinite(value) or ref == 0:
+        return None
+    return (value - ref) / abs(ref) * 100.0
+
+
+def _none(x: Any) -> Any:
+    """NaN/NA -> None for JSON-friendly scalars."""
+    if x is None:
+        return None
+    try:
+        if pd.isna(x):
+            return None
+    except (TypeError, ValueError):
+        return x
+    return x.item() if hasattr(x, "item") else x
+
+
+def bootstrap_mean_ci(
+    values: Sequence[float] | np.ndarray, *, n_boot: int = 10_000, ci: float = 0.95, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap CI of the mean: resample with replacement, `n_boot` times."""
+    x = np.asarray(values, dtype=float)
+    if x.size == 0:
+        raise ValueError("no values")
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, size=(n_boot, x.size))
+    means = x[idx].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - ci) / 2, 1 - (1 - ci) / 2])
+    return float(lo), float(hi)
+
+
+_SUMMARY_SQL = """
+SELECT generation,
+  count(*) AS trials,
+  count(*) FILTER (WHERE arm = 'amr' AND status = 'ok' AND fitness IS NOT NULL) AS amr_n,
+  avg(fitness) FILTER (WHERE arm = 'amr' AND status = 'ok') AS amr_mean,
+  stddev_samp(fitness) FILTER (WHERE arm = 'amr' AND status = 'ok') AS amr_std,
+  max(fitness) FILTER (WHERE arm = 'amr' AND status = 'ok') AS amr_best,
+  min(fitness) FILTER (WHERE arm = 'amr' AND status = 'ok') AS amr_worst,
+  count(*) FILTER (WHERE arm = 'baseline' AND status = 'ok' AND fitness IS NOT NULL)
+    AS baseline_n,
+  avg(fitness) FILTER (WHERE arm = 'baseline' AND status = 'ok') AS baseline_mean,
+  stddev_samp(fitness) FILTER (WHERE arm = 'baseline' AND status = 'ok') AS baseline_std,
+  max(fitness) FILTER (WHERE arm = 'baseline' AND status = 'ok') AS baseline_best,
+  count(*) FILTER (WHERE status <> 'ok' OR status IS NULL) AS failed
+FROM trials
+GROUP BY generation
+ORDER BY generation
+"""
+
+_PAIRS_SQL = """
+SELECT a.generation, a.member, a.seed, a.fitness AS amr, b.fitness AS baseline
+FROM trials a JOIN trials b
+  ON a.generation = b.generation AND a.member = b.member AND a.seed = b.seed
+WHERE a.arm = 'amr' AND b.arm = 'baseline'
+  AND a.status = 'ok' AND b.status = 'ok'
+  AND a.fitness IS NOT NULL AND b.fitness IS NOT NULL
+  AND a.generation BETWEEN ? AND ?
+ORDER BY a.generation, a.member
+"""
+
+
+# A running driver rewrites status.json every few seconds; silence this long means it is gone.
+STALE_AFTER_S = 120.0
+
+
+def _age(status: dict[str, Any]) -> float:
+    t = status.get("updated_at_unix")
+    return time.time() - float(t) if isinstance(t, int | float) else math.inf
+
+
+class Results:
+    """One results directory loaded into DuckDB (Arrow tables `trials` and `episodes`)."""
+
+    def __init__(self, uri: str, cache: FileCache | None = None) -> None:
+        self.store = Store.open(uri)
+        self.info = _run_info(self.store) if self.store.exists() else RunInfo(uri, uri)
+        self._trials = _load_table(self.store, TRIALS, TRIALS_SCHEMA, cache)
+        self._episodes = _load_table(self.store, EPISODES, EPISODES_SCHEMA, cache)
+        self._status = _read_json(self.store, STATUS) or {}
+        self._markers = sorted(
+            g
+            for g in (generation_of(p) for p in self.store.list_files(GENERATIONS, ".json"))
+            if g is not None
+        )
+        self._lock = threading.Lock()
+        self._con = duckdb.connect()
+        self._con.register("trials_raw", self._trials)
+        self._con.register("episodes_raw", self._episodes)
+        # A trial appears once; should a key ever repeat, the first file read wins.
+        self._con.execute(
+            "CREATE VIEW trials AS SELECT * FROM trials_raw "
+            "QUALIFY row_number() OVER (PARTITION BY trial_id) = 1"
+        )
+        self._con.execute(
+            "CREATE VIEW episodes AS SELECT * FROM episodes_raw "
+            "QUALIFY row_number() OVER (PARTITION BY trial_id, episode) = 1"
+        )
+
+    @classmethod
+    def open(cls, uri: str, cache: FileCache | None = None) -> Results:
+        return cls(uri, cache)
+
+    def close(self) -> None:
+        self._con.close()
+
+    def _q(self, sql: str, params: Sequence[Any] | None = None) -> pd.DataFrame:
+        with self._lock:
+            return self._con.execute(sql, list(params or [])).fetchdf()
+
+    # tables -------------------------------------------------------------------------------
+    @property
+    def empty(self) -> bool:
+        return self._trials.num_rows == 0
+
+    def trials(
+        self,
+        *,
+        arms: Sequence[str] | None = None,
+        statuses: Sequence[str] | None = None,
+        generations: tuple[int, int] | None = None,
+    ) -> pd.DataFrame:
+        """trials/ rows, optionally filtered, ordered by generation, arm, member."""
+        lo, hi = generations or (-(2**62), 2**62)
+        return self._q(
+            "SELECT * FROM trials WHERE generation BETWEEN ? AND ?"
+            " AND (? OR list_contains(?, arm)) AND (? OR list_contains(?, status))"
+            " ORDER BY generation, arm, member",
+            [lo, hi, arms is None, list(arms or []), statuses is None, list(statuses or [])],
+        )
+
+    def episodes(
+        self,
+        *,
+        arms: Sequence[str] | None = None,
+        generations: tuple[int, int] | None = None,
+        trial_ids: Sequence[str] | None = None,
+    ) -> pd.DataFrame:
+        lo, hi = generations or (-(2**62), 2**62)
+        return self._q(
+            "SELECT * FROM episodes WHERE generation BETWEEN ? AND ?"
+            " AND (? OR list_contains(?, arm)) AND (? OR list_contains(?, trial_id))"
+            " ORDER BY generation, arm, member, episode",
+            [lo, hi, arms is None, list(arms or []), trial_ids is None, list(trial_ids or [])],
+        )
+
+    def generations(self) -> list[int]:
+        return [
+            int(g)
+            for g in self._q("SELECT DISTINCT generation FROM trials ORDER BY 1")["generation"]
+        ]
+
+    # summaries ----------------------------------------------------------------------------
+    def baseline_pooled(self) -> tuple[float | None, float | None, int]:
+        """(mean, sample std, n) of every ok baseline trial of the run."""
+        df = self._q(
+            "SELECT avg(fitness) m, stddev_samp(fitness) s, count(fitness) n FROM trials"
+            " WHERE arm = 'baseline' AND status = 'ok' AND fitness IS NOT NULL"
+        )
+        return _none(df.m[0]), _none(df.s[0]), int(df.n[0])
+
+    def generation_summary(self) -> pd.DataFrame:
+        """Per generation: AMR n/mean/std/best, baseline n/mean/std/best, failed, complete,
+        improvement % (vs pooled and same-generation baseline), best so far."""
+        df = self._q(_SUMMARY_SQL)
+        tpg = self.info.trials_per_generation
+        df["complete"] = [
+            int(g) in self._markers or (tpg is not None and int(n) >= tpg)
+            for g, n in zip(df.generation, df.trials, strict=True)
+        ]
+        pooled, _, _ = self.baseline_pooled()
+        df["pct_vs_pooled"] = [_pct(_none(m), pooled) for m in df.amr_mean]
+        df["pct_vs_generation"] = [
+            _pct(_none(m), _none(b)) for m, b in zip(df.amr_mean, df.baseline_mean, strict=True)
+        ]
+        df["amr_best_so_far"] = df.amr_best.astype(float).cummax()
+        df["baseline_best_so_far"] = df.baseline_best.astype(float).cummax()
+        return df
+
+    def improvement(self) -> dict[str, Improvement | None]:
+        """Improvement % at the last generation with AMR results and at the best one."""
+        s = self.generation_summary()
+        s = s[s.amr_n > 0]
+        if s.empty:
+            return {"last": None, "best": None}
+        pooled, _, _ = self.baseline_pooled()
+
+        def at(row: pd.Series) -> Improvement:
+            base = _none(row.baseline_mean)
+            return Improvement(
+                generation=int(row.generation),
+                amr_mean=float(row.amr_mean),
+                baseline_mean=base,
+                pct_vs_generation=_pct(float(row.amr_mean), base),
+                baseline_pooled=pooled,
+                pct_vs_pooled=_pct(float(row.amr_mean), pooled),
+                complete=bool(row.complete),
+            )
+
+        last = s.iloc[-1]
+        best = s.loc[s.amr_mean.astype(float).idxmax()]
+        return {"last": at(last), "best": at(best)}
+
+    def pairs(self, generations: tuple[int, int] | None = None) -> pd.DataFrame:
+        lo, hi = generations or (-(2**62), 2**62)
+        return self._q(_PAIRS_SQL, [lo, hi])
+
+    def paired(
+        self,
+        generations: tuple[int, int] | None = None,
+        *,
+        n_boot: int = 10_000,
+        ci: float = 0.95,
+        seed: int = 0,
+    ) -> Paired | None:
+        """AMR member j vs baseline member j (same generation and seed); None without pairs."""
+        p = self.pairs(generations)
+        if p.empty:
+            return None
+        diff = (p.amr - p.baseline).to_numpy(dtype=float)
+        lo, hi = bootstrap_mean_ci(diff, n_boot=n_boot, ci=ci, seed=seed)
+        mean_base = float(p.baseline.mean())
+        return Paired(
+            n=len(diff),
+            mean_diff=float(diff.mean()),
+            ci_low=lo,
+            ci_high=hi,
+            ci=ci,
+            mean_amr=float(p.amr.mean()),
+            mean_baseline=mean_base,
+            pct=_pct(float(p.amr.mean()), mean_base),
+            wins=int((diff > 0).sum()),
+            first_generation=int(p.generation.min()),
+            last_generation=int(p.generation.max()),
+            n_boot=n_boot,
+            seed=seed,
+        )
+
+    # genomes ------------------------------------------------------------------------------
+    def _amr_genomes(self) -> pd.DataFrame:
+        return self._q(
+            "SELECT trial_id, generation, member, fitness, status, genome, parent_ids"
+            " FROM trials WHERE arm = 'amr' AND genome IS NOT NULL"
+            " ORDER BY generation, member"
+        )
+
+    def best_trial(self) -> pd.Series | None:
+        df = self._q(
+            "SELECT * FROM trials WHERE arm = 'amr' AND status = 'ok' AND fitness IS NOT NULL"
+            " ORDER BY fitness DESC, generation, trial_id LIMIT 1"
+        )
+        return None if df.empty else df.iloc[0]
+
+    def lineage(self, trial_id: str | None = None) -> pd.DataFrame:
+        """Ancestors of a trial (default: the best AMR trial), breadth first, with `depth`
+        (0 = the trial itself) and `child_ids` (which listed ones it is a parent of)."""
+        if trial_id is None:
+            best = self.best_trial()
+            if best is None:
+                return pd.DataFrame(
+                    columns=[
+                        "trial_id",
+                        "generation",
+                        "member",
+                        "fitness",
+                        "status",
+                        "parent_ids",
+                        "depth",
+                        "child_ids",
+                    ]
+                )
+            trial_id = str(best.trial_id)
+        df = self._amr_genomes().set_index("trial_id", drop=False)
+        rows: list[dict[str, Any]] = []
+        children: dict[str, list[str]] = {}
+        depth = {trial_id: 0}
+        queue = [trial_id]
+        while queue:
+            tid = queue.pop(0)
+            if tid not in df.index:
+                continue
+            r = df.loc[tid]
+            parents = [str(p) for p in (r.parent_ids if r.parent_ids is not None else [])]
+            rows.append(
+                {
+                    "trial_id": tid,
+                    "generation": int(r.generation),
+                    "member": int(r.member),
+                    "fitness": _none(r.fitness),
+                    "status": r.status,
+                    "parent_ids": parents,
+                    "depth": depth[tid],
+                }
+            )
+            for p in parents:
+                children.setdefault(p, []).append(tid)
+                if p not in depth:
+                    depth[p] = depth[tid] + 1
+                    queue.append(p)
+        out = pd.DataFrame(rows)
+        out["child_ids"] = [children.get(t, []) for t in out.trial_id]
+        return out.sort_values(["generation", "member"], ascending=[False, True]).reset_index(
+            drop=True
+        )
+
+    def gene_diversity(self) -> pd.DataFrame:
+        """Per generation over AMR genomes: mean across genes of the across-member std
+        (`gene_std`) and the mean pairwise Euclidean distance (`mean_distance`)."""
+        rows = []
+        for gen, grp in self._amr_genomes().groupby("generation", sort=True):
+            g = np.array([np.asarray(x, dtype=float) for x in grp.genome])
+            n = len(g)
+            dist = None
+            if n >= 2:
+                d = np.sqrt(((g[:, None, :] - g[None, :, :]) ** 2).sum(axis=-1))
+                dist = float(d[np.triu_indices(n, k=1)].mean())
+            rows.append(
+                {
+                    "generation": int(gen),
+                    "n": n,
+                    "gene_std": float(g.std(axis=0).mean()),
+                    "mean_distance": dist,
+                }
+            )
+        return pd.DataFrame(rows, columns=["generation", "n", "gene_std", "mean_distance"])
+
+    def genome_matrix(self) -> pd.DataFrame:
+        """Long form, one row per (generation, gene): mean and std across AMR members and
+        the value in that generation's best ok member."""
+        names = gene_names()
+        rows = []
+        for gen, grp in self._amr_genomes().groupby("generation", sort=True):
+            g = np.array([np.asarray(x, dtype=float) for x in grp.genome])
+            ok = grp[(grp.status == "ok") & grp.fitness.notna()]
+            best = np.asarray(ok.loc[ok.fitness.idxmax()].genome, float) if len(ok) else None
+            for j in range(g.shape[1]):
+                rows.append(
+                    {
+                        "generation": int(gen),
+                        "gene": j,
+                        "gene_name": names[j] if j < len(names) else f"g{j}",
+                        "mean": float(g[:, j].mean()),
+                        "std": float(g[:, j].std()),
+                        "best": None if best is None else float(best[j]),
+                    }
+                )
+        return pd.DataFrame(
+            rows, columns=["generation", "gene", "gene_name", "mean", "std", "best"]
+        )
+
+    # curves -------------------------------------------------------------------------------
+    def mean_curves(self) -> pd.DataFrame:
+        """Mean episode return per (generation, arm, episode) over ok trials."""
+        return self._q(
+            'SELECT e.generation, e.arm, e.episode, avg(e."return") AS mean_return,'
+            " count(*) AS n FROM episodes e JOIN trials t USING (trial_id)"
+            " WHERE t.status = 'ok' GROUP BY ALL ORDER BY e.generation, e.arm, e.episode"
+        )
+
+    # progress -----------------------------------------------------------------------------
+    def progress(self) -> dict[str, Any]:
+        """Generation k of G, ok/failed (from the rows), running (from status.json), state."""
+        st = self._status
+        df = self._q(
+            "SELECT count(*) FILTER (WHERE status = 'ok') ok,"
+            " count(*) FILTER (WHERE status <> 'ok' OR status IS NULL) failed,"
+            " max(generation) g FROM trials"
+        )
+        known = [g for g in (_none(df.g[0]), st.get("generation")) if isinstance(g, int)]
+        gen_now = max(known) if known else None
+        s = self.generation_summary() if not self.empty else None
+        complete = set(self._markers)
+        if s is not None:
+            complete |= {int(g) for g in s.generation[s.complete]}
+        planned = self.info.generations or st.get("generations")
+        tpg = self.info.trials_per_generation or st.get("trials_per_generation")
+        return {
+            "generation": gen_now,
+            "generations": planned,
+            "generations_with_data": 0 if s is None else len(s),
+            "generations_complete": len(complete),
+            "ok": int(df.ok[0]),
+            "failed": int(df.failed[0]),
+            "running": int(st.get("running", 0)) if st.get("state") == "running" else 0,
+            "written": int(df.ok[0]) + int(df.failed[0]),
+            "total": planned * tpg if planned and tpg else None,
+            "state": st.get("state", "unknown" if not st else "running"),
+            "updated_at": st.get("updated_at"),
+            "updated_at_unix": st.get("updated_at_unix"),
+            "stale": st.get("state") == "running" and _age(st) > STALE_AFTER_S,
+        }

@@ -1,0 +1,515 @@
+"""The Streamlit script of `amr-ray dashboard` (run by streamlit; RESULTS after `--`).
+
+Reads the store through `amr_ray.results.query` only; refreshes itself while a run writes.
+Charts are Altair/Vega-Lite (bundled with streamlit, nothing fetched from a CDN).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+import time
+from typing import Any
+
+import altair as alt
+import pandas as pd
+import streamlit as st
+
+from amr_ray.results.query import FileCache, Results, RunInfo, fingerprint, list_runs
+from amr_ray.results.schema import STATUSES
+
+REFRESH_S = 5.0
+MAX_CURVE_TRIALS = 120  # learning-curve lines drawn at once
+ARM_LABEL = {"amr": "AMR", "baseline": "baseline"}
+COLORS = {"AMR": "#1f77b4", "baseline": "#7f7f7f", "AMR best": "#ff7f0e"}
+
+alt.data_transformers.disable_max_rows()
+
+
+def results_root() -> str:
+    return sys.argv[1] if len(sys.argv) > 1 else "./results"
+
+
+# -- data (the store changes while a run writes) ---------------------------------------------
+@st.cache_data(ttl=REFRESH_S, show_spinner=False)
+def load_runs(root: str) -> list[RunInfo]:
+    return list_runs(root)
+
+
+@st.cache_resource
+def file_cache() -> FileCache:
+    """Parquet files already read (they are immutable), shared by all sessions."""
+    return FileCache()
+
+
+def load_run(uri: str) -> dict[str, Any]:
+    """Everything the views show; recomputed only when the store has changed."""
+    return _load_run(uri, fingerprint(uri))
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def _load_run(uri: str, fp: tuple[Any, ...]) -> dict[str, Any]:  # fp: part of the cache key
+    res = Results.open(uri, file_cache())
+    try:
+        imp = res.improvement()
+        paired = res.paired()
+        return {
+            "empty": res.empty,
+            "summary": res.generation_summary(),
+            "trials": res.trials(),
+            "episodes": res.episodes(),
+            "curves": res.mean_curves(),
+            "diversity": res.gene_diversity(),
+            "genomes": res.genome_matrix(),
+            "lineage": res.lineage(),
+            "progress": res.progress(),
+            "pooled": res.baseline_pooled(),
+            "improvement": {k: (v.to_dict() if v else None) for k, v in imp.items()},
+            "paired": paired.to_dict() if paired else None,
+        }
+    finally:
+        res.close()
+
+
+# -- helpers ----------------------------------------------------------------------------------
+def show_chart(chart: alt.TopLevelMixin) -> None:
+    try:
+        st.altair_chart(chart, width="stretch")
+    except TypeError:  # streamlit before `width=`
+        st.altair_chart(chart, use_container_width=True)
+
+
+def show_table(df: pd.DataFrame, **kw: Any) -> None:
+    try:
+        st.dataframe(df, width="stretch", hide_index=True, **kw)
+    except TypeError:
+        st.dataframe(df, use_container_width=True, hide_index=True, **kw)
+
+
+def pct(x: float | None) -> str:
+    return "n/a" if x is None or pd.isna(x) else f"{x:+.1f}%"
+
+
+def band_frame(summary: pd.DataFrame) -> pd.DataFrame:
+    rows = []
+    for prefix, label in (("amr", "AMR"), ("baseline", "baseline")):
+        for r in summary.itertuples():
+            m, s = getattr(r, f"{prefix}_mean"), getattr(r, f"{prefix}_std")
+            if pd.isna(m):
+                continue
+            s = 0.0 if pd.isna(s) else s
+            rows.append(
+                {
+                    "generation": r.generation,
+                    "series": label,
+                    "mean": m,
+                    "lo": m - s,
+                    "hi": m + s,
+                    "n": getattr(r, f"{prefix}_n"),
+                }
+            )
+    return pd.DataFrame(rows, columns=["generation", "series", "mean", "lo", "hi", "n"])
+
+
+def gen_x(field: str = "generation:Q") -> alt.X:
+    """A generation axis: integer ticks only."""
+    return alt.X(field, title="generation", axis=alt.Axis(tickMinStep=1, format="d"))
+
+
+def color_scale(series: list[str] | None = None) -> alt.Scale:
+    names = series or list(COLORS)
+    return alt.Scale(domain=names, range=[COLORS[n] for n in names])
+
+
+# -- sections ---------------------------------------------------------------------------------
+def progress_section(info: RunInfo, data: dict[str, Any]) -> None:
+    p = data["progress"]
+    planned = p["generations"] or "?"
+    gen = p["generation"]
+    # generations are numbered from 0 (g000); the heading counts from 1
+    where = (
+        "no generation yet" if gen is None else f"Generation {gen + 1} of {planned} (g{gen:03d})"
+    )
+    state = "no update for minutes, driver stopped?" if p["stale"] else p["state"]
+    st.subheader(f"{where} · {state}")
+    c = st.columns(5)
+    c[0].metric("generations complete", f"{p['generations_complete']} / {planned}")
+    c[1].metric("trials ok", p["ok"])
+    c[2].metric("running", p["running"])
+    c[3].metric("failed", p["failed"])
+    c[4].metric("written", f"{p['written']} / {p['total'] or '?'}")
+    if p["total"]:
+        st.progress(min(1.0, p["written"] / p["total"]))
+    updated = f"status updated {p['updated_at']} · " if p["updated_at"] else ""
+    st.caption(f"{updated}loaded {time.strftime('%H:%M:%S')} · results {info.uri}")
+
+
+def fitness_section(data: dict[str, Any]) -> None:
+    s = data["summary"]
+    imp = data["improvement"]
+    mean, std, n = data["pooled"]
+    c = st.columns(4)
+    for col, which in zip(c[:2], ("last", "best"), strict=True):
+        i = imp[which]
+        label = f"improvement, {which} generation" + (f" ({i['generation']})" if i else "")
+        col.metric(label, pct(i["pct_vs_pooled"]) if i else "n/a")
+    c[2].metric(
+        "baseline (pooled)",
+        "n/a" if mean is None else f"{mean:.1f}",
+        help=f"mean of {n} ok baseline trials, std {std if std is None else round(std, 2)}",
+    )
+    pr = data["paired"]
+    c[3].metric(
+        "paired diff (same seed)",
+        "n/a" if pr is None else f"{pr['mean_diff']:+.1f}",
+        help=None
+        if pr is None
+        else f"n={pr['n']}, 95% CI [{pr['ci_low']:+.2f}, {pr['ci_high']:+.2f}], AMR better in "
+        f"{pr['wins']}/{pr['n']}",
+    )
+
+    bands = band_frame(s)
+    base = alt.Chart(bands).encode(
+        x=gen_x(),
+        color=alt.Color("series:N", scale=color_scale(), title=None),
+    )
+    band = base.mark_area(opacity=0.18).encode(
+        y=alt.Y("lo:Q", title="fitness (sum of returns)", scale=alt.Scale(zero=False)), y2="hi:Q"
+    )
+    line = base.mark_line(point=True).encode(
+        y="mean:Q", tooltip=["series", "generation", alt.Tooltip("mean:Q", format=".2f"), "n"]
+    )
+    best = (
+        alt.Chart(s.dropna(subset=["amr_best"]).assign(series="AMR best"))
+        .mark_line(strokeDash=[5, 3], point=True)
+        .encode(
+            x=gen_x(),
+            y="amr_best:Q",
+            color=alt.Color("series:N", scale=color_scale(), title=None),
+            tooltip=["generation", alt.Tooltip("amr_best:Q", format=".2f")],
+        )
+    )
+    st.markdown("**Fitness per generation** — AMR mean ± std, best, baseline mean ± std")
+    show_chart((band + line + best).properties(height=340))
+
+    left, right = st.columns(2)
+    with left:
+        st.markdown("**Improvement over the pooled baseline (%)**")
+        ip = s.dropna(subset=["pct_vs_pooled"])
+        show_chart(
+            alt.Chart(ip)
+            .mark_bar()
+            .encode(
+                x=alt.X("generation:O", title="generation", axis=alt.Axis(labelAngle=0)),
+                y=alt.Y("pct_vs_pooled:Q", title="AMR vs baseline (%)"),
+                color=alt.condition(
+                    "datum.pct_vs_pooled >= 0", alt.value("#2ca02c"), alt.value("#d62728")
+                ),
+                tooltip=["generation", alt.Tooltip("pct_vs_pooled:Q", format="+.1f")],
+            )
+            .properties(height=240)
+        )
+    with right:
+        st.markdown("**Best so far**")
+        bsf = s.melt(
+            id_vars="generation",
+            value_vars=["amr_best_so_far", "baseline_best_so_far"],
+            var_name="series",
+            value_name="best",
+        ).dropna()
+        bsf["series"] = bsf.series.map(
+            {"amr_best_so_far": "AMR", "baseline_best_so_far": "baseline"}
+        )
+        show_chart(
+            alt.Chart(bsf)
+            .mark_line(point=True, interpolate="step-after")
+            .encode(
+                x=gen_x(),
+                y=alt.Y("best:Q", title="best fitness so far", scale=alt.Scale(zero=False)),
+                color=alt.Color("series:N", scale=color_scale(["AMR", "baseline"]), title=None),
+                tooltip=["series", "generation", alt.Tooltip("best:Q", format=".2f")],
+            )
+            .properties(height=240)
+        )
+    with st.expander("Per-generation numbers"):
+        show_table(s)
+
+
+def curves_section(data: dict[str, Any], run_key: str) -> None:
+    ep = data["episodes"]
+    if ep.empty:
+        st.info("No episodes written yet.")
+        return
+    gens = sorted(int(g) for g in ep.generation.unique())
+    lo, hi = gens[0], gens[-1]
+    per_gen = max(1, ep.trial_id.nunique() // max(1, len(gens)))
+    default_lo = max(lo, hi - max(0, MAX_CURVE_TRIALS // per_gen - 1))
+    if lo < hi:
+        lo_sel, hi_sel = st.slider(
+            "generations shown", lo, hi, (default_lo, hi), key=f"curve_gens-{run_key}"
+        )
+    else:
+        lo_sel, hi_sel = lo, hi
+    sub = ep[(ep.generation >= lo_sel) & (ep.generation <= hi_sel)]
+    color = alt.Color("generation:Q", scale=alt.Scale(scheme="viridis"), title="generation")
+    cols = st.columns(2)
+    for col, arm in zip(cols, ("amr", "baseline"), strict=True):
+        with col:
+            part = sub[sub.arm == arm]
+            st.markdown(f"**{ARM_LABEL[arm]} trials** ({part.trial_id.nunique()})")
+            if part.empty:
+                st.caption("none in this range")
+                continue
+            show_chart(
+                alt.Chart(part[["trial_id", "generation", "episode", "return"]])
+                .mark_line(opacity=0.7, strokeWidth=1.2)
+                .encode(
+                    x=alt.X("episode:Q"),
+                    y=alt.Y("return:Q", title="episode return"),
+                    detail="trial_id:N",
+                    color=color,
+                    tooltip=[
+                        "trial_id",
+                        "generation",
+                        "episode",
+                        alt.Tooltip("return:Q", format=".2f"),
+                    ],
+                )
+                .properties(height=300)
+            )
+    st.markdown("**Mean learning curve per generation, AMR (colour) vs baseline (dashed)**")
+    mc = data["curves"]
+    mc = mc[(mc.generation >= lo_sel) & (mc.generation <= hi_sel)]
+    amr = (
+        alt.Chart(mc[mc.arm == "amr"])
+        .mark_line()
+        .encode(
+            x="episode:Q",
+            y=alt.Y("mean_return:Q", title="mean episode return"),
+            detail="generation:N",
+            color=color,
+        )
+    )
+    basel = (
+        alt.Chart(mc[mc.arm == "baseline"].groupby("episode", as_index=False).mean_return.mean())
+        .mark_line(strokeDash=[6, 3], color="black")
+        .encode(x="episode:Q", y="mean_return:Q")
+    )
+    show_chart((amr + basel).properties(height=280))
+
+
+def trials_section(data: dict[str, Any], run_key: str) -> None:
+    t = data["trials"]
+    if t.empty:
+        st.info("No trials written yet.")
+        return
+    c = st.columns([1, 2, 2])
+    arm = c[0].radio("arm", ["all", "amr", "baseline"], horizontal=True, key="arm_filter")
+    statuses = list(STATUSES) + sorted(set(t.status.dropna()) - set(STATUSES))
+    chosen = c[1].multiselect("status", statuses, default=statuses, key=f"status-{run_key}")
+    glo, ghi = int(t.generation.min()), int(t.generation.max())
+    if glo < ghi:
+        g_sel = c[2].slider("generation", glo, ghi, (glo, ghi), key=f"gen_filter-{run_key}")
+    else:
+        c[2].caption(f"generation {glo}")
+        g_sel = (glo, ghi)
+    view = t[t.status.isin(chosen) & t.generation.between(*g_sel)]
+    if arm != "all":
+        view = view[view.arm == arm]
+    cols = [
+        "trial_id",
+        "generation",
+        "member",
+        "arm",
+        "status",
+        "fitness",
+        "augmented_fitness",
+        "episodes",
+        "env_steps",
+        "seed",
+        "mutated_genes",
+        "parent_ids",
+        "wall_s",
+        "node_id",
+        "error",
+    ]
+    view = view[[c for c in cols if c in view.columns]].copy()
+    view["error"] = view.error.map(
+        lambda e: e.strip().splitlines()[-1] if isinstance(e, str) and e.strip() else None
+    )
+    st.caption(f"Showing {len(view)} of {len(t)} trials (click a column header to sort)")
+    show_table(
+        view,
+        column_config={
+            "fitness": st.column_config.NumberColumn(format="%.2f"),
+            "augmented_fitness": st.column_config.NumberColumn(format="%.2f"),
+            "wall_s": st.column_config.NumberColumn(format="%.1f"),
+        },
+    )
+
+
+def genomes_section(data: dict[str, Any]) -> None:
+    gm = data["genomes"]
+    if gm.empty:
+        st.info("No AMR genomes written yet.")
+        return
+    stat = st.radio(
+        "value",
+        ["mean", "best"],
+        horizontal=True,
+        key="genome_stat",
+        help="mean across the generation's AMR members, or its best member's genes",
+    )
+    order = list(dict.fromkeys(gm.sort_values("gene").gene_name))
+    st.markdown("**Genomes: genes by generation**")
+    show_chart(
+        alt.Chart(gm.dropna(subset=[stat]))
+        .mark_rect()
+        .encode(
+            x=alt.X("generation:O", title="generation", axis=alt.Axis(labelAngle=0)),
+            y=alt.Y("gene_name:N", sort=order, title="gene"),
+            color=alt.Color(
+                f"{stat}:Q",
+                scale=alt.Scale(scheme="redblue", domainMid=0, reverse=True),
+                title=stat,
+            ),
+            tooltip=[
+                "generation",
+                "gene_name",
+                alt.Tooltip("mean:Q", format=".3f"),
+                alt.Tooltip("std:Q", format=".3f"),
+                alt.Tooltip("best:Q", format=".3f"),
+            ],
+        )
+        .properties(height=420)
+    )
+    st.markdown("**Gene diversity per generation**")
+    d = (
+        data["diversity"]
+        .melt(
+            id_vars="generation",
+            value_vars=["gene_std", "mean_distance"],
+            var_name="measure",
+            value_name="value",
+        )
+        .dropna()
+    )
+    show_chart(
+        alt.Chart(d)
+        .mark_line(point=True)
+        .encode(
+            x=gen_x(),
+            y="value:Q",
+            color=alt.Color("measure:N", title=None),
+            tooltip=["measure", "generation", alt.Tooltip("value:Q", format=".3f")],
+        )
+        .properties(height=240)
+    )
+
+
+def lineage_section(data: dict[str, Any]) -> None:
+    lin = data["lineage"]
+    if lin.empty:
+        st.info("No successful AMR trial yet.")
+        return
+    best = lin[lin.depth == 0].iloc[0]
+    st.markdown(
+        f"**Lineage of the best agent** `{best.trial_id}` (fitness {best.fitness:.2f}):"
+        f" {len(lin) - 1} ancestors over {lin.generation.nunique()} generations"
+    )
+    pos = lin.set_index("trial_id")
+    edges = [
+        {
+            "child": c,
+            "parent": p,
+            "x": pos.generation[p],
+            "y": pos.fitness[p],
+            "x2": pos.generation[c],
+            "y2": pos.fitness[c],
+        }
+        for c, parents in zip(lin.trial_id, lin.parent_ids, strict=True)
+        for p in parents
+        if p in pos.index and pd.notna(pos.fitness[p])
+    ]
+    nodes = lin.dropna(subset=["fitness"])
+    rules = (
+        alt.Chart(pd.DataFrame(edges, columns=["child", "parent", "x", "y", "x2", "y2"]))
+        .mark_rule(color="#999", opacity=0.6)
+        .encode(
+            x=gen_x("x:Q"),
+            y=alt.Y("y:Q", title="fitness"),
+            x2="x2:Q",
+            y2="y2:Q",
+        )
+    )
+    points = (
+        alt.Chart(nodes)
+        .mark_circle(size=90)
+        .encode(
+            x=gen_x(),
+            y=alt.Y("fitness:Q", title="fitness", scale=alt.Scale(zero=False)),
+            color=alt.Color("depth:O", scale=alt.Scale(scheme="oranges", reverse=True)),
+            tooltip=["trial_id", "generation", alt.Tooltip("fitness:Q", format=".2f"), "depth"],
+        )
+    )
+    show_chart((rules + points).properties(height=320))
+    show_table(
+        lin[["trial_id", "generation", "member", "fitness", "status", "depth", "parent_ids"]]
+    )
+
+
+def run_view(info: RunInfo) -> None:
+    data = load_run(info.uri)
+    progress_section(info, data)
+    if data["empty"]:
+        st.info("This run has no trial results yet.")
+        return
+    # widgets whose range depends on the run get a key per run (state must not leak)
+    run_key = hashlib.sha1(info.uri.encode()).hexdigest()[:10]
+    tabs = st.tabs(["Fitness", "Learning curves", "Trials", "Genomes", "Lineage"])
+    with tabs[0]:
+        fitness_section(data)
+    with tabs[1]:
+        curves_section(data, run_key)
+    with tabs[2]:
+        trials_section(data, run_key)
+    with tabs[3]:
+        genomes_section(data)
+    with tabs[4]:
+        lineage_section(data)
+
+
+def main() -> None:
+    st.set_page_config(page_title="amr-ray dashboard", layout="wide")
+    root = results_root()
+    runs = load_runs(root)
+    st.title("AMR vs DDPG baseline")
+    if not runs:
+        st.info(
+            f"No results yet under `{root}`: nothing has been written. This page refreshes "
+            "and shows the run once it starts writing."
+        )
+
+        @st.fragment(run_every=REFRESH_S)
+        def wait_for_runs() -> None:
+            if load_runs(root):
+                st.rerun()
+
+        wait_for_runs()
+        return
+    labels = [
+        f"{r.label} — {r.uri}" if len({x.label for x in runs}) < len(runs) else r.label
+        for r in runs
+    ]
+    with st.sidebar:
+        st.header("Run")
+        choice = st.selectbox("run / environment", range(len(runs)), format_func=labels.__getitem__)
+        info = runs[choice]
+        st.caption(f"run_id `{info.run_id}` · env `{info.env_id}`")
+        st.caption(f"results `{root}`")
+        live = load_run(info.uri)["progress"]["state"] == "running"
+        auto = st.toggle("auto-refresh", value=live, help=f"reload every {REFRESH_S:.0f} s")
+    st.fragment(run_every=REFRESH_S if auto else None)(run_view)(info)
+
+
+main()

@@ -1,0 +1,392 @@
+"""`amr-ray report RESULTS [--out DIR] [--format text|markdown|json]`.
+
+Per environment and run: generations done, AMR and baseline mean/std per generation,
+improvement % at the last and the best generation, a paired same-seed comparison with a
+bootstrap CI, next to the paper's own figures; with `--out DIR`, PNG figures like the paper's
+Figs 4-7 (average score per generation) and per-generation learning curves under
+`DIR/<run name>/`. Reads only (through `amr_ray.results.query`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections.abc import Sequence
+from typing import Any, TextIO
+
+from amr_ray.results.query import Results, RunInfo, list_runs, store_exists
+
+# The paper's reported improvement of AMR over the baseline after 75 generations (§5).
+PAPER_IMPROVEMENT_PCT: dict[str, float] = {"Reacher": 35.4, "Ant": 18.9}
+PAPER_QUALITATIVE = {"HalfCheetah", "Swimmer"}  # improved, no number given
+FORMATS = ("text", "markdown", "json")
+
+
+def paper_reference(env_id: str | None) -> dict[str, Any] | None:
+    family = (env_id or "").split("-")[0]
+    if family in PAPER_IMPROVEMENT_PCT:
+        return {"env": family, "improvement_pct": PAPER_IMPROVEMENT_PCT[family], "generation": 75}
+    if family in PAPER_QUALITATIVE:
+        return {"env": family, "improvement_pct": None, "generation": 75}
+    return None
+
+
+def _clean(x: Any) -> Any:
+    """JSON-safe scalars: NaN -> None, numpy -> python."""
+    if hasattr(x, "item"):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+_GEN_COLUMNS = (
+    "generation", "trials", "complete", "failed",
+    "amr_n", "amr_mean", "amr_std", "amr_best",
+    "baseline_n", "baseline_mean", "baseline_std",
+    "pct_vs_pooled", "pct_vs_generation",
+)  # fmt: skip
+
+
+def build_run_report(res: Results, *, n_boot: int = 10_000, seed: int = 0) -> dict[str, Any]:
+    """Everything the report prints for one run, as JSON-ready data."""
+    info = res.info
+    summary = res.generation_summary()
+    rows = [
+        {c: _clean(v) for c, v in zip(_GEN_COLUMNS, vals, strict=True)}
+        for vals in summary[list(_GEN_COLUMNS)].itertuples(index=False, name=None)
+    ]
+    mean, std, n = res.baseline_pooled()
+    imp = res.improvement()
+    paired_all = res.paired(n_boot=n_boot, seed=seed)
+    # the last generation with pairs (a generation in progress may have no baseline yet)
+    last_g = paired_all.last_generation if paired_all else None
+    paired_last = res.paired((last_g, last_g), n_boot=n_boot, seed=seed) if paired_all else None
+    prog = res.progress()
+    return {
+        "name": info.name,
+        "results": info.uri,
+        "run_id": info.run_id,
+        "env_id": info.env_id or _first_env(res),
+        "generations": {
+            "complete": prog["generations_complete"],
+            "with_data": prog["generations_with_data"],
+            "planned": prog["generations"],
+        },
+        "trials": {"ok": prog["ok"], "failed": prog["failed"], "total": prog["total"]},
+        "state": prog["state"],
+        "per_generation": rows,
+        "baseline_pooled": {"mean": _clean(mean), "std": _clean(std), "n": n},
+        "improvement": {k: (v.to_dict() if v else None) for k, v in imp.items()},
+        "paired": {
+            "all": paired_all.to_dict() if paired_all else None,
+            "last": paired_last.to_dict() if paired_last else None,
+        },
+        "paper": paper_reference(info.env_id or _first_env(res)),
+        "figures": [],
+    }
+
+
+def _first_env(res: Results) -> str | None:
+    """The env id from the rows, for a store without run.json."""
+    envs = res.trials().env_id.dropna()
+    return None if envs.empty else str(envs.iloc[0])
+
+
+# -- figures ---------------------------------------------------------------------------------
+def write_figures(res: Results, out_dir: str) -> list[str]:
+    """fitness.png (Figs 4-7 style), improvement.png, learning_curves.png; returns paths."""
+    from matplotlib.figure import Figure  # Agg canvas, no pyplot state
+
+    os.makedirs(out_dir, exist_ok=True)
+    s = res.generation_summary()
+    if s.empty:
+        return []
+    env = res.info.env_id or _first_env(res) or ""
+    g = s.generation.to_numpy(float)
+    paths = []
+
+    fig = Figure(figsize=(8, 4.8), dpi=110, layout="constrained")
+    ax = fig.subplots()
+    for prefix, label, color in (
+        ("baseline", "baseline DDPG", "tab:gray"),
+        ("amr", "AMR", "tab:blue"),
+    ):
+        m = s[f"{prefix}_mean"].to_numpy(float)
+        sd = s[f"{prefix}_std"].fillna(0.0).to_numpy(float)
+        ok = ~(s[f"{prefix}_mean"].isna().to_numpy())
+        ax.fill_between(g[ok], (m - sd)[ok], (m + sd)[ok], color=color, alpha=0.2, linewidth=0)
+        ax.plot(g[ok], m[ok], color=color, marker="o", markersize=3, label=f"{label} mean ± std")
+    amr_best = s.amr_best.to_numpy(float)
+    ok = ~s.amr_best.isna().to_numpy()
+    ax.plot(g[ok], amr_best[ok], color="tab:orange", linestyle="--", label="AMR best")
+    ax.set_xlabel("generation")
+    ax.xaxis.set_major_locator(ticker.MaxNLocator(integer=True))
+    ax.set_ylabel("total reward over the episodes (fitness)")
+    ax.set_title(f"{env}: average score per generation ({res.info.name})")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    paths.append(_save(fig, out_dir, "fitness.png"))
+
+    fig = Figure(figsize=(8, 3.6), dpi=110, layout="constrained")
+    ax = fig.subplots()
+    pct = s.pct_vs_pooled.astype(float)
+    colors = ["tab:green" if v >= 0 else "tab:red" for v in pct.fillna(0)]
+    ax.bar(g, pct.fillna(0), color=colors)
+    ax.axhline(0, color="black", linewidth=0.8)
+    ref = paper_reference(env)
+    if ref and ref["improvement_pct"] is not None:
+        ax.axhline(ref["improvement_pct"], color="tab:purple", linestyle=":", label="paper")
+        ax.legend(loc="best", fontsize="small")
+    ax.set_xlabel("generation")
+    ax.xaxis.set_major_locator(ticker.MaxNLocator(integer=True))
+    ax.set_ylabel("AMR vs baseline (%)")
+    ax.set_title(f"{env}: improvement of the AMR mean over the pooled baseline")
+    ax.grid(alpha=0.3, axis="y")
+    paths.append(_save(fig, out_dir, "improvement.png"))
+
+    ep = res.episodes()
+    if not ep.empty:
+        from matplotlib import cm, colormaps, colors, ticker
+
+        fig = Figure(figsize=(11, 4.2), dpi=110, layout="constrained")
+        axes = fig.subplots(1, 2, sharey=True)
+        lo, hi = float(ep.generation.min()), float(ep.generation.max())
+        norm = colors.Normalize(vmin=lo, vmax=max(hi, lo + 1))
+        cmap = colormaps["viridis"]
+        for ax, arm in zip(axes, ("amr", "baseline"), strict=True):
+            sub = ep[ep.arm == arm]
+            for (_, gen), tr in sub.groupby(["trial_id", "generation"], sort=False):
+                ax.plot(tr.episode, tr["return"], color=cmap(norm(gen)), alpha=0.6, linewidth=0.8)
+            ax.set_title(f"{arm} trials")
+            ax.set_xlabel("episode")
+            ax.xaxis.set_major_locator(ticker.MaxNLocator(integer=True))
+            ax.grid(alpha=0.3)
+        axes[0].set_ylabel("episode return")
+        fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), ax=axes, label="generation")
+        fig.suptitle(f"{env}: learning curves, coloured by generation ({res.info.name})")
+        paths.append(_save(fig, out_dir, "learning_curves.png"))
+    return paths
+
+
+def _save(fig: Any, out_dir: str, name: str) -> str:
+    path = os.path.join(out_dir, name)
+    fig.savefig(path)
+    return path
+
+
+# -- rendering -------------------------------------------------------------------------------
+def _f(x: Any, spec: str = ".2f") -> str:
+    return "n/a" if x is None else format(x, spec)
+
+
+def _pct(x: Any) -> str:
+    return "n/a" if x is None else f"{x:+.1f}%"
+
+
+def _mean_std(m: Any, s: Any) -> str:
+    return "n/a" if m is None else f"{m:.2f} +/- {_f(s)}"
+
+
+def _paper_line(r: dict[str, Any]) -> str:
+    p = r["paper"]
+    if p is None:
+        return "paper: no figure for this environment"
+    if p["improvement_pct"] is None:
+        return f"paper (Ramicic & Bonarini): {p['env']} improved, no number given"
+    pct = _pct(p["improvement_pct"])
+    return f"paper (Ramicic & Bonarini): {pct} on {p['env']} after 75 generations"
+
+
+def _improvement_lines(r: dict[str, Any]) -> list[str]:
+    out = []
+    for which in ("last", "best"):
+        i = r["improvement"][which]
+        if i is None:
+            out.append(f"{which} generation: n/a")
+            continue
+        partial = "" if i["complete"] else " (partial)"
+        out.append(
+            f"{which} generation {i['generation']}{partial}: {_pct(i['pct_vs_pooled'])} vs pooled"
+            f" baseline, {_pct(i['pct_vs_generation'])} vs same-generation baseline"
+        )
+    return out
+
+
+def _paired_line(p: dict[str, Any] | None, what: str) -> str:
+    if p is None:
+        return f"paired ({what}): no same-seed pairs"
+    ci = round(p["ci"] * 100)
+    return (
+        f"paired ({what}, same seed, AMR j vs baseline j): n={p['n']}, mean diff "
+        f"{p['mean_diff']:+.2f} [{ci}% CI {p['ci_low']:+.2f}, {p['ci_high']:+.2f}], "
+        f"{_pct(p['pct'])}, AMR better in {p['wins']}/{p['n']}"
+    )
+
+
+def _last_paired(r: dict[str, Any]) -> str:
+    p = r["paired"]["last"]
+    return "last generation" if p is None else f"generation {p['last_generation']}"
+
+
+def _header(r: dict[str, Any]) -> list[str]:
+    g = r["generations"]
+    t = r["trials"]
+    planned = g["planned"] if g["planned"] is not None else "?"
+    return [
+        f"generations: {g['complete']} of {planned} complete ({g['with_data']} with results),"
+        f" trials ok {t['ok']}, failed {t['failed']}, state {r['state']}",
+        f"baseline (pooled): {_mean_std(r['baseline_pooled']['mean'], r['baseline_pooled']['std'])}"
+        f" over {r['baseline_pooled']['n']} trials",
+    ]
+
+
+def render_text(reports: Sequence[dict[str, Any]]) -> str:
+    lines: list[str] = []
+    for env, runs in _by_env(reports):
+        lines += [f"== {env} ==", ""]
+        for r in runs:
+            lines.append(f"run {r['name']} (run_id {r['run_id']}): {r['results']}")
+            lines += ["  " + x for x in _header(r)]
+            lines.append(
+                f"  {'gen':>4} {'AMR n':>5} {'AMR mean +/- std':>22} {'AMR best':>10}"
+                f" {'base n':>6} {'baseline mean +/- std':>24} {'vs pooled':>9}"
+            )
+            for row in r["per_generation"]:
+                mark = "" if row["complete"] else " *"
+                lines.append(
+                    f"  {row['generation']:>4} {row['amr_n']:>5}"
+                    f" {_mean_std(row['amr_mean'], row['amr_std']):>22}"
+                    f" {_f(row['amr_best']):>10} {row['baseline_n']:>6}"
+                    f" {_mean_std(row['baseline_mean'], row['baseline_std']):>24}"
+                    f" {_pct(row['pct_vs_pooled']):>9}{mark}"
+                )
+            if any(not row["complete"] for row in r["per_generation"]):
+                lines.append("  (* generation not complete yet)")
+            lines += ["  improvement: " + x for x in _improvement_lines(r)]
+            lines.append("  " + _paired_line(r["paired"]["all"], "all generations"))
+            lines.append("  " + _paired_line(r["paired"]["last"], _last_paired(r)))
+            lines.append("  " + _paper_line(r))
+            for f in r["figures"]:
+                lines.append(f"  figure: {f}")
+            lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def render_markdown(reports: Sequence[dict[str, Any]]) -> str:
+    lines: list[str] = ["# AMR vs baseline", ""]
+    for env, runs in _by_env(reports):
+        lines += [f"## {env}", ""]
+        for r in runs:
+            lines += [f"### Run `{r['name']}`", "", f"Results: `{r['results']}`", ""]
+            lines += [f"- {x}" for x in _header(r)]
+            lines += [f"- improvement: {x}" for x in _improvement_lines(r)]
+            lines.append(f"- {_paired_line(r['paired']['all'], 'all generations')}")
+            lines.append(f"- {_paired_line(r['paired']['last'], _last_paired(r))}")
+            lines += [f"- {_paper_line(r)}", ""]
+            lines += [
+                "| gen | complete | AMR n | AMR mean | AMR std | AMR best | baseline n |"
+                " baseline mean | baseline std | vs pooled baseline |",
+                "|---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+            ]
+            for row in r["per_generation"]:
+                lines.append(
+                    f"| {row['generation']} | {'yes' if row['complete'] else 'no'} |"
+                    f" {row['amr_n']} | {_f(row['amr_mean'])} | {_f(row['amr_std'])} |"
+                    f" {_f(row['amr_best'])} | {row['baseline_n']} |"
+                    f" {_f(row['baseline_mean'])} | {_f(row['baseline_std'])} |"
+                    f" {_pct(row['pct_vs_pooled'])} |"
+                )
+            lines.append("")
+            for f in r["figures"]:
+                lines.append(f"![{os.path.basename(f)}]({f})")
+            lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _by_env(reports: Sequence[dict[str, Any]]) -> list[tuple[str, list[dict[str, Any]]]]:
+    envs: dict[str, list[dict[str, Any]]] = {}
+    for r in reports:
+        envs.setdefault(r["env_id"] or "unknown environment", []).append(r)
+    return sorted(envs.items())
+
+
+# -- entry points ----------------------------------------------------------------------------
+def _figure_dirs(runs: Sequence[RunInfo], out: str) -> list[str]:
+    seen: dict[str, int] = {}
+    dirs = []
+    for r in runs:
+        n = seen.get(r.name, 0)
+        seen[r.name] = n + 1
+        dirs.append(os.path.join(out, r.name if n == 0 else f"{r.name}-{n + 1}"))
+    return dirs
+
+
+def run_report(
+    results: str,
+    out: str | None = None,
+    fmt: str = "text",
+    *,
+    seed: int = 0,
+    n_boot: int = 10_000,
+    stdout: TextIO | None = None,
+    stderr: TextIO | None = None,
+) -> int:
+    """Print the report for every run under `results`; figures under `out`. Exit code."""
+    stdout = stdout or sys.stdout
+    stderr = stderr or sys.stderr
+    if fmt not in FORMATS:
+        print(f"amr-ray report: --format must be one of {', '.join(FORMATS)}", file=stderr)
+        return 2
+    if not store_exists(results):
+        print(f"amr-ray report: no results at {results}", file=stderr)
+        return 2
+    runs = list_runs(results)
+    reports = []
+    for info, fig_dir in zip(runs, _figure_dirs(runs, out or "."), strict=True):
+        res = Results.open(info.uri)
+        try:
+            if res.empty:
+                continue
+            rep = build_run_report(res, n_boot=n_boot, seed=seed)
+            if out is not None:
+                rep["figures"] = write_figures(res, fig_dir)
+            reports.append(rep)
+        finally:
+            res.close()
+    if fmt == "json":
+        stdout.write(json.dumps({"results": results, "runs": reports}, indent=2, allow_nan=False))
+        stdout.write("\n")
+    elif not reports:
+        stdout.write(f"No results yet under {results}: no trial has been written.\n")
+    else:
+        stdout.write(render_text(reports) if fmt == "text" else render_markdown(reports))
+    return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "results",
+        metavar="RESULTS",
+        help="results dir (<storage>/<name>/results) or a storage root",
+    )
+    parser.add_argument("--out", metavar="DIR", default=None, help="write PNG figures under DIR")
+    parser.add_argument("--format", choices=FORMATS, default="text", help="output format")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+
+
+def run(args: argparse.Namespace) -> int:
+    return run_report(args.results, args.out, args.format, seed=args.seed)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="amr-ray report", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,213 @@
+"""Realistic trial records for the results tests, fed through the real writer.
+
+A trial's config and reports have the exact shape of docs/contracts.md: one report per
+episode (plus the keys Tune adds), the last one with `trial_done` and the full `history`.
+Returns are a deterministic function of (generation, arm, member, episode), so the tests can
+compute the expected numbers by hand.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from amr_ray.config import load_config, to_dict
+from amr_ray.results.schema import member_key, results_uri
+from amr_ray.results.writer import ResultsWriter
+
+RUN_ID = "run-test-0001"
+
+
+def experiment(
+    name: str = "reacher-test",
+    env: str = "Reacher-v5",
+    *,
+    generations: int = 3,
+    population: int = 4,
+    baseline: int = 2,
+    episodes: int = 5,
+    storage: str = "./results",
+) -> dict[str, Any]:
+    cfg = load_config(
+        None,
+        [
+            f"name={name}",
+            f"env={env}",
+            f"storage={storage}",
+            f"ga.generations={generations}",
+            f"ga.population={population}",
+            f"ga.parents={min(2, population)}",
+            f"ga.baseline_per_generation={baseline}",
+            f"agent.episodes={episodes}",
+        ],
+    )
+    return to_dict(cfg)
+
+
+def episode_return(generation: int, arm: str, member: int, episode: int) -> float:
+    """Reacher-like: negative, improving over episodes; AMR improves over generations."""
+    learn = -40.0 + 30.0 * (1.0 - math.exp(-episode / 2.0))
+    if arm == "amr":
+        return learn + 1.5 * generation - 2.0 + 0.25 * member
+    return learn + 0.5 * member
+
+
+def trial_config(
+    exp: dict[str, Any],
+    generation: int,
+    arm: str,
+    member: int,
+    *,
+    genome: list[float] | None,
+    parent_ids: list[str],
+    run_id: str = RUN_ID,
+) -> dict[str, Any]:
+    return {
+        "experiment": exp,
+        "run_id": run_id,
+        "member": {
+            "key": member_key(generation, arm, member),
+            "generation": generation,
+            "member": member,
+            "arm": arm,
+            "genome": genome,
+            "seed": 1000 * generation + member,
+            "parent_ids": parent_ids,
+            "mutated_genes": 0 if genome is None or not parent_ids else 3,
+        },
+    }
+
+
+def reports(config: dict[str, Any], episodes: int, *, upto: int | None = None) -> Iterator[dict]:
+    """The trainable's reports; with `upto`, the trial stops (crashes) after that many."""
+    m = config["member"]
+    history: list[dict[str, Any]] = []
+    fitness = aug_fitness = 0.0
+    env_steps = 0
+    for e in range(episodes if upto is None else upto):
+        r = episode_return(m["generation"], m["arm"], m["member"], e)
+        aug = r + (0.1 * 50 if m["arm"] == "amr" else 0.0)
+        sigma = 3.0 * (1 - e / (episodes - 1)) if episodes > 1 else 3.0
+        rec = {
+            "episode": e,
+            "return": r,
+            "augmented_return": aug,
+            "steps": 50,
+            "noise_sigma": sigma,
+            "mean_abs_aug": 0.1 if m["arm"] == "amr" else 0.0,
+            "critic_loss": float("nan") if e == 0 else 1.0 / (e + 1),
+            "actor_loss": float("nan") if e == 0 else -0.5 * e,
+            "wall_s": 0.02,
+        }
+        history.append(rec)
+        fitness += r
+        aug_fitness += aug
+        env_steps += 50
+        last = e == episodes - 1
+        report = {
+            "key": m["key"],
+            "generation": m["generation"],
+            "member": m["member"],
+            "arm": m["arm"],
+            **{k: v for k, v in rec.items() if k != "wall_s"},
+            "episode_wall_s": rec["wall_s"],
+            "fitness": fitness,
+            "augmented_fitness": aug_fitness,
+            "env_steps": env_steps,
+            "learner_s": 0.02 * (e + 1),
+            "node_id": "node-abc",
+            "status": "ok",
+            "trial_done": last,
+            # keys Tune adds to every result
+            "training_iteration": e + 1,
+            "time_total_s": 0.03 * (e + 1),
+            "trial_id": f"tune{m['key']}",
+            "done": False,
+        }
+        if last:
+            report["history"] = list(history)
+        yield report
+
+
+@dataclass
+class WrittenRun:
+    results: str
+    exp: dict[str, Any]
+    configs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    failed: set[str] = field(default_factory=set)
+
+
+def write_run(
+    storage: str,
+    *,
+    name: str = "reacher-test",
+    env: str = "Reacher-v5",
+    generations: int = 3,
+    population: int = 4,
+    baseline: int = 2,
+    episodes: int = 5,
+    written_generations: int | None = None,
+    partial_last: int | None = None,
+    fail: tuple[str, ...] = (),
+    finish: bool = True,
+) -> WrittenRun:
+    """Write a run through `ResultsWriter` as the Tune callback would.
+
+    `written_generations` < `generations` and `partial_last` (trials of the next generation)
+    leave a run in progress; `fail` keys crash after two episodes.
+    """
+    exp = experiment(
+        name,
+        env,
+        generations=generations,
+        population=population,
+        baseline=baseline,
+        episodes=episodes,
+        storage=storage,
+    )
+    out = WrittenRun(results=results_uri(storage, name), exp=exp)
+    writer = ResultsWriter(out.results, run_id=RUN_ID, experiment=exp, status_interval_s=0.0)
+    writer.setup()
+    rng = np.random.default_rng(7)
+    genomes = {j: list(rng.uniform(-1, 1, 25)) for j in range(population)}
+    parents: dict[int, list[str]] = {j: [] for j in range(population)}
+    n_gen = generations if written_generations is None else written_generations
+    for g in range(n_gen + (1 if partial_last else 0)):
+        members = [("amr", j) for j in range(population)] + [
+            ("baseline", j) for j in range(baseline)
+        ]
+        if g == n_gen:
+            members = members[: partial_last or 0]
+        for arm, j in members:
+            cfg = trial_config(
+                exp,
+                g,
+                arm,
+                j,
+                genome=genomes[j] if arm == "amr" else None,
+                parent_ids=parents[j] if arm == "amr" else [],
+            )
+            key = cfg["member"]["key"]
+            out.configs[key] = cfg
+            crash = key in fail
+            last = None
+            for rep in reports(cfg, episodes, upto=2 if crash else None):
+                writer.on_result(cfg, rep, rep["trial_id"])
+                last = rep
+            if crash:
+                writer.finish_trial(
+                    cfg, last, f"tune{key}", error="RuntimeError: injected crash", num_failures=3
+                )
+                out.failed.add(key)
+        # next generation: children of the two fittest ok members (fitness grows with j)
+        ranked = [member_key(g, "amr", j) for j in range(population - 1, -1, -1)]
+        best = [k for k in ranked if k not in out.failed][:2]
+        genomes = {j: [x + 0.01 * (j + 1) for x in genomes[j]] for j in range(population)}
+        parents = {j: list(best) for j in range(population)}
+    if finish:
+        writer.finish()
+    return out

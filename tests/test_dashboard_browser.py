@@ -1,0 +1,238 @@
+"""The dashboard in a real headless Chromium (Playwright), over results written by the real
+writer; and it listens on 127.0.0.1 only by default."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from _results_data import reports, trial_config, write_run
+
+from amr_ray.results.writer import write_trial
+from amr_ray.views import dashboard
+
+pytestmark = pytest.mark.e2e
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-quic",
+    "--no-first-run",
+]
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_healthy(proc: subprocess.Popen, port: int, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"dashboard exited with {proc.returncode}")
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/_stcore/health", timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            time.sleep(0.3)
+    raise TimeoutError("dashboard did not come up")
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+@contextlib.contextmanager
+def _serve(results: str, port: int) -> Iterator[subprocess.Popen]:
+    proc = dashboard.start(results, port=port)  # host: the default
+    try:
+        _wait_healthy(proc, port)
+        yield proc
+    finally:
+        _stop(proc)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("store")
+    # a run in progress (generation 2 of 3 partly written) and a finished one
+    write_run(
+        str(root),
+        generations=3,
+        population=4,
+        baseline=2,
+        episodes=6,
+        written_generations=2,
+        partial_last=2,
+        fail=("g001-amr-02",),
+        finish=False,
+    )
+    write_run(str(root), name="ant-test", env="Ant-v5", generations=2, population=2, baseline=1)
+    return root
+
+
+@pytest.fixture(scope="module")
+def server(store: Path) -> Iterator[int]:
+    port = _free_port()
+    with _serve(str(store), port):
+        yield port
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    if not Path(CHROMIUM).exists():
+        pytest.skip("no /usr/bin/chromium (apt-get install -y chromium)")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def _open(browser: object, port: int) -> tuple[object, list[str], list[str]]:
+    page = browser.new_page(viewport={"width": 1400, "height": 2200})
+    errors: list[str] = []
+    external: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    local = (f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}", "data:", "blob:", "about:")
+    page.on("request", lambda r: None if r.url.startswith(local) else external.append(r.url))
+    page.goto(f"http://127.0.0.1:{port}/")
+    return page, errors, external
+
+
+def test_dashboard_renders_and_filters(browser: object, server: int, store: Path) -> None:
+    from playwright.sync_api import expect
+
+    results = store / "reacher-test" / "results"
+    exp = json.loads((results / "run.json").read_text())["config"]
+    page, errors, external = _open(browser, server)
+    page.wait_for_selector(".vega-embed canvas, .vega-embed svg", timeout=60_000)
+    # two runs: pick the one in progress
+    runs = page.get_by_role("combobox", name="run / environment")
+    expect(runs).to_have_value("ant-test (Ant-v5)")
+    runs.click()
+    page.get_by_role("option", name="reacher-test (Reacher-v5)").click()
+    expect(page.get_by_text("Generation 3 of 3 (g002)", exact=False)).to_be_visible(timeout=30_000)
+    expect(page.get_by_text("running", exact=False).first).to_be_visible()
+    expect(page.get_by_text("2 / 3")).to_be_visible()  # generations complete
+    page.wait_for_timeout(1500)
+    charts = page.locator(".vega-embed")
+    assert charts.count() >= 3
+    rendered = page.locator(".vega-embed canvas, .vega-embed svg")
+    assert rendered.count() >= 3
+    # the fitness chart (SVG): AMR and baseline series over the generations
+    expect(page.get_by_text("baseline (pooled)")).to_be_visible()
+    labels = charts.first.locator("svg text").evaluate_all("ts => ts.map(t => t.textContent)")
+    assert {"AMR", "baseline", "AMR best", "generation"} <= set(labels), labels
+    assert {"0", "1", "2"} <= set(labels)  # generation ticks
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True)
+
+    page.get_by_role("tab", name="Trials").click()
+    expect(page.get_by_text("Showing 14 of 14 trials", exact=False)).to_be_visible()
+    page.locator(".st-key-arm_filter").get_by_text("baseline", exact=True).click()
+    expect(page.get_by_text("Showing 4 of 14 trials", exact=False)).to_be_visible()
+    page.screenshot(path=str(ARTIFACTS / "dashboard-trials.png"), full_page=True)
+
+    for tab in ("Learning curves", "Genomes", "Lineage"):
+        page.get_by_role("tab", name=tab).click()
+        page.wait_for_timeout(800)
+    expect(page.get_by_text("Lineage of the best agent", exact=False)).to_be_visible()
+    page.screenshot(path=str(ARTIFACTS / "dashboard-lineage.png"), full_page=True)
+
+    # the run writes one more trial: the page refreshes itself
+    expect(page.get_by_text("14 / 18")).to_be_visible()
+    cfg = trial_config(exp, 2, "amr", 2, genome=[0.0] * 25, parent_ids=[])
+    assert write_trial(str(results), cfg, list(reports(cfg, 6))[-1])
+    expect(page.get_by_text("15 / 18")).to_be_visible(timeout=20_000)
+    assert errors == []
+    assert external == []  # no CDN, no telemetry
+    page.close()
+
+
+def test_dashboard_empty_store(browser: object, tmp_path: Path) -> None:
+    from playwright.sync_api import expect
+
+    port = _free_port()
+    with _serve(str(tmp_path), port):
+        page, errors, _external = _open(browser, port)
+        expect(page.get_by_text("No results yet", exact=False)).to_be_visible(timeout=60_000)
+        assert errors == []
+        page.close()
+
+
+def _listeners(port: int) -> list[str]:
+    """Local addresses (hex, as in /proc/net/tcp*) listening on `port`."""
+    out = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            addr, _, hexport = local.partition(":")
+            if state == "0A" and int(hexport, 16) == port:
+                out.append(addr)
+    return out
+
+
+def _non_loopback_ipv4() -> str | None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.connect(("10.255.255.255", 1))  # no packet is sent
+            ip = s.getsockname()[0]
+        except OSError:
+            ip = None
+    if ip and not ip.startswith("127."):
+        return ip
+    try:
+        ip = socket.gethostbyname(socket.gethostname())
+    except OSError:
+        return None
+    return None if ip.startswith("127.") else ip
+
+
+def test_listens_on_loopback_only_by_default(store: Path, server: int) -> None:
+    parser = argparse.ArgumentParser()
+    dashboard.add_arguments(parser)
+    args = parser.parse_args([str(store)])
+    assert args.host == "127.0.0.1"
+    cmd = dashboard.build_command(args.results)
+    assert cmd[cmd.index("--server.address") + 1] == "127.0.0.1"
+    assert cmd[cmd.index("--browser.gatherUsageStats") + 1] == "false"
+
+    # the server of the fixture was started with the default host
+    addrs = _listeners(server)
+    assert addrs and all(a == "0100007F" for a in addrs), addrs
+    ip = _non_loopback_ipv4()
+    if ip is None:
+        pytest.skip("this machine has no non-loopback IPv4 address")
+    with pytest.raises(OSError), socket.create_connection((ip, server), timeout=2):
+        pass
