@@ -52,6 +52,7 @@ TRIALS_SCHEMA: Final = pa.schema(
         ("wall_s", pa.float64()),
         ("node_id", pa.string()),
         ("learner_s", pa.float64()),
+        ("peak_rss_mb", pa.float64()),  # of the trial's worker process, at its last report
         ("num_failures", pa.int64()),  # Tune retries before the final attempt
         ("tune_trial_id", pa.string()),
         ("schema_version", pa.int64()),

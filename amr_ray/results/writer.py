@@ -187,6 +187,7 @@ def trial_row(
         "wall_s": wall,
         "node_id": _str(last.get("node_id")),
         "learner_s": _float(last.get("learner_s")),
+        "peak_rss_mb": _float(last.get("peak_rss_mb")),
         "num_failures": int(num_failures),
     }
 

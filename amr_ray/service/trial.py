@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -101,6 +102,7 @@ def amr_trial(config: dict[str, Any]) -> None:
                 "env_steps": res.env_steps,
                 "learner_s": learner_s,
                 "trial_wall_s": time.perf_counter() - t0,
+                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                 "node_id": node_id,
                 "status": res.status,
                 "trial_done": run.done,

@@ -99,6 +99,7 @@ def _first_env(res: Results) -> str | None:
 # -- figures ---------------------------------------------------------------------------------
 def write_figures(res: Results, out_dir: str) -> list[str]:
     """fitness.png (Figs 4-7 style), improvement.png, learning_curves.png; returns paths."""
+    from matplotlib import ticker
     from matplotlib.figure import Figure  # Agg canvas, no pyplot state
 
     os.makedirs(out_dir, exist_ok=True)
@@ -150,7 +151,7 @@ def write_figures(res: Results, out_dir: str) -> list[str]:
 
     ep = res.episodes()
     if not ep.empty:
-        from matplotlib import cm, colormaps, colors, ticker
+        from matplotlib import cm, colormaps, colors
 
         fig = Figure(figsize=(11, 4.2), dpi=110, layout="constrained")
         axes = fig.subplots(1, 2, sharey=True)
