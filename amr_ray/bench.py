@@ -2,8 +2,10 @@
 
 steps_per_s is the steady state: env steps per second over the episodes that run wholly
 after learning has started (compilation and the no-learning warm-up excluded); warmup_s is
-process start to the first learning step, which includes imports and any compilation or
-compiled-code cache loading.
+process start to the end of the first learning step: imports, the `learning_starts` steps
+without learning, and any compilation or compiled-code cache loading. The compiled kernels
+are cached on disk (numba), so a machine's first process pays ~30 s here and later ones
+~1 s: run `amr-ray bench` twice to see both.
 """
 
 from __future__ import annotations

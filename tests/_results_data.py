@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from amr_ray.config import load_config, to_dict
-from amr_ray.results.schema import member_key, results_uri
+from amr_ray.evolution.genetics import member_key
+from amr_ray.results.schema import results_uri
 from amr_ray.results.writer import ResultsWriter
 
 RUN_ID = "run-test-0001"

@@ -210,3 +210,10 @@ def test_divergence_is_reported_as_nan():
     run = AgentRun("Pendulum-v1", cfg, AMRConfig(beta=10.0), g, 0)
     recs = list(run)
     assert run.status == "nan" and len(recs) == 1
+
+
+def test_genome_size_agrees_across_layers():
+    from amr_ray.evolution import genetics
+    from amr_ray.results import schema
+
+    assert genetics.GENOME_SIZE == GENOME_SIZE == schema.GENOME_LENGTH == 25

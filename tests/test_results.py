@@ -20,12 +20,12 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from _results_data import RUN_ID, reports, trial_config, write_run
 
+from amr_ray.evolution.genetics import member_key
 from amr_ray.results import store as store_mod
 from amr_ray.results.query import FileCache, Results, list_runs
 from amr_ray.results.schema import (
     EPISODE_COLUMNS,
     TRIAL_COLUMNS,
-    member_key,
     results_uri,
     trial_file,
 )

@@ -93,7 +93,7 @@ class DDPGAgent:
             )
         }
         self.updates = 0
-        self.first_update_wall: float | None = None  # time.time() of the first update
+        self.first_update_wall: float | None = None  # time.time() when the first update ended
         self.replay = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
 
     def act(self, s: np.ndarray, sigma: float) -> np.ndarray:
@@ -129,10 +129,8 @@ class DDPGAgent:
         """One update on a uniform minibatch. Returns (critic_loss, actor_loss)."""
         cfg, rb = self.cfg, self.replay
         idx = rb.sample_indices(self.rng, cfg.batch_size)
-        if self.updates == 0:
-            self.first_update_wall = time.time()
         self.updates += 1
-        return kernels.replay_update(
+        losses = kernels.replay_update(
             self.actor, self.critic, self.actor_target, self.critic_target,
             self.adam["m_actor"], self.adam["v_actor"],
             self.adam["m_critic"], self.adam["v_critic"], self.updates,
@@ -140,6 +138,9 @@ class DDPGAgent:
             cfg.actor_hidden, cfg.critic_hidden, self.low, self.high,
             cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr,
         )  # fmt: skip
+        if self.first_update_wall is None:
+            self.first_update_wall = time.time()
+        return losses
 
     def state_dict(self) -> dict[str, Any]:
         return {

@@ -100,13 +100,6 @@ _KEY_RE: Final = re.compile(r"^g(\d{3,})-(amr|baseline)-(\d{2,})$")
 _GEN_RE: Final = re.compile(r"(?:^|/)generation=(\d+)(?:/|\.json$|$)")
 
 
-def member_key(generation: int, arm: str, member: int) -> str:
-    """The stable member key, e.g. `g003-amr-07` (docs/contracts.md)."""
-    if arm not in ARMS:
-        raise ValueError(f"arm must be one of {ARMS}, got {arm!r}")
-    return f"g{generation:03d}-{arm}-{member:02d}"
-
-
 def parse_member_key(key: str) -> tuple[int, str, int]:
     m = _KEY_RE.match(key)
     if m is None:
