@@ -83,14 +83,11 @@ class DDPGAgent:
         self.critic = init_mlp(rng, obs_dim + act_dim, cfg.critic_hidden, 1)
         self.actor_target = self.actor.copy()
         self.critic_target = self.critic.copy()
+        # Adam's first (m) and second (v) moment estimates of each network
         self.adam = {
-            name: np.zeros_like(getattr(self, net))
-            for name, net in (
-                ("m_actor", "actor"),
-                ("v_actor", "actor"),
-                ("m_critic", "critic"),
-                ("v_critic", "critic"),
-            )
+            f"{moment}_{net}": np.zeros_like(getattr(self, net))
+            for net in ("actor", "critic")
+            for moment in ("m", "v")
         }
         self.updates = 0
         self.first_update_wall: float | None = None  # time.time() when the first update ended
