@@ -30,9 +30,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def one(reuse: bool, extra: list[str]) -> dict[str, float]:
     with tempfile.TemporaryDirectory(prefix="amr-bench-") as d:
-        cmd = [sys.executable, "-m", "amr_ray", "run", str(ROOT / "tune_configs" / "smoke.yaml"),
-               "--local", "--storage", d, "--set", f"ray.reuse_actors={str(reuse).lower()}"]  # fmt: skip
-        for s in extra:
+        smoke = str(ROOT / "tune_configs" / "smoke.yaml")
+        cmd = [sys.executable, "-m", "amr_ray", "run", smoke, "--local", "--storage", d]
+        for s in [f"ray.reuse_actors={str(reuse).lower()}", *extra]:
             cmd += ["--set", s]
         t0 = time.perf_counter()
         p = subprocess.run(cmd, capture_output=True, text=True, env={"RAY_TMPDIR": d, **_env()})
@@ -72,12 +72,19 @@ def main() -> int:
     if args.json:
         print(json.dumps(rows))
         return 0
-    print(f"{'reuse_actors':>12} {'trials':>6} {'run wall s':>10} {'learner s/trial':>15} "
-          f"{'in-trial ovh s':>14} {'slot ovh s':>10}")  # fmt: skip
+    head = (
+        "reuse_actors",
+        "trials",
+        "run wall s",
+        "learner s/trial",
+        "in-trial ovh s",
+        "slot ovh s",
+    )
+    print(" ".join(f"{h:>15}" for h in head))
     for r in rows:
-        print(f"{r['reuse_actors']!s:>12} {r['trials']:>6} {r['run_wall_s']:>10.1f} "
-              f"{r['learner_s_per_trial']:>15.3f} {r['in_trial_overhead_s']:>14.3f} "
-              f"{r['slot_overhead_s']:>10.3f}")  # fmt: skip
+        cells = (r["reuse_actors"], r["trials"], r["run_wall_s"], r["learner_s_per_trial"],
+                 r["in_trial_overhead_s"], r["slot_overhead_s"])  # fmt: skip
+        print(" ".join(f"{c:>15.3f}" if isinstance(c, float) else f"{c!s:>15}" for c in cells))
     return 0
 
 

@@ -2,7 +2,8 @@
 
 Where Ray comes from:
 - `--local`: an embedded Ray with `ray.init(num_cpus=2)` (the 2-core test mode);
-- under `ray job submit` (RAY_ADDRESS is set for the entrypoint): join that cluster;
+- under `ray job submit` (the job supervisor sets RAY_ADDRESS to the cluster's GCS for the
+  entrypoint): join that cluster;
 - otherwise: an embedded local Ray with `ray.num_cpus` (default: all cores).
 
 Where things are written: Tune's experiment state under `<storage>/<name>/` and the results
@@ -73,17 +74,27 @@ def results_path(cfg: ExperimentConfig) -> str:
     return results_uri(cfg.storage, cfg.name)
 
 
+def _cluster_address() -> str | None:
+    """The cluster to join: RAY_ADDRESS as `ray job submit` sets it for its entrypoint (a GCS
+    address). An http:// address is the job server's, exported for the `ray job` CLI: it
+    means no cluster for this process to join."""
+    addr = os.environ.get("RAY_ADDRESS", "")
+    return addr if addr and not addr.startswith(("http://", "https://")) else None
+
+
 def _init_ray(cfg: ExperimentConfig, local: bool) -> str:
     import ray
 
     common: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
     if local:
-        ray.init(num_cpus=2, include_dashboard=False, **common)
+        ray.init(address="local", num_cpus=2, include_dashboard=False, **common)
         return "local Ray (num_cpus=2)"
-    if os.environ.get("RAY_ADDRESS"):
-        ray.init(**common)
-        return f"Ray cluster at {os.environ['RAY_ADDRESS']}"
-    ray.init(num_cpus=cfg.ray.num_cpus, include_dashboard=False, **common)
+    addr = _cluster_address()
+    if addr:
+        ray.init(address=addr, **common)
+        return f"Ray cluster at {addr} ({int(ray.cluster_resources().get('CPU', 0))} CPUs)"
+    # address="local": never join a cluster that `ray start` left running on this machine
+    ray.init(address="local", num_cpus=cfg.ray.num_cpus, include_dashboard=False, **common)
     return f"embedded Ray ({int(ray.cluster_resources().get('CPU', 0))} CPUs)"
 
 

@@ -1,0 +1,33 @@
+# amr-ray on the official Ray CPU image: one image for the head, the workers and the job
+# submitter (cluster launcher, KubeRay), so every node runs the same Ray, Python and code.
+#
+#   docker build -f docker/Dockerfile -t ghcr.io/your-org/amr-ray:0.1.0-ray2.61.0-py311-cpu .
+#
+# Build from the repository root (the context must contain pyproject.toml and amr_ray/);
+# docker/Dockerfile.dockerignore keeps the context small (BuildKit reads it because it sits
+# beside this Dockerfile). The Ray version here must equal the ray pin in pyproject.toml
+# (tests/test_deploy.py checks it): a driver and a cluster on different Ray versions do not
+# talk to each other.
+FROM rayproject/ray:2.61.0-py311-cpu
+
+# Single-threaded BLAS per process: one trial per CPU, and Ray starts many processes per node.
+ENV OMP_NUM_THREADS=1 \
+    MKL_NUM_THREADS=1 \
+    OPENBLAS_NUM_THREADS=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+WORKDIR /home/ray/amr-ray
+COPY --chown=ray:users pyproject.toml ./
+COPY --chown=ray:users amr_ray ./amr_ray
+COPY --chown=ray:users tune_configs ./tune_configs
+
+# A regular (non-editable) install of the project. Ray itself is already in the image at the
+# pinned version, so pip keeps it; the CPU wheel index keeps torch free of CUDA libraries.
+# The last command checks the console script and compiles (and caches) the numba kernels.
+RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu . \
+    && python -c "import ray, sys; assert ray.__version__ == '2.61.0', ray.__version__" \
+    && amr-ray --help > /dev/null \
+    && amr-ray bench --env Reacher-v5 --steps 1200 --json
+
+# The Ray image's default (bash) is kept: the cluster launcher and KubeRay run `ray start`.

@@ -1,0 +1,206 @@
+"""`amr-ray run` as a Ray job on a real two-node Ray cluster on this machine.
+
+Head and worker are `ray start --head` / `ray start --address` processes with 1 CPU each,
+private ports, temp dirs and auth token (tests/_ray_cluster.py). The experiment is submitted
+exactly as deploy/README.md says: `ray job submit --working-dir <repo> --runtime-env
+deploy/runtime_env.yaml -- amr-ray run tune_configs/smoke.yaml --storage <shared> --name <n>`.
+Both nodes share this machine's disk, so a tmp path is shared storage here.
+
+1. a run to SUCCEEDED: every trial exactly once, trials on both nodes;
+2. a second run, `ray job stop`ped once the first trials are written (the supervisor must
+   stop it with SIGINT, from the runtime env), resubmitted with `--resume` to SUCCEEDED:
+   nothing lost, nothing duplicated, nothing rewritten, one run_id;
+3. the cluster's process groups are killed and no process naming our temp dir survives.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
+
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNTIME_ENV = ROOT / "deploy" / "runtime_env.yaml"
+
+# 2 generations x (2 AMR + 1 baseline) x 10 episodes: small enough for 2 cores.
+G, P, B, E = 2, 2, 1, 10
+SMALL = [
+    f"ga.generations={G}",
+    f"ga.population={P}",
+    "ga.parents=2",
+    f"ga.baseline_per_generation={B}",
+    f"agent.episodes={E}",
+    "agent.learning_starts=200",
+]
+# Run 1 checks that trials spread over both nodes. With actor reuse (the default) Tune hands a
+# finished trial's warm actor to the next trial instead of waiting for a new actor on the
+# other node, so trials of a few seconds can all land on one node; a fresh actor per trial
+# makes the spread deterministic.
+SPREAD = [*SMALL, "ray.reuse_actors=false"]
+# The stop/resume run (default actor reuse) is longer, so that the stop lands mid-experiment.
+G2, E2 = 3, 100
+LONGER = [*SMALL, f"ga.generations={G2}", f"agent.episodes={E2}", "ray.checkpoint_every=10"]
+
+
+def _sets(overrides: list[str]) -> list[str]:
+    return [a for o in overrides for a in ("--set", o)]
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
+    root = tmp_path_factory.mktemp("rc")
+    if len(str(root / "head")) > MAX_TEMP_DIR:  # a long --basetemp: Ray's sockets won't fit
+        root = Path(tempfile.mkdtemp(prefix="amr-rc-", dir="/tmp"))
+    c = LocalCluster(root, workers=1, num_cpus=1)
+    try:
+        c.start()
+        yield c
+    finally:
+        c.stop()  # idempotent: the test itself stops it and checks what survived
+
+
+def _submit(cluster: LocalCluster, sid: str, name: str, overrides: list[str], *extra: str) -> None:
+    storage = cluster.root / "storage"
+    cluster.submit(
+        sid,
+        [
+            "amr-ray",
+            "run",
+            "tune_configs/smoke.yaml",
+            "--storage",
+            str(storage),
+            "--name",
+            name,
+            *_sets(overrides),
+            *extra,
+        ],
+        working_dir=str(ROOT),
+        runtime_env=str(RUNTIME_ENV),
+    )
+
+
+def _wait(cluster: LocalCluster, sid: str, want: str, timeout: float) -> None:
+    status = cluster.wait_job(sid, (want,), timeout)
+    assert status == want, (
+        f"job {sid}: {status}, wanted {want}\n--- job logs ---\n{cluster.job_logs(sid)[-6000:]}"
+    )
+
+
+def _files(results: Path, table: str) -> list[Path]:
+    # visible files only: hidden temp names (.x.tmp-...) are never part of the store
+    return sorted(
+        p
+        for p in (results / table).glob("generation=*/*.parquet")
+        if not p.name.startswith((".", "_"))
+    )
+
+
+def _table(results: Path, table: str) -> pa.Table:
+    files = _files(results, table)
+    assert files, f"no {table} files under {results}"
+    return pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
+
+
+def _digests(results: Path) -> dict[str, str]:
+    return {
+        p.relative_to(results).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for t in ("trials", "episodes")
+        for p in _files(results, t)
+    }
+
+
+def _check_complete(
+    results: Path, generations: int, episodes: int, nodes: set[str], spread: bool
+) -> None:
+    trials = _table(results, "trials").to_pylist()
+    n = generations * (P + B)
+    assert len(trials) == n, f"{len(trials)} trial rows, wanted {n}"
+    ids = [(t["generation"], t["member"], t["arm"]) for t in trials]
+    assert len(set(ids)) == n, "a (generation, member, arm) appears twice"
+    assert len({t["trial_id"] for t in trials}) == n
+    assert {g for g, _, _ in ids} == set(range(generations))
+    assert sorted(a for g, _, a in ids if g == 0) == ["amr"] * P + ["baseline"] * B
+    assert all(t["status"] == "ok" for t in trials), [t["error"] for t in trials]
+    assert all(t["episodes"] == episodes for t in trials)
+    assert len({t["run_id"] for t in trials}) == 1, "one run across stop and resume"
+    where = {t["node_id"] for t in trials}
+    assert where <= nodes, f"trials ran on {where}, cluster nodes are {nodes}"
+    if spread:
+        assert where == nodes, f"trials ran on {where} only; cluster nodes are {nodes}"
+    eps = _table(results, "episodes").to_pylist()
+    keys = [(e["trial_id"], e["episode"]) for e in eps]
+    assert len(keys) == len(set(keys)) == n * episodes, "episodes lost or duplicated"
+
+
+def _wait_for_trials(cluster: LocalCluster, sid: str, results: Path, timeout: float) -> int:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        n = len(_files(results, "trials"))
+        if n:
+            return n
+        status = cluster.job_status(sid)
+        assert status in ("PENDING", "RUNNING"), (
+            f"job {sid} is {status} before writing a trial\n{cluster.job_logs(sid)[-6000:]}"
+        )
+        time.sleep(0.5)
+    pytest.fail(f"no trial written within {timeout}s\n{cluster.job_logs(sid)[-6000:]}")
+
+
+def test_job_submit_stop_resume_on_two_nodes(cluster: LocalCluster) -> None:
+    t0 = time.monotonic()
+    nodes = cluster.node_ids()
+    assert len(nodes) == 2
+    storage = cluster.root / "storage"
+
+    # 1. a whole experiment as a job
+    _submit(cluster, "amr-e2e-a", "e2e-a", SPREAD)
+    _wait(cluster, "amr-e2e-a", "SUCCEEDED", timeout=600)
+    logs = cluster.job_logs("amr-e2e-a")
+    assert "Ray cluster at" in logs, "the driver must join the cluster, not start its own Ray"
+    _check_complete(storage / "e2e-a" / "results", G, E, nodes, spread=True)
+    t1 = time.monotonic()
+
+    # 2. stop mid-way, resume, and nothing is lost or duplicated
+    results = storage / "e2e-b" / "results"
+    _submit(cluster, "amr-e2e-b1", "e2e-b", LONGER)
+    _wait_for_trials(cluster, "amr-e2e-b1", results, timeout=600)
+    cluster.stop_job("amr-e2e-b1")
+    _wait(cluster, "amr-e2e-b1", "STOPPED", timeout=240)
+    sup = cluster.supervisor_log("amr-e2e-b1")
+    assert "terminated gracefully with SIGINT" in sup, (
+        "RAY_JOB_STOP_SIGNAL from the runtime env did not reach the supervisor, or the "
+        f"driver did not exit within RAY_JOB_STOP_WAIT_TIME_S:\n{sup[-3000:]}"
+    )
+    before = _digests(results)
+    n_before = len(_files(results, "trials"))
+    assert 0 < n_before < G2 * (P + B), (
+        f"{n_before} trials written by the stop: it did not land mid-experiment"
+    )
+
+    _submit(cluster, "amr-e2e-b2", "e2e-b", LONGER, "--resume")
+    _wait(cluster, "amr-e2e-b2", "SUCCEEDED", timeout=600)
+    assert "resuming 'e2e-b'" in cluster.job_logs("amr-e2e-b2")
+    _check_complete(results, G2, E2, nodes, spread=False)
+    after = _digests(results)
+    changed = {k for k, v in before.items() if after.get(k) != v}
+    assert not changed, f"files rewritten or removed by the resume: {sorted(changed)}"
+    t2 = time.monotonic()
+
+    # 3. stop exactly what we started
+    survivors = cluster.stop()
+    assert survivors == [], f"processes outlived their `ray start` process groups: {survivors}"
+    assert cluster.own_processes() == []
+    print(
+        f"\ncluster e2e: run {t1 - t0:.0f}s, stop+resume {t2 - t1:.0f}s, "
+        f"{n_before} of {G2 * (P + B)} trials written before the stop"
+    )

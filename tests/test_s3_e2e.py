@@ -1,0 +1,256 @@
+"""`amr-ray run --storage s3://bucket/prefix` against a real S3 API on loopback (moto's server).
+
+The experiment runs in a subprocess (embedded `--local` Ray with its own RAY_TMPDIR) and
+reaches S3 through `AWS_ENDPOINT_URL`, which Arrow's S3 filesystem honours, for both Tune's
+storage (experiment state, checkpoints) and the results store. While it runs, the bucket is
+listed again and again: every `.parquet` key that is ever listed must be complete Parquet
+(the writer puts each final key once; S3 lists an object only once its upload completed).
+Then `amr-ray report s3://.../results --format json` must count every trial exactly once,
+and no temp name may be left under trials/ or episodes/.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "tune_configs" / "smoke.yaml"
+BUCKET = "amr-bucket"
+PREFIX = "exp"
+NAME = "s3smoke"
+
+G, P, B, E = 2, 2, 1, 10
+SMALL = [
+    f"ga.generations={G}",
+    f"ga.population={P}",
+    "ga.parents=2",
+    f"ga.baseline_per_generation={B}",
+    f"agent.episodes={E}",
+    "agent.learning_starts=200",
+    "ray.checkpoint_every=4",
+]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _patch_moto_complete_multipart() -> None:
+    """moto 5.2's server answers CompleteMultipartUpload with a <CompleteMultipartUploadResponse>
+    root element; S3 (and the AWS C++ SDK inside pyarrow, which checks for an error embedded in
+    a 200 reply) uses <CompleteMultipartUploadResult>. Unpatched, every multipart upload
+    pyarrow makes (Tune's checkpoints and experiment state) fails against moto after ~25 s of
+    retries. Real S3 needs no such thing; this fixes the stand-in only."""
+    from moto.s3.responses import S3Response
+
+    if getattr(S3Response, "_amr_patched", False):
+        return
+    orig = S3Response.serialized
+
+    def serialized(self: Any, action_result: Any) -> Any:
+        status, headers, body = orig(self, action_result)
+        if self.data.get("Action") == "CompleteMultipartUpload":
+            old, new = "CompleteMultipartUploadResponse", "CompleteMultipartUploadResult"
+            if isinstance(body, bytes):
+                body = body.replace(old.encode(), new.encode())
+            elif isinstance(body, str):
+                body = body.replace(old, new)
+        return status, headers, body
+
+    S3Response.serialized = serialized
+    S3Response._amr_patched = True
+
+
+@pytest.fixture(scope="module")
+def s3() -> Iterator[dict[str, str]]:
+    """A moto S3 server on 127.0.0.1 with one bucket; yields the environment to reach it."""
+    pytest.importorskip("moto.server")
+    import boto3
+    from moto.server import ThreadedMotoServer
+
+    _patch_moto_complete_multipart()
+    port = _free_port()
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
+    server.start()
+    env = {
+        "AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}",
+        "AWS_ACCESS_KEY_ID": "testing",
+        "AWS_SECRET_ACCESS_KEY": "testing",
+        "AWS_DEFAULT_REGION": "us-east-1",
+        "AWS_EC2_METADATA_DISABLED": "true",
+    }
+    try:
+        boto3.client("s3", endpoint_url=env["AWS_ENDPOINT_URL"], **_creds(env)).create_bucket(
+            Bucket=BUCKET
+        )
+        yield env
+    finally:
+        server.stop()
+
+
+def _creds(env: dict[str, str]) -> dict[str, str]:
+    return {
+        "aws_access_key_id": env["AWS_ACCESS_KEY_ID"],
+        "aws_secret_access_key": env["AWS_SECRET_ACCESS_KEY"],
+        "region_name": env["AWS_DEFAULT_REGION"],
+    }
+
+
+def _client(env: dict[str, str]) -> Any:
+    import boto3
+
+    return boto3.client("s3", endpoint_url=env["AWS_ENDPOINT_URL"], **_creds(env))
+
+
+def _keys(client: Any, prefix: str) -> list[str]:
+    out: list[str] = []
+    for page in client.get_paginator("list_objects_v2").paginate(Bucket=BUCKET, Prefix=prefix):
+        out += [o["Key"] for o in page.get("Contents", [])]
+    return out
+
+
+def _is_temp(key: str) -> bool:
+    return any(part.startswith((".", "_")) or ".tmp-" in part for part in key.split("/"))
+
+
+def _read_parquet(client: Any, key: str) -> Any:
+    import pyarrow.parquet as pq
+
+    data = client.get_object(Bucket=BUCKET, Key=key)["Body"].read()
+    assert data[:4] == b"PAR1" and data[-4:] == b"PAR1", f"{key}: not a whole Parquet file"
+    return pq.read_table(io.BytesIO(data))
+
+
+def _amr_env(s3env: dict[str, str], ray_tmp: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "AWS_PROFILE")}
+    env.update(s3env)
+    env.update(RAY_TMPDIR=ray_tmp, PYTHONUNBUFFERED="1", RAY_USAGE_STATS_ENABLED="0")
+    return env
+
+
+def test_run_on_s3_every_trial_once_never_half_written(s3: dict[str, str]) -> None:
+    t0 = time.monotonic()
+    storage = f"s3://{BUCKET}/{PREFIX}"
+    results_uri = f"{storage}/{NAME}/results"
+    results_prefix = f"{PREFIX}/{NAME}/results/"
+    client = _client(s3)
+    ray_tmp = tempfile.mkdtemp(prefix="amr-s3-", dir="/tmp")  # short: Ray's unix sockets
+    log = Path(ray_tmp) / "run.log"
+    cmd = [
+        sys.executable,
+        "-m",
+        "amr_ray",
+        "run",
+        str(SMOKE),
+        "--local",
+        "--storage",
+        storage,
+        "--name",
+        NAME,
+        *[a for o in SMALL for a in ("--set", o)],
+    ]
+    checked: set[str] = set()
+    seen_temp: set[str] = set()
+    try:
+        with log.open("wb") as out:
+            proc = subprocess.Popen(
+                cmd,
+                env=_amr_env(s3, ray_tmp),
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                cwd=ROOT,
+                start_new_session=True,
+            )
+        deadline = time.monotonic() + 600
+        try:
+            while proc.poll() is None:
+                assert time.monotonic() < deadline, "amr-ray run did not finish in 600s"
+                for key in _keys(client, results_prefix):
+                    rel = key[len(results_prefix) :]
+                    if rel.startswith(("trials/", "episodes/")) and _is_temp(rel):
+                        seen_temp.add(key)
+                    if key.endswith(".parquet") and not _is_temp(rel) and key not in checked:
+                        _read_parquet(client, key)  # complete the moment it is listed
+                        checked.add(key)
+                time.sleep(0.2)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, 9)
+                proc.wait(timeout=30)
+        out_text = log.read_text(errors="replace")
+        assert proc.returncode == 0, f"amr-ray run exited {proc.returncode}\n{out_text[-6000:]}"
+        t_run = time.monotonic() - t0
+
+        # Tune's own state and the trials' checkpoints went to S3 too (same URI)
+        exp_keys = _keys(client, f"{PREFIX}/{NAME}/")
+        assert any(k.rsplit("/", 1)[-1].startswith("experiment_state") for k in exp_keys)
+        assert any("/checkpoint_" in k for k in exp_keys), "no trial checkpoint on S3"
+
+        # the report reads the results back from S3: every trial, once
+        rep = subprocess.run(
+            [sys.executable, "-m", "amr_ray", "report", results_uri, "--format", "json"],
+            env=_amr_env(s3, ray_tmp),
+            capture_output=True,
+            text=True,
+            timeout=300,
+            cwd=ROOT,
+        )
+        assert rep.returncode == 0, rep.stdout + rep.stderr
+        report = json.loads(rep.stdout)
+        (run,) = report["runs"]
+        n = G * (P + B)
+        assert run["trials"] == {"ok": n, "failed": 0, "total": n}, run["trials"]
+        assert run["generations"]["complete"] == G
+
+        # every trial exactly once, read straight from the bucket
+        keys = _keys(client, results_prefix)
+        trial_keys = [k for k in keys if k.startswith(results_prefix + "trials/")]
+        rows = [
+            r
+            for k in trial_keys
+            if k.endswith(".parquet")
+            for r in _read_parquet(client, k).to_pylist()
+        ]
+        ids = [(r["generation"], r["member"], r["arm"]) for r in rows]
+        assert len(ids) == len(set(ids)) == n
+        eps = [
+            (r["trial_id"], r["episode"])
+            for k in keys
+            if k.startswith(results_prefix + "episodes/") and k.endswith(".parquet")
+            for r in _read_parquet(client, k).to_pylist()
+        ]
+        assert len(eps) == len(set(eps)) == n * E
+
+        # no temp names under trials/ or episodes/, at the end or ever
+        leftovers = [
+            k
+            for k in keys
+            if k[len(results_prefix) :].startswith(("trials/", "episodes/"))
+            and _is_temp(k[len(results_prefix) :])
+        ]
+        assert not leftovers, leftovers
+        assert not seen_temp, f"temp names listed during the run: {sorted(seen_temp)}"
+        assert len(checked) >= n  # the poll saw files appear while the run wrote them
+        print(
+            f"\ns3 e2e: run {t_run:.0f}s, {len(checked)} parquet objects checked as they "
+            f"appeared, total {time.monotonic() - t0:.0f}s"
+        )
+    finally:
+        shutil.rmtree(ray_tmp, ignore_errors=True)
