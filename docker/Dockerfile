@@ -18,7 +18,7 @@ ENV OMP_NUM_THREADS=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 WORKDIR /home/ray/amr-ray
-COPY --chown=ray:users pyproject.toml ./
+COPY --chown=ray:users pyproject.toml README.md ./
 COPY --chown=ray:users amr_ray ./amr_ray
 COPY --chown=ray:users tune_configs ./tune_configs
 

@@ -33,7 +33,7 @@ DOCKERIGNORE = ROOT / "docker" / "Dockerfile.dockerignore"
 CLUSTER_YAML = DEPLOY / "cluster-aws.yaml"
 RAYJOB_YAML = DEPLOY / "rayjob.yaml"
 RUNTIME_ENV = DEPLOY / "runtime_env.yaml"
-DOCS = [DEPLOY / "README.md", DEPLOY / "README_SECTION.md"]
+DOCS = [DEPLOY / "README.md", ROOT / "README.md"]
 
 # the directory the image copies tune_configs/ to (docker/Dockerfile WORKDIR)
 IMAGE_APP_DIR = "/home/ray/amr-ray"
@@ -306,6 +306,11 @@ def test_dockerfile_copies_what_pip_install_needs() -> None:
     copies = [rest for instr, rest in _dockerfile_instructions() if instr == "COPY"]
     srcs = [w for c in copies for w in shlex.split(c)[:-1] if not w.startswith("--")]
     assert "pyproject.toml" in srcs and "amr_ray" in srcs and "tune_configs" in srcs
+    # files pyproject.toml points at (the readme) must be there for `pip install .`
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert project["readme"] in srcs, f"COPY {project['readme']}: pyproject.toml needs it"
     for s in srcs:
         assert (ROOT / s).exists(), f"COPY {s}: not in the build context (repo root)"
     # the .dockerignore beside the Dockerfile (BuildKit) must not exclude any of them
