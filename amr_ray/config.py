@@ -83,6 +83,9 @@ class RayConfig(_Section):
     cpus_per_trial: float = Field(1.0, gt=0.0)
     max_failures: int = Field(2, ge=0)
     checkpoint_every: int = Field(10, gt=0)
+    # Every report is a round trip between the trial and the driver: with Reacher's 50-step
+    # episodes, reporting each one costs about as much as the learning (see README).
+    report_every: int = Field(1, gt=0)
     reuse_actors: bool = True
 
 

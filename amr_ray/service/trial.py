@@ -112,7 +112,7 @@ def amr_trial(config: dict[str, Any]) -> None:
                 _report(metrics, None)
             elif run.episode % exp.ray.checkpoint_every == 0:
                 _report(metrics, run)
-            else:
+            elif run.episode % exp.ray.report_every == 0:
                 _report(metrics, None)
     finally:
         run.close()
