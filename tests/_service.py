@@ -33,6 +33,18 @@ TINY = [
 ]
 
 
+def small_experiment(generations: int, population: int, baseline: int, episodes: int) -> list[str]:
+    """`--set` overrides for a small experiment (2 parents, learning after 200 steps)."""
+    return [
+        f"ga.generations={generations}",
+        f"ga.population={population}",
+        "ga.parents=2",
+        f"ga.baseline_per_generation={baseline}",
+        f"agent.episodes={episodes}",
+        "agent.learning_starts=200",
+    ]
+
+
 @contextmanager
 def ray_tmpdir() -> Iterator[str]:
     """A short private RAY_TMPDIR (Ray's unix sockets must fit in 107 bytes)."""

@@ -26,6 +26,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
+from tests._service import sets, small_experiment
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -34,14 +35,7 @@ RUNTIME_ENV = ROOT / "deploy" / "runtime_env.yaml"
 
 # 2 generations x (2 AMR + 1 baseline) x 10 episodes: small enough for 2 cores.
 G, P, B, E = 2, 2, 1, 10
-SMALL = [
-    f"ga.generations={G}",
-    f"ga.population={P}",
-    "ga.parents=2",
-    f"ga.baseline_per_generation={B}",
-    f"agent.episodes={E}",
-    "agent.learning_starts=200",
-]
+SMALL = small_experiment(G, P, B, E)
 # Run 1 checks that trials spread over both nodes. With actor reuse (the default) Tune hands a
 # finished trial's warm actor to the next trial instead of waiting for a new actor on the
 # other node, so trials of a few seconds can all land on one node; a fresh actor per trial
@@ -50,10 +44,6 @@ SPREAD = [*SMALL, "ray.reuse_actors=false"]
 # The stop/resume run (default actor reuse) is longer, so that the stop lands mid-experiment.
 G2, E2 = 3, 100
 LONGER = [*SMALL, f"ga.generations={G2}", f"agent.episodes={E2}", "ray.checkpoint_every=10"]
-
-
-def _sets(overrides: list[str]) -> list[str]:
-    return [a for o in overrides for a in ("--set", o)]
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +71,7 @@ def _submit(cluster: LocalCluster, sid: str, name: str, overrides: list[str], *e
             str(storage),
             "--name",
             name,
-            *_sets(overrides),
+            *sets(overrides),
             *extra,
         ],
         working_dir=str(ROOT),

@@ -26,6 +26,8 @@ from typing import Any
 
 import pytest
 
+from tests._service import sets, small_experiment
+
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,15 +37,7 @@ PREFIX = "exp"
 NAME = "s3smoke"
 
 G, P, B, E = 2, 2, 1, 10
-SMALL = [
-    f"ga.generations={G}",
-    f"ga.population={P}",
-    "ga.parents=2",
-    f"ga.baseline_per_generation={B}",
-    f"agent.episodes={E}",
-    "agent.learning_starts=200",
-    "ray.checkpoint_every=4",
-]
+SMALL = [*small_experiment(G, P, B, E), "ray.checkpoint_every=4"]
 
 
 def _free_port() -> int:
@@ -164,7 +158,7 @@ def test_run_on_s3_every_trial_once_never_half_written(s3: dict[str, str]) -> No
         storage,
         "--name",
         NAME,
-        *[a for o in SMALL for a in ("--set", o)],
+        *sets(SMALL),
     ]
     checked: set[str] = set()
     seen_temp: set[str] = set()

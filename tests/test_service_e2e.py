@@ -82,6 +82,16 @@ def test_smoke_experiment(tmp_path):
     assert (trials.status == "ok").all()
     assert set(episodes.groupby("trial_id").size()) == {20}
     assert (trials.env_id == "Reacher-v5").all() and (trials.episodes == 20).all()
+    # after a generation barrier, trials still run side by side on the 2 CPUs (reused actors
+    # kept warm: amr_ray/service/actor_cache.py)
+    for g in (1, 2):
+        sub = trials[trials.generation == g].sort_values("started_at")
+        overlaps = [
+            min(a.ended_at, b.ended_at) - max(a.started_at, b.started_at)
+            for i, a in enumerate(sub.itertuples())
+            for b in list(sub.itertuples())[i + 1 :]
+        ]
+        assert max(overlaps) > 0, f"generation {g} ran one trial at a time"
     print(f"smoke wall time {wall:.1f}s")
 
 

@@ -53,6 +53,8 @@ TRIALS_SCHEMA: Final = pa.schema(
         ("node_id", pa.string()),
         ("learner_s", pa.float64()),
         ("peak_rss_mb", pa.float64()),  # of the trial's worker process, at its last report
+        ("started_at", pa.float64()),  # unix time the trial's last attempt started
+        ("ended_at", pa.float64()),  # unix time of its last report
         ("num_failures", pa.int64()),  # Tune retries before the final attempt
         ("tune_trial_id", pa.string()),
         ("schema_version", pa.int64()),

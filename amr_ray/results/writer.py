@@ -188,6 +188,8 @@ def trial_row(
         "node_id": _str(last.get("node_id")),
         "learner_s": _float(last.get("learner_s")),
         "peak_rss_mb": _float(last.get("peak_rss_mb")),
+        "started_at": _float(last.get("trial_started_at")),
+        "ended_at": _float(last.get("reported_at")),
         "num_failures": int(num_failures),
     }
 

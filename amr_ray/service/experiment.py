@@ -110,9 +110,12 @@ def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
 
     from amr_ray.evolution.searcher import EvolutionSearcher
     from amr_ray.results.writer import ResultsCallback
+    from amr_ray.service.actor_cache import keep_actors_warm
     from amr_ray.service.progress import ConsoleProgress
     from amr_ray.service.trial import amr_trial
 
+    if cfg.ray.reuse_actors:
+        keep_actors_warm(cfg.trials_per_generation)
     trainable = tune.with_resources(amr_trial, {"cpu": cfg.ray.cpus_per_trial})
     path = experiment_path(cfg)
     if resume and tune.Tuner.can_restore(path):

@@ -75,6 +75,7 @@ def _report(metrics: dict[str, Any], run: AgentRun | None) -> None:
 
 def amr_trial(config: dict[str, Any]) -> None:
     t0 = time.perf_counter()
+    started_at = time.time()
     _single_thread()
     exp: ExperimentConfig = from_dict(config["experiment"])
     member = config["member"]
@@ -102,6 +103,8 @@ def amr_trial(config: dict[str, Any]) -> None:
                 "env_steps": res.env_steps,
                 "learner_s": learner_s,
                 "trial_wall_s": time.perf_counter() - t0,
+                "trial_started_at": started_at,  # of this attempt (retries start anew)
+                "reported_at": time.time(),
                 "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                 "node_id": node_id,
                 "status": res.status,
