@@ -115,6 +115,8 @@ def test_driver_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path, tiny_
         p = run_amr(*args, "--resume", tmp=tmp)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "resuming" in p.stdout
+    # the console counts the trials written before the kill: generation 2 completes on screen
+    assert "== generation 2/2" in p.stdout and "[4/4 done" in p.stdout
     trials, _ = check_complete(results, 2, 3, 1)
     # deterministic GA + trials restored from checkpoints: the same run as an uninterrupted one
     got = trials.set_index("trial_id")

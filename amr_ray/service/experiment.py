@@ -126,7 +126,7 @@ def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
     callbacks = [
         searcher.observer(),
         ResultsCallback(results_path(cfg), run_id=run_id, experiment=to_dict(cfg)),
-        ConsoleProgress(cfg.ga.generations, cfg.trials_per_generation),
+        ConsoleProgress(cfg.ga.generations, cfg.trials_per_generation, results=results_path(cfg)),
     ]
     tuner = tune.Tuner(
         trainable,

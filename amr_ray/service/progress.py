@@ -26,9 +26,16 @@ def _mean(xs: list[float]) -> float:
 class ConsoleProgress(Callback):
     """Counts trials by generation and arm from Tune's trial events."""
 
-    def __init__(self, generations: int, per_generation: int, out: TextIO | None = None) -> None:
+    def __init__(
+        self,
+        generations: int,
+        per_generation: int,
+        out: TextIO | None = None,
+        results: str | None = None,
+    ) -> None:
         self.generations = generations
         self.per_generation = per_generation
+        self.results = results  # on --resume, counts start from what is already written
         self._out = out
         self._reset()
 
@@ -41,12 +48,30 @@ class ConsoleProgress(Callback):
 
     def __getstate__(self) -> dict[str, Any]:
         # pickled with the Tuner for --resume: counters restart with the new driver
-        return {"generations": self.generations, "per_generation": self.per_generation}
+        keep = ("generations", "per_generation", "results")
+        return {k: self.__dict__.get(k) for k in keep}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
+        self.results = state.get("results")
         self._out = None
         self._reset()
+
+    def setup(self, **info: Any) -> None:
+        if not self.results:
+            return
+        from amr_ray.results.query import Results
+
+        res = Results.open(self.results)
+        try:
+            trials = res.trials()
+        finally:
+            res.close()
+        for t in trials.itertuples():
+            if t.status == "ok":
+                self.done[int(t.generation)][t.arm].append(float(t.fitness))
+            else:
+                self.failed[int(t.generation)] += 1
 
     def _print(self, line: str) -> None:
         print(line, file=self._out or sys.stdout, flush=True)
