@@ -20,6 +20,8 @@ import time
 
 import numpy as np
 
+from amr_ray.threads import single_thread
+
 
 def process_start_time() -> float:
     """Wall-clock time at which this process started (Linux /proc), else now."""
@@ -33,21 +35,11 @@ def process_start_time() -> float:
         return time.time()
 
 
-def single_core() -> None:
-    """One core and one BLAS/torch thread, as a Tune trial with {"cpu": 1} runs."""
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(1)
-    torch = sys.modules.get("torch")  # the learner does not need torch: never import it here
-    if torch is not None:
-        torch.set_num_threads(1)
-
-
 def bench(env_id: str, steps: int, seed: int = 0) -> dict[str, float | int | str]:
     from amr_ray.config import AgentConfig, AMRConfig
     from amr_ray.learner.ddpg import AgentRun, make_env
 
-    single_core()
+    single_thread()
     probe = make_env(env_id, AgentConfig().max_episode_steps)
     ep_len = probe.spec.max_episode_steps if probe.spec else None
     probe.close()

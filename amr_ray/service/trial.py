@@ -21,24 +21,13 @@ from ray import tune
 
 from amr_ray.config import ExperimentConfig, FaultRule, from_dict
 from amr_ray.learner.ddpg import AgentRun
+from amr_ray.threads import single_thread
 
 STATE_FILE = "agent.pkl"
 
 
 class InjectedFault(RuntimeError):
     """Raised by the fault-injection switch (`faults` in the config), for tests."""
-
-
-def _single_thread() -> None:
-    # One CPU per trial: keep BLAS (and torch, if something imported it) on one thread.
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(1)
-    import sys
-
-    torch = sys.modules.get("torch")
-    if torch is not None:
-        torch.set_num_threads(1)
 
 
 def _should_crash(faults: list[FaultRule], member: dict[str, Any], episode: int) -> bool:
@@ -76,7 +65,7 @@ def _report(metrics: dict[str, Any], run: AgentRun | None) -> None:
 def amr_trial(config: dict[str, Any]) -> None:
     t0 = time.perf_counter()
     started_at = time.time()
-    _single_thread()
+    single_thread()
     exp: ExperimentConfig = from_dict(config["experiment"])
     member = config["member"]
     run = AgentRun(exp.env, exp.agent, exp.amr, member["genome"], member["seed"])
