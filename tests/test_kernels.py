@@ -167,3 +167,76 @@ def test_ddpg_update_order_critic_actor_targets(nets):
     np.testing.assert_allclose(got[1], flat(pc), rtol=1e-10)
     np.testing.assert_allclose(got[2], 0.99 * at + 0.01 * flat(pa), rtol=1e-10)
     np.testing.assert_allclose(got[3], 0.99 * ct + 0.01 * flat(pc), rtol=1e-10)
+
+
+# --- compiling and caching (amr_ray/learner/jit.py, precompile.py) ---------------------------
+def _signatures():
+    from amr_ray.learner.precompile import TRIAL_KERNELS
+
+    return {k.py_func.__name__: set(k.signatures) for k in TRIAL_KERNELS}
+
+
+def test_precompile_covers_the_signatures_of_a_real_run():
+    """What the Docker image compiles at build time is all a trial compiles: a short run of
+    an AMR agent and a baseline adds no signature to those of `compile_all`."""
+    from amr_ray.config import AgentConfig, AMRConfig
+    from amr_ray.learner.ddpg import AgentRun
+    from amr_ray.learner.precompile import compile_all
+
+    compile_all()
+    before = _signatures()
+    assert all(before.values())
+    cfg = AgentConfig(episodes=2, max_episode_steps=30, learning_starts=20, buffer_size=100)
+    genome = np.random.default_rng(0).uniform(-1, 1, 25)
+    for g in (genome, None):
+        run = AgentRun("Pendulum-v1", cfg, AMRConfig(), g, 0)
+        list(run)
+        run.close()
+    assert _signatures() == before
+
+
+_PROBE = """
+from amr_ray.learner import kernels
+from amr_ray.learner.precompile import compile_all
+compile_all()
+st = kernels.explore.stats
+print(sum(st.cache_hits.values()), sum(st.cache_misses.values()), kernels.__file__)
+"""
+
+
+def _probe(pkg_root, cache):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(pkg_root), "NUMBA_CACHE_DIR": str(cache)}
+    out = subprocess.run(
+        [sys.executable, "-c", _PROBE],
+        env=env,
+        cwd=pkg_root,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    hits, misses, file = out[-3:]
+    assert file.startswith(str(pkg_root))  # the copy, not the checkout
+    assert int(hits) + int(misses) == 1
+    return int(hits)
+
+
+def test_cache_is_keyed_by_content_not_path(tmp_path):
+    """The package at a new path (as `ray job submit --working-dir` unpacks it) loads what a
+    copy elsewhere compiled; an edit to any compiled module compiles afresh."""
+    import shutil
+    from pathlib import Path
+
+    src = Path(kernels.__file__).resolve().parents[1]  # .../amr_ray
+    ignore = shutil.ignore_patterns("__pycache__")
+    for name in ("a", "b", "c"):
+        shutil.copytree(src, tmp_path / name / "amr_ray", ignore=ignore)
+    with open(tmp_path / "c" / "amr_ray" / "learner" / "amr.py", "a") as f:
+        f.write("\n# an edit\n")
+    cache = tmp_path / "cache"
+    assert _probe(tmp_path / "a", cache) == 0  # empty cache: compiled
+    assert _probe(tmp_path / "b", cache) > 0  # same content, other path: loaded
+    assert _probe(tmp_path / "c", cache) == 0  # amr.py edited: kernels.py's entries recompile

@@ -7,48 +7,78 @@ The genome is the network flattened: W1 (4x4, row = hidden unit) | b1 (4) | W2 (
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 
-from amr_ray.learner.kernels import td_error
+from amr_ray.learner.jit import entry, helper
+from amr_ray.learner.kernels import _td_error
 
 N_FEATURES = 4
 N_HIDDEN = 4
 GENOME_SIZE = N_HIDDEN * N_FEATURES + N_HIDDEN + N_HIDDEN + 1  # 25
 
 
-@nb.njit(cache=True)
+@helper
+def _softmax_entropy(v):
+    m = v[0]
+    for i in range(1, v.shape[0]):
+        if v[i] > m:
+            m = v[i]
+    z = 0.0
+    ev = 0.0
+    for i in range(v.shape[0]):
+        e = np.exp(v[i] - m)
+        z += e
+        ev += e * v[i]
+    return np.log(z) + m - ev / z
+
+
+@helper
+def _augmentation(genome, features):
+    k = N_HIDDEN * N_FEATURES
+    out = genome[GENOME_SIZE - 1]  # b2
+    for j in range(N_HIDDEN):  # row j of W1 (4x4) is hidden unit j
+        pre = genome[k + j]  # b1[j]
+        for i in range(N_FEATURES):
+            pre += genome[j * N_FEATURES + i] * features[i]
+        out += genome[k + N_HIDDEN + j] * np.tanh(pre)  # W2[j]
+    return out
+
+
+@helper
+def _features(delta, r, s, s2):
+    x = np.empty(N_FEATURES)
+    x[0] = abs(delta)
+    x[1] = r
+    x[2] = _softmax_entropy(s)
+    x[3] = _softmax_entropy(s2)
+    return x
+
+
+@entry
 def softmax_entropy(v: np.ndarray) -> float:
     """H(softmax(v)) = logsumexp(v) - sum_i softmax(v)_i v_i, stable for any scale of v."""
-    m = v.max()
-    e = np.exp(v - m)
-    z = e.sum()
-    return np.log(z) + m - (e * v).sum() / z
+    return _softmax_entropy(v)
 
 
-@nb.njit(cache=True)
+@entry
 def augmentation(genome: np.ndarray, features: np.ndarray) -> float:
-    """A(x) of the AMR network whose weights are `genome`."""
-    w1 = genome[: N_HIDDEN * N_FEATURES].reshape((N_HIDDEN, N_FEATURES))
-    b1 = genome[N_HIDDEN * N_FEATURES : N_HIDDEN * N_FEATURES + N_HIDDEN]
-    w2 = genome[N_HIDDEN * N_FEATURES + N_HIDDEN : GENOME_SIZE - 1]
-    b2 = genome[GENOME_SIZE - 1]
-    return (w2 * np.tanh(w1 @ features + b1)).sum() + b2
+    """A(x) = W2 . tanh(W1 x + b1) + b2 of the AMR network whose weights are `genome`."""
+    return _augmentation(genome, features)
 
 
-@nb.njit(cache=True)
+@entry
 def features(delta: float, r: float, s: np.ndarray, s2: np.ndarray) -> np.ndarray:
     """x = [|delta|, r, H(s), H(s')]."""
-    return np.array([abs(delta), r, softmax_entropy(s), softmax_entropy(s2)])
+    return _features(delta, r, s, s2)
 
 
-@nb.njit(cache=True)
+@entry
 def transition_augmentation(
     genome, actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma
 ):
     """A for one observed transition, its TD error taken with the current networks."""
-    delta = td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma)
-    return augmentation(genome, features(delta, r, s, s2))
+    delta = _td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma)
+    return _augmentation(genome, _features(delta, r, s, s2))
 
 
 def genome_to_network(genome: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:

@@ -2,35 +2,38 @@
 
 Why not torch: the paper's networks are tiny (30 and 50 hidden units, batch 32), so an eager
 torch update is ~40 small ops at several microseconds of dispatch each, and the learner, not
-the simulator, dominates the run. Here every update is one call into compiled code; the
-expressions are kept in numpy style so they can be read against the equations, and
+the simulator, dominates the run. Here every update is one call into compiled code, and
 `tests/test_kernels.py` checks every gradient and the Adam step against torch autograd.
 
 Layout of a one-hidden-layer MLP `n_in -> n_hidden -> n_out` in its flat vector `theta`:
 `W1 (n_in, n_hidden) | b1 (n_hidden) | W2 (n_hidden, n_out) | b2 (n_out)`, so a layer is
-`x @ W + b` on row-vector batches.
+`x @ W + b` on row-vector batches. The critic's input is x = [s, a]: the first obs rows of
+its W1 take s, the rest take a.
 
-Compiled code is cached on disk (numba `cache=True`, see `NUMBA_CACHE_DIR`), so only the
-first process on a machine pays the compile time.
+Written to compile in a few seconds on a fresh worker (see `jit.py`): the matrix products
+are explicit loops, one batch row at a time (numba's `@` goes through BLAS wrappers whose
+shape checks and error messages took most of the ~25 s the array-expression version of this
+file needed), and the call graph is shallow: the entry points Python calls (`explore`,
+`act`, `replay_update`; `amr.transition_augmentation`) call the forward and backward passes,
+which call only `_unpack`. numba optimises and emits each function together with everything
+it calls, so every level of calls would compile the levels below it again.
 """
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
+
+from amr_ray.learner.jit import entry, helper
 
 ADAM_BETA1 = 0.9
 ADAM_BETA2 = 0.999
 ADAM_EPS = 1e-8
-
-_jit = nb.njit(cache=True, fastmath=False, nogil=True)
 
 
 def mlp_size(n_in: int, n_hidden: int, n_out: int) -> int:
     return n_in * n_hidden + n_hidden + n_hidden * n_out + n_out
 
 
-@_jit
 def unpack(theta, n_in, n_hidden, n_out):
     """Views (W1, b1, W2, b2) into `theta`; writing to them writes to `theta`."""
     o1 = n_in * n_hidden
@@ -43,143 +46,335 @@ def unpack(theta, n_in, n_hidden, n_out):
     return w1, b1, w2, b2
 
 
-@_jit
-def actor_forward(theta, s, n_hidden, low, high):
-    """mu(s) for a batch s (B, obs): tanh output scaled to [low, high]. Returns (z1, h, u, a)."""
-    w1, b1, w2, b2 = unpack(theta, s.shape[1], n_hidden, low.shape[0])
-    z1 = s @ w1 + b1
-    h = np.maximum(z1, 0.0)
-    u = np.tanh(h @ w2 + b2)
-    a = low + (u + 1.0) * (0.5 * (high - low))
+@helper
+def _unpack(theta, n_in, n_hidden, n_out):
+    """`unpack` as flat views: W1[p, j] is w1[p * n_hidden + j], W2[j, k] is w2[j * n_out + k]."""
+    o1 = n_in * n_hidden
+    o2 = o1 + n_hidden
+    o3 = o2 + n_hidden * n_out
+    return theta[:o1], theta[o1:o2], theta[o2:o3], theta[o3 : o3 + n_out]
+
+
+@helper
+def _relu(z):
+    """max(z, 0), NaN kept (as np.maximum)."""
+    return 0.0 if z <= 0.0 else z
+
+
+# -- the two matrix products that carry the work, unrolled by 4 ------------------------------
+@helper
+def _xw_acc(z, x, w, row0):
+    """z += x @ W[row0 : row0 + x.shape[1]] for z (B, nh), x (B, k) and a flat W (rows of nh).
+
+    Four rows of W per pass over z: a quarter of the loads and stores of z a plain loop needs.
+    """
+    n, k = x.shape
+    nh = z.shape[1]
+    p = 0
+    while p + 4 <= k:
+        o0 = (row0 + p) * nh
+        o1 = o0 + nh
+        o2 = o1 + nh
+        o3 = o2 + nh
+        for i in range(n):
+            x0, x1, x2, x3 = x[i, p], x[i, p + 1], x[i, p + 2], x[i, p + 3]
+            for j in range(nh):
+                z[i, j] += x0 * w[o0 + j] + x1 * w[o1 + j] + x2 * w[o2 + j] + x3 * w[o3 + j]
+        p += 4
+    while p < k:
+        o0 = (row0 + p) * nh
+        for i in range(n):
+            x0 = x[i, p]
+            for j in range(nh):
+                z[i, j] += x0 * w[o0 + j]
+        p += 1
+
+
+@helper
+def _xtd_acc(g, x, d, row0):
+    """G[row0 : row0 + x.shape[1]] += x.T @ d for a flat G (rows of nh), x (B, k), d (B, nh).
+
+    Four batch rows per pass over a row of G (as `_xw_acc`)."""
+    n, k = x.shape
+    nh = d.shape[1]
+    for p in range(k):
+        o = (row0 + p) * nh
+        i = 0
+        while i + 4 <= n:
+            x0, x1, x2, x3 = x[i, p], x[i + 1, p], x[i + 2, p], x[i + 3, p]
+            for j in range(nh):
+                g[o + j] += x0 * d[i, j] + x1 * d[i + 1, j] + x2 * d[i + 2, j] + x3 * d[i + 3, j]
+            i += 4
+        while i < n:
+            x0 = x[i, p]
+            for j in range(nh):
+                g[o + j] += x0 * d[i, j]
+            i += 1
+
+
+# -- forward passes ----------------------------------------------------------------------------
+@helper
+def _actor_forward(theta, s, n_hidden, low, high):
+    """mu(s) for a batch s (B, obs). Returns (z1, h, u, a):
+    z1 = s W1 + b1, h = relu(z1), u = tanh(h W2 + b2), a = low + (u + 1) (high - low) / 2."""
+    n, n_obs = s.shape
+    n_act = low.shape[0]
+    w1, b1, w2, b2 = _unpack(theta, n_obs, n_hidden, n_act)
+    z1 = np.empty((n, n_hidden))
+    h = np.empty((n, n_hidden))
+    u = np.empty((n, n_act))
+    a = np.empty((n, n_act))
+    for i in range(n):
+        for j in range(n_hidden):
+            z1[i, j] = b1[j]
+    _xw_acc(z1, s, w1, 0)
+    for i in range(n):
+        for j in range(n_hidden):
+            h[i, j] = _relu(z1[i, j])
+        for k in range(n_act):
+            acc = b2[k]
+            for j in range(n_hidden):
+                acc += h[i, j] * w2[j * n_act + k]
+            u[i, k] = np.tanh(acc)
+            a[i, k] = low[k] + (u[i, k] + 1.0) * (0.5 * (high[k] - low[k]))
     return z1, h, u, a
 
 
-@_jit
-def critic_forward(theta, x, n_hidden):
-    """Q(x) for x = [s, a] (B, obs+act). Returns (z, h, q) with q (B, 1)."""
-    w1, b1, w2, b2 = unpack(theta, x.shape[1], n_hidden, 1)
-    z = x @ w1 + b1
-    h = np.maximum(z, 0.0)
-    return z, h, h @ w2 + b2
+@helper
+def _critic_forward(theta, s, a, n_hidden):
+    """Q([s, a]) for a batch of s (B, obs) and a (B, act). Returns (z, h, q), q (B, 1):
+    z = [s, a] W1 + b1, h = relu(z), q = h W2 + b2."""
+    n, n_obs = s.shape
+    n_act = a.shape[1]
+    w1, b1, w2, b2 = _unpack(theta, n_obs + n_act, n_hidden, 1)
+    z = np.empty((n, n_hidden))
+    h = np.empty((n, n_hidden))
+    q = np.empty((n, 1))
+    for i in range(n):
+        for j in range(n_hidden):
+            z[i, j] = b1[j]
+    _xw_acc(z, s, w1, 0)
+    _xw_acc(z, a, w1, n_obs)
+    for i in range(n):
+        acc = b2[0]
+        for j in range(n_hidden):
+            h[i, j] = _relu(z[i, j])
+            acc += h[i, j] * w2[j]
+        q[i, 0] = acc
+    return z, h, q
 
 
-@_jit
-def act(theta, obs, n_hidden, low, high):
-    """The deterministic action mu(s) for one observation."""
-    return actor_forward(theta, obs.reshape((1, obs.shape[0])), n_hidden, low, high)[3][0]
-
-
-@_jit
-def explore(theta, obs, noise, n_hidden, low, high):
-    """clip(mu(s) + noise, low, high) for one observation."""
-    return np.minimum(np.maximum(act(theta, obs, n_hidden, low, high) + noise, low), high)
-
-
-@_jit
-def td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma):
-    """delta = r + gamma * (1 - terminated) * Q'(s', mu'(s')) - Q(s, a) for one transition."""
+@helper
+def _td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma):
     s2b = s2.reshape((1, s2.shape[0]))
-    a2 = actor_forward(actor_t, s2b, ha, low, high)[3]
-    q2 = critic_forward(critic_t, np.concatenate((s2b, a2), axis=1), hc)[2][0, 0]
-    x = np.concatenate((s, a)).reshape((1, s.shape[0] + a.shape[0]))
-    q = critic_forward(critic, x, hc)[2][0, 0]
-    return r + gamma * (1.0 - terminated) * q2 - q
+    a2 = _actor_forward(actor_t, s2b, ha, low, high)[3]
+    q2 = _critic_forward(critic_t, s2b, a2, hc)[2][0, 0]
+    q = _critic_forward(critic, s.reshape((1, s.shape[0])), a.reshape((1, a.shape[0])), hc)[2]
+    return r + gamma * (1.0 - terminated) * q2 - q[0, 0]
 
 
-@_jit
-def critic_grad(critic, x, y, hc):
-    """Gradient of L = mean((Q(x) - y)^2) w.r.t. the flat critic vector, and L."""
-    w2 = unpack(critic, x.shape[1], hc, 1)[2]
-    z, h, q = critic_forward(critic, x, hc)
-    err = q - y
-    dq = err * (2.0 / x.shape[0])
-    grad = np.empty_like(critic)
-    g_w1, g_b1, g_w2, g_b2 = unpack(grad, x.shape[1], hc, 1)
-    g_w2[:] = h.T @ dq
-    g_b2[:] = dq.sum()
-    dz = (dq @ w2.T) * (z > 0.0)
-    g_w1[:] = x.T @ dz
-    g_b1[:] = dz.sum(axis=0)
-    return grad, np.mean(err * err)
+# -- backward passes -----------------------------------------------------------------------------
+@helper
+def _critic_backward(critic, s, a, z, h, q, y, hc):
+    """Gradient of L = mean((q - y)^2) w.r.t. the flat critic vector, and L, given the forward
+    pass (z, h, q) of [s, a]. Per row: dq = 2 (q - y) / B, dW2 = h^T dq, db2 = dq,
+    dz = dq W2^T * (z > 0), dW1 = [s, a]^T dz, db1 = dz."""
+    n, n_obs = s.shape
+    n_act = a.shape[1]
+    w2 = _unpack(critic, n_obs + n_act, hc, 1)[2]
+    grad = np.zeros(critic.shape[0])
+    g_w1, g_b1, g_w2, g_b2 = _unpack(grad, n_obs + n_act, hc, 1)
+    dz = np.empty((n, hc))
+    loss = 0.0
+    for i in range(n):
+        err = q[i, 0] - y[i, 0]
+        loss += err * err
+        dq = err * (2.0 / n)
+        g_b2[0] += dq
+        for j in range(hc):
+            g_w2[j] += h[i, j] * dq
+            dz[i, j] = dq * w2[j] if z[i, j] > 0.0 else 0.0
+            g_b1[j] += dz[i, j]
+    _xtd_acc(g_w1, s, dz, 0)
+    _xtd_acc(g_w1, a, dz, n_obs)
+    return grad, loss / n
 
 
-@_jit
-def actor_grad(actor, critic, s, ha, hc, low, high):
-    """Gradient of J = -mean(Q(s, mu(s))) w.r.t. the flat actor vector, and J."""
-    z1, h, u, a = actor_forward(actor, s, ha, low, high)
-    x = np.concatenate((s, a), axis=1)
-    cw1, _, cw2, _ = unpack(critic, x.shape[1], hc, 1)
-    z, _, q = critic_forward(critic, x, hc)
-    dq = np.full(q.shape, -1.0 / s.shape[0])
-    dx = ((dq @ cw2.T) * (z > 0.0)) @ cw1.T
-    da = dx[:, s.shape[1] :]
-    du = da * (0.5 * (high - low)) * (1.0 - u * u)
-    w2 = unpack(actor, s.shape[1], ha, low.shape[0])[2]
-    grad = np.empty_like(actor)
-    g_w1, g_b1, g_w2, g_b2 = unpack(grad, s.shape[1], ha, low.shape[0])
-    g_w2[:] = h.T @ du
-    g_b2[:] = du.sum(axis=0)
-    dz1 = (du @ w2.T) * (z1 > 0.0)
-    g_w1[:] = s.T @ dz1
-    g_b1[:] = dz1.sum(axis=0)
-    return grad, -np.mean(q)
+@helper
+def _actor_backward(actor, critic, s, z1, h, u, z, q, ha, hc, low, high):
+    """Gradient of J = -mean(Q(s, mu(s))) w.r.t. the flat actor vector, and J, given the
+    actor's forward pass (z1, h, u) of s and the critic's (z, q) of [s, mu(s)]. Per row:
+    dq = -1/B, dzc = dq W2c^T * (z > 0), da = dzc W1c[act rows]^T,
+    du = da (high - low) / 2 (1 - u^2), dW2 = h^T du, db2 = du,
+    dz1 = du W2^T * (z1 > 0), dW1 = s^T dz1, db1 = dz1."""
+    n, n_obs = s.shape
+    n_act = low.shape[0]
+    cw1, _, cw2, _ = _unpack(critic, n_obs + n_act, hc, 1)
+    w2 = _unpack(actor, n_obs, ha, n_act)[2]
+    grad = np.zeros(actor.shape[0])
+    g_w1, g_b1, g_w2, g_b2 = _unpack(grad, n_obs, ha, n_act)
+    dq = -1.0 / n
+    dzc = np.empty(hc)
+    du = np.empty(n_act)
+    dz1 = np.empty((n, ha))
+    q_sum = 0.0
+    for i in range(n):
+        q_sum += q[i, 0]
+        for j in range(hc):
+            dzc[j] = dq * cw2[j] if z[i, j] > 0.0 else 0.0
+        for k in range(n_act):
+            da = 0.0
+            for j in range(hc):
+                da += dzc[j] * cw1[(n_obs + k) * hc + j]
+            du[k] = da * (0.5 * (high[k] - low[k])) * (1.0 - u[i, k] * u[i, k])
+            g_b2[k] += du[k]
+        for j in range(ha):
+            d = 0.0
+            for k in range(n_act):
+                g_w2[j * n_act + k] += h[i, j] * du[k]
+                d += du[k] * w2[j * n_act + k]
+            dz1[i, j] = d if z1[i, j] > 0.0 else 0.0
+            g_b1[j] += dz1[i, j]
+    _xtd_acc(g_w1, s, dz1, 0)
+    return grad, -q_sum / n
 
 
-@_jit
-def adam_step(theta, grad, m, v, step, lr):
-    """One Adam step in place, as torch.optim.Adam (no weight decay, no amsgrad)."""
-    m *= ADAM_BETA1
-    m += (1.0 - ADAM_BETA1) * grad
-    v *= ADAM_BETA2
-    v += (1.0 - ADAM_BETA2) * grad * grad
+# -- optimiser -------------------------------------------------------------------------------------
+@helper
+def _adam_step(theta, grad, m, v, step, lr):
     bias1 = 1.0 - ADAM_BETA1**step
     bias2_sqrt = np.sqrt(1.0 - ADAM_BETA2**step)
-    theta -= (lr / bias1) * m / (np.sqrt(v) / bias2_sqrt + ADAM_EPS)
+    for i in range(theta.shape[0]):
+        g = grad[i]
+        m[i] = m[i] * ADAM_BETA1 + (1.0 - ADAM_BETA1) * g
+        v[i] = v[i] * ADAM_BETA2 + (1.0 - ADAM_BETA2) * g * g
+        theta[i] -= (lr / bias1) * m[i] / (np.sqrt(v[i]) / bias2_sqrt + ADAM_EPS)
 
 
-@_jit
+@helper
+def _soft_update(target, source, tau):
+    for i in range(target.shape[0]):
+        target[i] = target[i] * (1.0 - tau) + tau * source[i]
+
+
+# -- entry points (what Python calls) ---------------------------------------------------------
+@entry
+def actor_forward(theta, s, n_hidden, low, high):
+    """mu(s) for a batch s (B, obs): tanh output scaled to [low, high]. Returns (z1, h, u, a)."""
+    return _actor_forward(theta, s, n_hidden, low, high)
+
+
+@entry
+def critic_forward(theta, x, n_hidden):
+    """Q(x) for x = [s, a] (B, obs+act). Returns (z, h, q) with q (B, 1)."""
+    return _critic_forward(theta, x, np.empty((x.shape[0], 0)), n_hidden)
+
+
+@entry
+def act(theta, obs, n_hidden, low, high):
+    """The deterministic action mu(s) for one observation."""
+    return _actor_forward(theta, obs.reshape((1, obs.shape[0])), n_hidden, low, high)[3][0]
+
+
+@entry
+def explore(theta, obs, noise, n_hidden, low, high):
+    """clip(mu(s) + noise, low, high) for one observation."""
+    a = _actor_forward(theta, obs.reshape((1, obs.shape[0])), n_hidden, low, high)[3][0]
+    for k in range(a.shape[0]):  # NaN stays NaN, as with np.minimum/np.maximum
+        a[k] += noise[k]
+        if a[k] < low[k]:
+            a[k] = low[k]
+        if a[k] > high[k]:
+            a[k] = high[k]
+    return a
+
+
+@entry
+def td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma):
+    """delta = r + gamma * (1 - terminated) * Q'(s', mu'(s')) - Q(s, a) for one transition."""
+    return _td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma)
+
+
+@entry
+def critic_grad(critic, x, y, hc):
+    """Gradient of L = mean((Q(x) - y)^2) w.r.t. the flat critic vector, and L."""
+    none = np.empty((x.shape[0], 0))
+    z, h, q = _critic_forward(critic, x, none, hc)
+    return _critic_backward(critic, x, none, z, h, q, y, hc)
+
+
+@entry
+def actor_grad(actor, critic, s, ha, hc, low, high):
+    """Gradient of J = -mean(Q(s, mu(s))) w.r.t. the flat actor vector, and J."""
+    z1, h, u, a = _actor_forward(actor, s, ha, low, high)
+    z, _, q = _critic_forward(critic, s, a, hc)
+    return _actor_backward(actor, critic, s, z1, h, u, z, q, ha, hc, low, high)
+
+
+@entry
+def adam_step(theta, grad, m, v, step, lr):
+    """One Adam step in place, as torch.optim.Adam (no weight decay, no amsgrad)."""
+    _adam_step(theta, grad, m, v, step, lr)
+
+
+@entry
 def soft_update(target, source, tau):
-    target *= 1.0 - tau
-    target += tau * source
+    """target <- (1 - tau) target + tau source, in place."""
+    _soft_update(target, source, tau)
 
 
-@_jit
-def ddpg_update(
-    actor, critic, actor_t, critic_t,
-    m_actor, v_actor, m_critic, v_critic, step,
-    s, a, r, s2, terminated,
-    ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
-):  # fmt: skip
-    """One DDPG update on a minibatch (Algorithm 1): critic, then actor, then both targets.
-
-    r is the (augmented) reward stored in replay, r and terminated are (B, 1).
-    Returns (critic_loss, actor_loss).
-    """
-    a2 = actor_forward(actor_t, s2, ha, low, high)[3]
-    q2 = critic_forward(critic_t, np.concatenate((s2, a2), axis=1), hc)[2]
-    y = r + gamma * (1.0 - terminated) * q2
-    g_critic, critic_loss = critic_grad(critic, np.concatenate((s, a), axis=1), y, hc)
-    adam_step(critic, g_critic, m_critic, v_critic, step, critic_lr)
-
-    g_actor, actor_loss = actor_grad(actor, critic, s, ha, hc, low, high)
-    adam_step(actor, g_actor, m_actor, v_actor, step, actor_lr)
-
-    soft_update(critic_t, critic, tau)
-    soft_update(actor_t, actor, tau)
-    return critic_loss, actor_loss
-
-
-@_jit
+@entry
 def replay_update(
     actor, critic, actor_t, critic_t,
     m_actor, v_actor, m_critic, v_critic, step,
     obs, actions, rewards, next_obs, terminated, idx,
     ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
 ):  # fmt: skip
-    """`ddpg_update` on the replay rows `idx` (gathered here to save a round of dispatch)."""
-    return ddpg_update(
+    """One DDPG update (Algorithm 1) on the replay rows `idx`: critic, then actor, then both
+    targets. `rewards` holds the (augmented) reward r', `rewards` and `terminated` are (N, 1).
+    Returns (critic_loss, actor_loss)."""
+    n = idx.shape[0]
+    s = np.empty((n, obs.shape[1]))
+    a = np.empty((n, actions.shape[1]))
+    s2 = np.empty((n, next_obs.shape[1]))
+    for i in range(n):
+        for p in range(obs.shape[1]):
+            s[i, p] = obs[idx[i], p]
+            s2[i, p] = next_obs[idx[i], p]
+        for k in range(actions.shape[1]):
+            a[i, k] = actions[idx[i], k]
+
+    # y = r' + gamma (1 - terminated) Q'(s', mu'(s'))
+    a2 = _actor_forward(actor_t, s2, ha, low, high)[3]
+    q2 = _critic_forward(critic_t, s2, a2, hc)[2]
+    y = np.empty((n, 1))
+    for i in range(n):
+        y[i, 0] = rewards[idx[i], 0] + gamma * (1.0 - terminated[idx[i], 0]) * q2[i, 0]
+    # critic: Adam step on mean (y - Q(s, a))^2
+    z, h, q = _critic_forward(critic, s, a, hc)
+    g_critic, critic_loss = _critic_backward(critic, s, a, z, h, q, y, hc)
+    _adam_step(critic, g_critic, m_critic, v_critic, step, critic_lr)
+    # actor: Adam step on -mean Q(s, mu(s)), with the critic just updated
+    z1, h1, u, mu = _actor_forward(actor, s, ha, low, high)
+    zc, _, qc = _critic_forward(critic, s, mu, hc)
+    g_actor, actor_loss = _actor_backward(actor, critic, s, z1, h1, u, zc, qc, ha, hc, low, high)
+    _adam_step(actor, g_actor, m_actor, v_actor, step, actor_lr)
+    # targets
+    _soft_update(critic_t, critic, tau)
+    _soft_update(actor_t, actor, tau)
+    return critic_loss, actor_loss
+
+
+def ddpg_update(
+    actor, critic, actor_t, critic_t,
+    m_actor, v_actor, m_critic, v_critic, step,
+    s, a, r, s2, terminated,
+    ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
+):  # fmt: skip
+    """`replay_update` on a whole minibatch (B, ...) (r and terminated (B, 1)), in order."""
+    return replay_update(
         actor, critic, actor_t, critic_t,
         m_actor, v_actor, m_critic, v_critic, step,
-        obs[idx], actions[idx], rewards[idx], next_obs[idx], terminated[idx],
+        s, a, r, s2, terminated, np.arange(s.shape[0]),
         ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
     )  # fmt: skip

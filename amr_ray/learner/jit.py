@@ -1,0 +1,99 @@
+"""How the learner's kernels are compiled and cached: the numba decorators of kernels.py/amr.py.
+
+Compiling everything takes a fresh process a few seconds (kernels.py says how it is kept
+short); the result is cached on disk, in a directory keyed by the *content* of the modules
+with compiled code (`SOURCES`), not by their path as numba's own cache is. So a job shipped
+with `ray job submit --working-dir` (which unpacks the code at a new path for every job)
+loads what an earlier job, the Docker image build, or `python -m amr_ray.learner.precompile`
+compiled on that node, and an edit to any of these modules (amr.py's compiled code calls
+kernels.py's) recompiles all of them, where numba's cache would only see the edited file.
+
+The cache lives under `$NUMBA_CACHE_DIR` if set, else `$XDG_CACHE_HOME/amr-ray/numba`
+(default `~/.cache/amr-ray/numba`), in `learner-<digest>/`; if that is not writable, numba's
+own locations are used (next to the sources, then the user-wide numba cache).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+from pathlib import Path
+from typing import ClassVar
+
+import numba as nb
+from numba.core import caching
+
+SOURCES = ("jit.py", "kernels.py", "amr.py")  # every module of this package with compiled code
+
+_FLAGS = {"fastmath": False, "error_model": "numpy"}
+
+
+@functools.cache
+def source_digest() -> str:
+    """sha256 over the names and bytes of `SOURCES`: the cache's key (with numba's own keys:
+    numba version, signature, CPU)."""
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for name in SOURCES:
+        h.update(name.encode() + b"\0" + (here / name).read_bytes() + b"\0")
+    return h.hexdigest()[:24]
+
+
+def cache_root() -> Path:
+    if nb.config.CACHE_DIR:
+        return Path(nb.config.CACHE_DIR)
+    xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(xdg) / "amr-ray" / "numba"
+
+
+def cache_dir() -> Path:
+    return cache_root() / f"learner-{source_digest()}"
+
+
+class _ContentKeyedLocator(caching._CacheLocator):
+    def __init__(self, py_func, py_file):
+        self._py_file = py_file  # numba's warnings read it
+        self._lineno = py_func.__code__.co_firstlineno
+        self._cache_path = str(cache_dir())
+
+    def get_cache_path(self):
+        return self._cache_path
+
+    def get_source_stamp(self):
+        return source_digest()
+
+    def get_disambiguator(self):
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        self = cls(py_func, py_file)
+        try:
+            self.ensure_cache_path()
+        except OSError:
+            return None  # not writable: the next locator (numba's own) is tried
+        return self
+
+
+class _CacheImpl(caching.CompileResultCacheImpl):
+    _locator_classes: ClassVar[list] = [
+        _ContentKeyedLocator,
+        *caching.CompileResultCacheImpl._locator_classes,
+    ]
+
+
+class _FunctionCache(caching.FunctionCache):
+    _impl_class = _CacheImpl
+
+
+def entry(fn):
+    """A function Python calls: compiled on its first call, cached on disk by content."""
+    dispatcher = nb.njit(nogil=True, **_FLAGS)(fn)
+    dispatcher._cache = _FunctionCache(dispatcher.py_func)
+    return dispatcher
+
+
+# A function only compiled code calls: compiled (with its callers) when one of them is, and
+# without the Python and C wrappers numba would otherwise build for it.
+helper = nb.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **_FLAGS)

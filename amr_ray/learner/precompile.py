@@ -1,0 +1,55 @@
+"""Compile (or load from the on-disk cache) every kernel a trial or an evaluation calls.
+
+    python -m amr_ray.learner.precompile      # prints the seconds it took and the cache dir
+
+The Docker image runs this at build time; a worker that finds the cache (same code, same
+numba, same CPU) loads it in well under a second. Calling this is never required: the
+kernels compile on their first call anyway. The dummy arguments below have exactly the
+types the learner passes (float64 C-contiguous arrays, int64 indices, Python ints and
+floats), which is all a compiled signature depends on; `tests/test_kernels.py` checks that
+a short real run adds no signature to these.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from amr_ray.learner import amr, kernels
+from amr_ray.learner.jit import cache_dir
+
+TRIAL_KERNELS = (kernels.explore, kernels.act, amr.transition_augmentation, kernels.replay_update)
+
+
+def compile_all() -> float:
+    """Compile every kernel in TRIAL_KERNELS for the learner's argument types; seconds taken."""
+    t0 = time.perf_counter()
+    n_obs, n_act, ha, hc, n = 3, 2, 4, 5, 8
+    actor = np.zeros(kernels.mlp_size(n_obs, ha, n_act))
+    critic = np.zeros(kernels.mlp_size(n_obs + n_act, hc, 1))
+    low, high = -np.ones(n_act), np.ones(n_act)
+    s, a = np.zeros(n_obs), np.zeros(n_act)
+    kernels.explore(actor, s, np.zeros(n_act), ha, low, high)
+    kernels.act(actor, s, ha, low, high)
+    genome = np.zeros(amr.GENOME_SIZE)
+    amr.transition_augmentation(
+        genome, actor, critic, critic, s, a, 0.0, s, 0.0, ha, hc, low, high, 0.99
+    )
+    moments = [np.zeros_like(x) for x in (actor, actor, critic, critic)]
+    rows = [np.zeros((n, d)) for d in (n_obs, n_act, 1, n_obs, 1)]
+    idx = np.zeros(4, dtype=np.int64)
+    kernels.replay_update(
+        actor.copy(), critic.copy(), actor.copy(), critic.copy(), *moments, 1,
+        *rows, idx, ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3,
+    )  # fmt: skip
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    seconds = compile_all()
+    print(f"learner kernels ready in {seconds:.2f} s (cache: {cache_dir()})")
+
+
+if __name__ == "__main__":
+    main()
