@@ -11,9 +11,13 @@
 FROM rayproject/ray:2.61.0-py311-cpu
 
 # Single-threaded BLAS per process: one trial per CPU, and Ray starts many processes per node.
+# NUMBA_CACHE_DIR: where the build below leaves the compiled learner kernels and every worker
+# looks for them (amr_ray/learner/jit.py keys them by the code's content, so a job submitted
+# with --working-dir and unchanged kernels uses them too).
 ENV OMP_NUM_THREADS=1 \
     MKL_NUM_THREADS=1 \
     OPENBLAS_NUM_THREADS=1 \
+    NUMBA_CACHE_DIR=/home/ray/.cache/amr-ray/numba \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
@@ -24,10 +28,13 @@ COPY --chown=ray:users tune_configs ./tune_configs
 
 # A regular (non-editable) install of the project. Ray itself is already in the image at the
 # pinned version, so pip keeps it; the CPU wheel index keeps torch free of CUDA libraries.
-# The last command checks the console script and compiles (and caches) the numba kernels.
+# Then: the console script works, the learner kernels are compiled into NUMBA_CACHE_DIR, a
+# second process finds all of them there (the build fails if not), and a short trial runs.
 RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu . \
     && python -c "import ray, sys; assert ray.__version__ == '2.61.0', ray.__version__" \
     && amr-ray --help > /dev/null \
+    && python -m amr_ray.learner.precompile \
+    && python -m amr_ray.learner.precompile --require-cached \
     && amr-ray bench --env Reacher-v5 --steps 1200 --json
 
 # The Ray image's default (bash) is kept: the cluster launcher and KubeRay run `ray start`.

@@ -1,6 +1,7 @@
 """Compile (or load from the on-disk cache) every kernel a trial or an evaluation calls.
 
     python -m amr_ray.learner.precompile      # prints the seconds it took and the cache dir
+    python -m amr_ray.learner.precompile --require-cached   # exit 1 if anything compiled
 
 The Docker image runs this at build time; a worker that finds the cache (same code, same
 numba, same CPU) loads it in well under a second. Calling this is never required: the
@@ -12,6 +13,7 @@ a short real run adds no signature to these.
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -46,10 +48,22 @@ def compile_all() -> float:
     return time.perf_counter() - t0
 
 
-def main() -> None:
+def compiled_here() -> list[str]:
+    """The kernels this process compiled instead of loading them from the cache."""
+    return [k.py_func.__name__ for k in TRIAL_KERNELS if sum(k.stats.cache_misses.values())]
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
     seconds = compile_all()
-    print(f"learner kernels ready in {seconds:.2f} s (cache: {cache_dir()})")
+    compiled = compiled_here()
+    how = f"compiled {', '.join(compiled)}" if compiled else "all loaded from the cache"
+    print(f"learner kernels ready in {seconds:.2f} s, {how} (cache: {cache_dir()})")
+    if "--require-cached" in argv and compiled:
+        print("precompile: --require-cached, but the cache did not have them", file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
