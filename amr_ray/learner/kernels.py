@@ -66,7 +66,8 @@ def _relu(z):
 def _xw_acc(z, x, w, row0):
     """z += x @ W[row0 : row0 + x.shape[1]] for z (B, nh), x (B, k) and a flat W (rows of nh).
 
-    Four rows of W per pass over z: a quarter of the loads and stores of z a plain loop needs.
+    Four rows of W per pass over z (then two, then one): a quarter of the loads and stores of
+    z a plain loop needs.
     """
     n, k = x.shape
     nh = z.shape[1]
@@ -81,13 +82,20 @@ def _xw_acc(z, x, w, row0):
             for j in range(nh):
                 z[i, j] += x0 * w[o0 + j] + x1 * w[o1 + j] + x2 * w[o2 + j] + x3 * w[o3 + j]
         p += 4
-    while p < k:
+    if p + 2 <= k:
+        o0 = (row0 + p) * nh
+        o1 = o0 + nh
+        for i in range(n):
+            x0, x1 = x[i, p], x[i, p + 1]
+            for j in range(nh):
+                z[i, j] += x0 * w[o0 + j] + x1 * w[o1 + j]
+        p += 2
+    if p < k:
         o0 = (row0 + p) * nh
         for i in range(n):
             x0 = x[i, p]
             for j in range(nh):
                 z[i, j] += x0 * w[o0 + j]
-        p += 1
 
 
 @helper
@@ -147,14 +155,18 @@ def _critic_forward(theta, s, a, n_hidden):
     n, n_obs = s.shape
     n_act = a.shape[1]
     w1, b1, w2, b2 = _unpack(theta, n_obs + n_act, n_hidden, 1)
+    x = np.empty((n, n_obs + n_act))  # [s, a]: one pass of _xw_acc over z, not two
     z = np.empty((n, n_hidden))
     h = np.empty((n, n_hidden))
     q = np.empty((n, 1))
     for i in range(n):
+        for p in range(n_obs):
+            x[i, p] = s[i, p]
+        for p in range(n_act):
+            x[i, n_obs + p] = a[i, p]
         for j in range(n_hidden):
             z[i, j] = b1[j]
-    _xw_acc(z, s, w1, 0)
-    _xw_acc(z, a, w1, n_obs)
+    _xw_acc(z, x, w1, 0)
     for i in range(n):
         acc = b2[0]
         for j in range(n_hidden):
