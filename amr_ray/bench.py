@@ -4,8 +4,9 @@ steps_per_s is the steady state: env steps per second over the episodes that run
 after learning has started (compilation and the no-learning warm-up excluded); warmup_s is
 process start to the end of the first learning step: imports, the `learning_starts` steps
 without learning, and any compilation or compiled-code cache loading. The compiled kernels
-are cached on disk (numba), so a machine's first process pays ~30 s here and later ones
-~1 s: run `amr-ray bench` twice to see both.
+are cached on disk (amr_ray/learner/jit.py), so a machine's first process also pays the
+compile (a few seconds) here and later ones only the loading: run `amr-ray bench` twice to
+see both, or `python benchmarks/cold_start.py`.
 """
 
 from __future__ import annotations
