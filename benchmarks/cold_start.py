@@ -49,7 +49,11 @@ def trial(env_id: str, steps: int) -> dict:
     t0, c0 = time.time(), time.process_time()
     import amr_ray
     import amr_ray.bench
-    from amr_ray.learner import jit
+
+    try:
+        from amr_ray.learner.jit import cache_dir
+    except ImportError:  # a version before the content-keyed cache: numba's own
+        cache_dir = lambda: "numba's default"  # noqa: E731
 
     # warmup_s from the start of this trial, not of the (maybe long-lived) process
     amr_ray.bench.process_start_time = lambda: t0
@@ -57,7 +61,7 @@ def trial(env_id: str, steps: int) -> dict:
     out["trial_s"] = time.time() - t0
     out["cpu_s"] = time.process_time() - c0
     out["code"] = str(Path(amr_ray.__file__).parent)
-    out["cache_dir"] = str(jit.cache_dir())
+    out["cache_dir"] = str(cache_dir())
     return out
 
 
