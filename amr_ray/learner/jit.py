@@ -97,3 +97,7 @@ def entry(fn):
 # A function only compiled code calls: compiled (with its callers) when one of them is, and
 # without the Python and C wrappers numba would otherwise build for it.
 helper = nb.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **_FLAGS)
+
+# A few lines of calls: copied into each caller's numba IR, so no library of its own is
+# optimised and emitted. (Inlining large bodies this way compiles much slower than `helper`.)
+inlined = nb.njit(inline="always", **_FLAGS)

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from amr_ray.learner.jit import entry, helper
+from amr_ray.learner.jit import entry, helper, inlined
 
 ADAM_BETA1 = 0.9
 ADAM_BETA2 = 0.999
@@ -48,7 +48,9 @@ def unpack(theta, n_in, n_hidden, n_out):
 
 @helper
 def _unpack(theta, n_in, n_hidden, n_out):
-    """`unpack` as flat views: W1[p, j] is w1[p * n_hidden + j], W2[j, k] is w2[j * n_out + k]."""
+    """`unpack` as flat views: W1[p, j] is w1[p * n_hidden + j], W2[j, k] is w2[j * n_out + k].
+
+    (The critic passes n_out as np.int64(1): a literal 1 would compile a second `_unpack`.)"""
     o1 = n_in * n_hidden
     o2 = o1 + n_hidden
     o3 = o2 + n_hidden * n_out
@@ -63,8 +65,8 @@ def _relu(z):
 
 # -- the two matrix products that carry the work, unrolled by 4 ------------------------------
 @helper
-def _xw_acc(z, x, w, row0):
-    """z += x @ W[row0 : row0 + x.shape[1]] for z (B, nh), x (B, k) and a flat W (rows of nh).
+def _xw_acc(z, x, w):
+    """z += x @ W for z (B, nh), x (B, k) and W (k, nh) flat.
 
     Four rows of W per pass over z (then two, then one): a quarter of the loads and stores of
     z a plain loop needs.
@@ -73,7 +75,7 @@ def _xw_acc(z, x, w, row0):
     nh = z.shape[1]
     p = 0
     while p + 4 <= k:
-        o0 = (row0 + p) * nh
+        o0 = p * nh
         o1 = o0 + nh
         o2 = o1 + nh
         o3 = o2 + nh
@@ -83,7 +85,7 @@ def _xw_acc(z, x, w, row0):
                 z[i, j] += x0 * w[o0 + j] + x1 * w[o1 + j] + x2 * w[o2 + j] + x3 * w[o3 + j]
         p += 4
     if p + 2 <= k:
-        o0 = (row0 + p) * nh
+        o0 = p * nh
         o1 = o0 + nh
         for i in range(n):
             x0, x1 = x[i, p], x[i, p + 1]
@@ -91,7 +93,7 @@ def _xw_acc(z, x, w, row0):
                 z[i, j] += x0 * w[o0 + j] + x1 * w[o1 + j]
         p += 2
     if p < k:
-        o0 = (row0 + p) * nh
+        o0 = p * nh
         for i in range(n):
             x0 = x[i, p]
             for j in range(nh):
@@ -99,14 +101,14 @@ def _xw_acc(z, x, w, row0):
 
 
 @helper
-def _xtd_acc(g, x, d, row0):
-    """G[row0 : row0 + x.shape[1]] += x.T @ d for a flat G (rows of nh), x (B, k), d (B, nh).
+def _xtd_acc(g, x, d):
+    """G += x.T @ d for x (B, k), d (B, nh) and the first k rows of a flat G (rows of nh).
 
     Four batch rows per pass over a row of G (as `_xw_acc`)."""
     n, k = x.shape
     nh = d.shape[1]
     for p in range(k):
-        o = (row0 + p) * nh
+        o = p * nh
         i = 0
         while i + 4 <= n:
             x0, x1, x2, x3 = x[i, p], x[i + 1, p], x[i + 2, p], x[i + 3, p]
@@ -135,7 +137,7 @@ def _actor_forward(theta, s, n_hidden, low, high):
     for i in range(n):
         for j in range(n_hidden):
             z1[i, j] = b1[j]
-    _xw_acc(z1, s, w1, 0)
+    _xw_acc(z1, s, w1)
     for i in range(n):
         for j in range(n_hidden):
             h[i, j] = _relu(z1[i, j])
@@ -154,7 +156,7 @@ def _critic_forward(theta, s, a, n_hidden):
     z = [s, a] W1 + b1, h = relu(z), q = h W2 + b2."""
     n, n_obs = s.shape
     n_act = a.shape[1]
-    w1, b1, w2, b2 = _unpack(theta, n_obs + n_act, n_hidden, 1)
+    w1, b1, w2, b2 = _unpack(theta, n_obs + n_act, n_hidden, np.int64(1))
     x = np.empty((n, n_obs + n_act))  # [s, a]: one pass of _xw_acc over z, not two
     z = np.empty((n, n_hidden))
     h = np.empty((n, n_hidden))
@@ -166,7 +168,7 @@ def _critic_forward(theta, s, a, n_hidden):
             x[i, n_obs + p] = a[i, p]
         for j in range(n_hidden):
             z[i, j] = b1[j]
-    _xw_acc(z, x, w1, 0)
+    _xw_acc(z, x, w1)
     for i in range(n):
         acc = b2[0]
         for j in range(n_hidden):
@@ -176,7 +178,7 @@ def _critic_forward(theta, s, a, n_hidden):
     return z, h, q
 
 
-@helper
+@inlined
 def _td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma):
     s2b = s2.reshape((1, s2.shape[0]))
     a2 = _actor_forward(actor_t, s2b, ha, low, high)[3]
@@ -193,9 +195,9 @@ def _critic_backward(critic, s, a, z, h, q, y, hc):
     dz = dq W2^T * (z > 0), dW1 = [s, a]^T dz, db1 = dz."""
     n, n_obs = s.shape
     n_act = a.shape[1]
-    w2 = _unpack(critic, n_obs + n_act, hc, 1)[2]
+    w2 = _unpack(critic, n_obs + n_act, hc, np.int64(1))[2]
     grad = np.zeros(critic.shape[0])
-    g_w1, g_b1, g_w2, g_b2 = _unpack(grad, n_obs + n_act, hc, 1)
+    g_w1, g_b1, g_w2, g_b2 = _unpack(grad, n_obs + n_act, hc, np.int64(1))
     dz = np.empty((n, hc))
     loss = 0.0
     for i in range(n):
@@ -207,8 +209,8 @@ def _critic_backward(critic, s, a, z, h, q, y, hc):
             g_w2[j] += h[i, j] * dq
             dz[i, j] = dq * w2[j] if z[i, j] > 0.0 else 0.0
             g_b1[j] += dz[i, j]
-    _xtd_acc(g_w1, s, dz, 0)
-    _xtd_acc(g_w1, a, dz, n_obs)
+    _xtd_acc(g_w1, s, dz)
+    _xtd_acc(g_w1[n_obs * hc :], a, dz)
     return grad, loss / n
 
 
@@ -221,7 +223,7 @@ def _actor_backward(actor, critic, s, z1, h, u, z, q, ha, hc, low, high):
     dz1 = du W2^T * (z1 > 0), dW1 = s^T dz1, db1 = dz1."""
     n, n_obs = s.shape
     n_act = low.shape[0]
-    cw1, _, cw2, _ = _unpack(critic, n_obs + n_act, hc, 1)
+    cw1, _, cw2, _ = _unpack(critic, n_obs + n_act, hc, np.int64(1))
     w2 = _unpack(actor, n_obs, ha, n_act)[2]
     grad = np.zeros(actor.shape[0])
     g_w1, g_b1, g_w2, g_b2 = _unpack(grad, n_obs, ha, n_act)
@@ -247,7 +249,7 @@ def _actor_backward(actor, critic, s, z1, h, u, z, q, ha, hc, low, high):
                 d += du[k] * w2[j * n_act + k]
             dz1[i, j] = d if z1[i, j] > 0.0 else 0.0
             g_b1[j] += dz1[i, j]
-    _xtd_acc(g_w1, s, dz1, 0)
+    _xtd_acc(g_w1, s, dz1)
     return grad, -q_sum / n
 
 
