@@ -224,6 +224,7 @@ def _probe(pkg_root, cache):
     return int(hits)
 
 
+@pytest.mark.slow  # three fresh processes, two of them compiling
 def test_cache_is_keyed_by_content_not_path(tmp_path):
     """The package at a new path (as `ray job submit --working-dir` unpacks it) loads what a
     copy elsewhere compiled; an edit to any compiled module compiles afresh."""
