@@ -23,6 +23,7 @@ from typing import ClassVar
 
 import numba as nb
 from numba.core import caching
+from numba.core import config as nb_config
 
 SOURCES = ("jit.py", "kernels.py", "amr.py")  # every module of this package with compiled code
 
@@ -87,10 +88,32 @@ class _FunctionCache(caching.FunctionCache):
     _impl_class = _CacheImpl
 
 
+# LLVM optimisation level for the kernels (numba's default is 3). Measured on the paper's
+# sizes: the same update, act and augment times at 1 as at 3 (the loops are simple and the
+# vectoriser runs at both), and about 1.5 s less compiling. NUMBA_OPT, if set, wins.
+OPT_LEVEL = 1
+
+
+def _at_opt_level(compile_):
+    def compile_at_opt_level(sig):
+        if "NUMBA_OPT" in os.environ:
+            return compile_(sig)
+        saved = nb.config.OPT  # read by numba's pass builders while it compiles
+        nb.config.OPT = nb_config._OptLevel(OPT_LEVEL)
+        try:
+            return compile_(sig)
+        finally:
+            nb.config.OPT = saved
+
+    return compile_at_opt_level
+
+
 def entry(fn):
-    """A function Python calls: compiled on its first call, cached on disk by content."""
+    """A function Python calls: compiled on its first call (with the helpers it calls, at
+    OPT_LEVEL), cached on disk by content."""
     dispatcher = nb.njit(nogil=True, **_FLAGS)(fn)
     dispatcher._cache = _FunctionCache(dispatcher.py_func)
+    dispatcher.compile = _at_opt_level(dispatcher.compile)
     return dispatcher
 
 
