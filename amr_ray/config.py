@@ -7,6 +7,7 @@ anything starts; `ConfigError` carries one line that names the offending field.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any, Literal
 
@@ -98,6 +99,45 @@ class FaultRule(_Section):
     at_episode: int = Field(1, ge=0)
     # crash on the first `times` attempts (retries included); a large number: every attempt
     times: int = Field(1, ge=1)
+    # in a study: only this population's member (None: that member of every population)
+    population: str | None = None
+
+
+# A population's name prefixes its member keys (`reacher-s1.g003-amr-07`) and so its result
+# files: letters, digits, '-' and '_', starting with a letter or digit, no '.' (the separator).
+POPULATION_NAME = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"
+# The sections a population may override, field by field; the rest is the run's.
+POPULATION_SECTIONS = ("ga", "agent", "amr")
+
+
+class PopulationConfig(_Section):
+    """One population of a study: a name, and what differs from the experiment's settings.
+
+    `env` and `seed` default to the experiment's; `ga`, `agent` and `amr` are partial
+    overrides (only the fields given), merged over the experiment's sections.
+    """
+
+    name: str
+    env: str | None = None
+    seed: int | None = Field(None, ge=0)
+    ga: dict[str, Any] = Field(default_factory=dict)
+    agent: dict[str, Any] = Field(default_factory=dict)
+    amr: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        if not re.match(POPULATION_NAME, v):
+            raise ValueError(
+                "must be 1-64 letters, digits, '-' or '_', starting with a letter or digit"
+                " (no '.': it separates the population from the member key)"
+            )
+        return v
+
+    @field_validator("env")
+    @classmethod
+    def _known_env(cls, v: str | None) -> str | None:
+        return None if v is None else _check_env(v)
 
 
 class ExperimentConfig(_Section):
@@ -110,24 +150,103 @@ class ExperimentConfig(_Section):
     amr: AMRConfig = Field(default_factory=AMRConfig)
     ray: RayConfig = Field(default_factory=RayConfig)
     faults: list[FaultRule] = Field(default_factory=list)
+    # A study: several independent populations in one run (empty: one, named after the run).
+    populations: list[PopulationConfig] = Field(default_factory=list)
 
     @field_validator("env")
     @classmethod
     def _known_env(cls, v: str) -> str:
-        import gymnasium as gym
+        return _check_env(v)
 
-        if v not in gym.registry:
-            raise ValueError(f"unknown gymnasium env id {v!r}")
-        return v
+    @model_validator(mode="after")
+    def _populations(self) -> ExperimentConfig:
+        _check_populations(self)
+        return self
 
     @property
     def trials_per_generation(self) -> int:
         return self.ga.population + self.ga.baseline_per_generation
 
+    # -- studies ---------------------------------------------------------------------------
+    @property
+    def is_study(self) -> bool:
+        """True with a `populations` list: member keys then carry the population's name."""
+        return bool(self.populations)
+
+    def population_configs(self) -> dict[str, ExperimentConfig]:
+        """Each population's own experiment, by name, in config order: the run's settings
+        with the population's env, seed and overrides, no `populations`, and only the fault
+        rules that apply to it. Without `populations`: {name: this config}."""
+        if not self.populations:
+            return {self.name: self}
+        return {p.name: _population_config(self, p) for p in self.populations}
+
+    @property
+    def study_trials_per_generation(self) -> int:
+        """Trials of one generation summed over the populations (what can run at once)."""
+        return sum(c.trials_per_generation for c in self.population_configs().values())
+
+
+def _check_env(v: str) -> str:
+    import gymnasium as gym
+
+    if v not in gym.registry:
+        raise ValueError(f"unknown gymnasium env id {v!r}")
+    return v
+
+
+def _population_config(cfg: ExperimentConfig, pop: PopulationConfig) -> ExperimentConfig:
+    """`pop`'s effective experiment (validated: raises ValidationError on a bad override)."""
+    data = cfg.model_dump(mode="json")
+    data["populations"] = []
+    data["env"] = cfg.env if pop.env is None else pop.env
+    data["seed"] = cfg.seed if pop.seed is None else pop.seed
+    for section in POPULATION_SECTIONS:
+        data[section] = {**data[section], **getattr(pop, section)}
+    data["faults"] = [
+        {**f, "population": None} for f in data["faults"] if f["population"] in (None, pop.name)
+    ]
+    return ExperimentConfig.model_validate(data)
+
+
+def _check_populations(cfg: ExperimentConfig) -> None:
+    """Unique names, valid overrides, no two identical populations; faults name one."""
+    seen: dict[str, int] = {}
+    settings: dict[str, int] = {}
+    for i, pop in enumerate(cfg.populations):
+        where = f"populations[{i}]"
+        if pop.name in seen:
+            raise ValueError(f"{where}.name: {pop.name!r} is also populations[{seen[pop.name]}]")
+        seen[pop.name] = i
+        try:
+            eff = _population_config(cfg, pop)
+        except ValidationError as e:
+            # e.g. "config error: agent.episodes: ..." -> "populations[1].agent.episodes: ..."
+            raise ValueError(f"{where}.{_one_line(e).removeprefix('config error: ')}") from None
+        same = repr(eff.model_dump(include={"env", "seed", *POPULATION_SECTIONS}))
+        if same in settings:
+            raise ValueError(
+                f"{where}: same env, seed and settings as populations[{settings[same]}]"
+                " (a GA replicate needs its own seed)"
+            )
+        settings[same] = i
+    names = set(seen) or {cfg.name}
+    for i, rule in enumerate(cfg.faults):
+        if rule.population is not None and rule.population not in names:
+            raise ValueError(f"faults[{i}].population: no population named {rule.population!r}")
+
+
+def _loc(parts: tuple[Any, ...]) -> str:
+    """('populations', 1, 'env') -> 'populations[1].env'"""
+    out = ""
+    for p in parts:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out
+
 
 def _one_line(err: ValidationError) -> str:
     first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"])
+    loc = _loc(first["loc"])
     msg = first["msg"]
     # model validators put the field name at the start of the message.
     if first["type"] == "value_error":

@@ -42,6 +42,11 @@ def member_key(generation: int, arm: str, member: int) -> str:
     return f"g{generation:03d}-{arm}-{member:02d}"
 
 
+def study_key(population: str, key: str) -> str:
+    """A member key in a study: prefixed by its population, `reacher-s1.g003-amr-07`."""
+    return f"{population}.{key}"
+
+
 @dataclass(frozen=True)
 class Member:
     """One agent of a generation: what a trial needs to run it, plus its lineage."""

@@ -103,10 +103,25 @@ _GEN_RE: Final = re.compile(r"(?:^|/)generation=(\d+)(?:/|\.json$|$)")
 
 
 def parse_member_key(key: str) -> tuple[int, str, int]:
-    m = _KEY_RE.match(key)
+    """(generation, arm, member) of `g003-amr-07`, also of a study's `reacher-s1.g003-amr-07`."""
+    m = _KEY_RE.match(split_population(key)[1])
     if m is None:
         raise ValueError(f"not a member key: {key!r}")
     return int(m.group(1)), m.group(2), int(m.group(3))
+
+
+# In a study, a key is `<population>.<member key>` (population names have no '.').
+_POPULATION_RE: Final = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
+
+
+def split_population(key: str) -> tuple[str | None, str]:
+    """`reacher-s1.g003-amr-07` -> ('reacher-s1', 'g003-amr-07'); no prefix -> (None, key)."""
+    population, sep, rest = key.rpartition(".")
+    if not sep:
+        return None, key
+    if not _POPULATION_RE.match(population):
+        raise ValueError(f"not a member key: {key!r}")
+    return population, rest
 
 
 def gene_names() -> list[str]:
