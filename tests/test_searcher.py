@@ -87,7 +87,7 @@ def test_contract_config_barrier_and_finish() -> None:
         assert from_dict(cfg["experiment"]).ga.population == P
         assert set(cfg["member"]) == {
             "key", "generation", "member", "arm", "genome", "seed", "parent_ids",
-            "mutated_genes",
+            "mutated_genes", "population",
         }  # fmt: skip
         assert len(cfg["member"]["genome"]) == 25
         json.dumps(cfg, allow_nan=False)

@@ -59,6 +59,7 @@ class Member:
     seed: int
     parent_ids: tuple[str, ...]
     mutated_genes: int
+    population: str | None = None  # set by a Study (evolution/study.py)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -70,6 +71,7 @@ class Member:
             "seed": self.seed,
             "parent_ids": list(self.parent_ids),
             "mutated_genes": self.mutated_genes,
+            "population": self.population,
         }
 
     @classmethod
@@ -84,6 +86,7 @@ class Member:
             seed=int(d["seed"]),
             parent_ids=tuple(str(p) for p in d["parent_ids"]),
             mutated_genes=int(d["mutated_genes"]),
+            population=None if d.get("population") is None else str(d["population"]),
         )
 
 
