@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from amr_ray.config import load_config, to_dict
-from amr_ray.evolution.genetics import member_key
+from amr_ray.config import from_dict, load_config, to_dict
+from amr_ray.evolution.genetics import member_key, study_key
 from amr_ray.results.schema import results_uri
 from amr_ray.results.writer import ResultsWriter
 
@@ -83,14 +83,17 @@ def trial_config(
     }
 
 
-def reports(config: dict[str, Any], episodes: int, *, upto: int | None = None) -> Iterator[dict]:
-    """The trainable's reports; with `upto`, the trial stops (crashes) after that many."""
+def reports(
+    config: dict[str, Any], episodes: int, *, upto: int | None = None, shift: float = 0.0
+) -> Iterator[dict]:
+    """The trainable's reports; with `upto`, the trial stops (crashes) after that many.
+    `shift` is added to every return (to tell the populations of a study apart)."""
     m = config["member"]
     history: list[dict[str, Any]] = []
     fitness = aug_fitness = 0.0
     env_steps = 0
     for e in range(episodes if upto is None else upto):
-        r = episode_return(m["generation"], m["arm"], m["member"], e)
+        r = episode_return(m["generation"], m["arm"], m["member"], e) + shift
         aug = r + (0.1 * 50 if m["arm"] == "amr" else 0.0)
         sigma = 3.0 * (1 - e / (episodes - 1)) if episodes > 1 else 3.0
         rec = {
@@ -209,6 +212,78 @@ def write_run(
         best = [k for k in ranked if k not in out.failed][:2]
         genomes = {j: [x + 0.01 * (j + 1) for x in genomes[j]] for j in range(population)}
         parents = {j: list(best) for j in range(population)}
+    if finish:
+        writer.finish()
+    return out
+
+
+# A study's populations: (name, env, GA seed, shift of every return).
+STUDY_POPULATIONS: tuple[tuple[str, str, int, float], ...] = (
+    ("reacher-s1", "Reacher-v5", 1, 0.0),
+    ("reacher-s2", "Reacher-v5", 2, -1.0),
+    ("reacher-s3", "Reacher-v5", 3, 1.5),
+    ("pend-s1", "Pendulum-v1", 1, -100.0),
+)
+
+
+def write_study(
+    storage: str,
+    *,
+    name: str = "study-test",
+    populations: tuple[tuple[str, str, int, float], ...] = STUDY_POPULATIONS,
+    generations: int = 3,
+    population: int = 4,
+    baseline: int = 2,
+    episodes: int = 5,
+    written_generations: dict[str, int] | None = None,
+    finish: bool = True,
+) -> WrittenRun:
+    """A study's store written through `ResultsWriter` like `write_run`: several populations,
+    keys `<population>.g000-amr-00`, each population's returns shifted by its `shift`.
+    `written_generations` leaves some populations behind (a study in progress)."""
+    exp = experiment(
+        name,
+        populations[0][1],
+        generations=generations,
+        population=population,
+        baseline=baseline,
+        episodes=episodes,
+        storage=storage,
+    )
+    exp["populations"] = [{"name": p, "env": env, "seed": seed} for p, env, seed, _ in populations]
+    exp = to_dict(from_dict(exp))
+    out = WrittenRun(results=results_uri(storage, name), exp=exp)
+    writer = ResultsWriter(out.results, run_id=RUN_ID, experiment=exp, status_interval_s=0.0)
+    writer.setup()
+    for pop, _, seed, shift in populations:
+        rng = np.random.default_rng(seed)
+        genomes = {j: list(rng.uniform(-1, 1, 25)) for j in range(population)}
+        parents: dict[int, list[str]] = {j: [] for j in range(population)}
+        n_gen = (written_generations or {}).get(pop, generations)
+        for g in range(n_gen):
+            members = [("amr", j) for j in range(population)]
+            members += [("baseline", j) for j in range(baseline)]
+            for arm, j in members:
+                cfg = trial_config(
+                    exp,
+                    g,
+                    arm,
+                    j,
+                    genome=genomes[j] if arm == "amr" else None,
+                    parent_ids=parents[j] if arm == "amr" else [],
+                )
+                m = cfg["member"]
+                m["key"] = study_key(pop, m["key"])
+                m["population"] = pop
+                m["seed"] += 100_000 * seed
+                out.configs[m["key"]] = cfg
+                for rep in reports(cfg, episodes, shift=shift):
+                    writer.on_result(cfg, rep, rep["trial_id"])
+            ranked = [
+                study_key(pop, member_key(g, "amr", j)) for j in range(population - 1, -1, -1)
+            ]
+            genomes = {j: [x + 0.01 * (j + 1) for x in genomes[j]] for j in range(population)}
+            parents = {j: ranked[:2] for j in range(population)}
     if finish:
         writer.finish()
     return out

@@ -45,6 +45,8 @@ from amr_ray.results.schema import (
     TRIALS_SCHEMA,
     gene_names,
     generation_of,
+    population_of_marker,
+    split_population,
 )
 from amr_ray.results.store import Store
 
@@ -57,6 +59,7 @@ __all__ = [
     "bootstrap_mean_ci",
     "fingerprint",
     "list_runs",
+    "mean_ci",
     "store_exists",
 ]
 
@@ -73,6 +76,7 @@ class RunInfo:
     population: int | None = None
     baseline_per_generation: int | None = None
     manifest: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    population_name: str | None = None  # set on one population's view of a study
 
     @property
     def label(self) -> str:
@@ -351,17 +355,27 @@ def _age(status: dict[str, Any]) -> float:
 class Results:
     """One results directory loaded into DuckDB (Arrow tables `trials` and `episodes`)."""
 
-    def __init__(self, uri: str, cache: FileCache | None = None) -> None:
+    def __init__(
+        self, uri: str, cache: FileCache | None = None, population: str | None = None
+    ) -> None:
+        """`population`: only that population of a study (see `for_population`)."""
+        self._cache = cache if cache is not None else FileCache()
+        cache = self._cache
         self.store = Store.open(uri)
         self.info = _run_info(self.store) if self.store.exists() else RunInfo(uri, uri)
-        self._trials = _load_table(self.store, TRIALS, TRIALS_SCHEMA, cache)
+        self._trials = _with_population(
+            _load_table(self.store, TRIALS, TRIALS_SCHEMA, cache), self.info.name
+        )
         self._episodes = _load_table(self.store, EPISODES, EPISODES_SCHEMA, cache)
         self._status = _read_json(self.store, STATUS) or {}
+        marker_files = self.store.list_files(GENERATIONS, ".json")
         self._markers = sorted(
             g
-            for g in (generation_of(p) for p in self.store.list_files(GENERATIONS, ".json"))
+            for g in (generation_of(p) for p in marker_files if population_of_marker(p) is None)
             if g is not None
         )
+        if population is not None:
+            self._restrict(population, marker_files)
         self._lock = threading.Lock()
         self._con = duckdb.connect()
         self._con.register("trials_raw", self._trials)
@@ -377,11 +391,58 @@ class Results:
         )
 
     @classmethod
-    def open(cls, uri: str, cache: FileCache | None = None) -> Results:
-        return cls(uri, cache)
+    def open(
+        cls, uri: str, cache: FileCache | None = None, population: str | None = None
+    ) -> Results:
+        return cls(uri, cache, population)
 
     def close(self) -> None:
         self._con.close()
+
+    # populations (studies) ----------------------------------------------------------------
+    @property
+    def is_study(self) -> bool:
+        """A study: the run's config lists `populations` (or its rows name several)."""
+        return bool(_study_populations(self.info.manifest)) or len(self.population_names()) > 1
+
+    def population_names(self) -> list[str]:
+        """The populations, in the config's order, then any others found in the rows."""
+        if self.info.population_name is not None:
+            return [self.info.population_name]
+        listed = [str(p.get("name")) for p in _study_populations(self.info.manifest)]
+        seen = self._trials.column("population").unique().to_pylist()
+        return listed + sorted(str(p) for p in seen if p is not None and p not in listed)
+
+    def population_status(self) -> dict[str, dict[str, Any]]:
+        """status.json's live counts per population of a study (empty without)."""
+        pops = self._status.get("populations")
+        return (
+            {str(k): v for k, v in pops.items() if isinstance(v, dict)}
+            if isinstance(pops, dict)
+            else {}
+        )
+
+    def for_population(self, name: str) -> Results:
+        """This store seen as one population of a study (files already read are reused):
+        every method then answers for that population alone."""
+        return Results(self.store.uri, self._cache, population=name)
+
+    def _restrict(self, name: str, marker_files: Sequence[str]) -> None:
+        import pyarrow.compute as pc
+
+        self._trials = self._trials.filter(pc.equal(self._trials.column("population"), name))
+        ids = self._trials.column("trial_id")
+        self._episodes = self._episodes.filter(pc.is_in(self._episodes.column("trial_id"), ids))
+        if _study_populations(self.info.manifest):
+            self._markers = sorted(
+                g
+                for g in (generation_of(p) for p in marker_files if population_of_marker(p) == name)
+                if g is not None
+            )
+        self.info = _population_info(self.info, name)
+        status = (self._status.get("populations") or {}).get(name)
+        if isinstance(status, dict):  # the run's state, the population's counts
+            self._status = {**self._status, **status}
 
     def _q(self, sql: str, params: Sequence[Any] | None = None) -> pd.DataFrame:
         with self._lock:
@@ -668,3 +729,212 @@ class Results:
             "updated_at_unix": st.get("updated_at_unix"),
             "stale": st.get("state") == "running" and _age(st) > STALE_AFTER_S,
         }
+
+
+# -- studies: several populations in one store -----------------------------------------------
+# Across populations (GA replicates of one environment, differing in seed), each population is
+# one observation: its figures are averaged over the replicates with a Student-t 95% CI
+# (n - 1 degrees of freedom; none for a single replicate). The end point is the last
+# generation that every replicate of the environment has complete ("common generation"), so
+# a study in progress compares like with like.
+STUDY_METRICS: tuple[str, ...] = (
+    "amr_mean",  # AMR mean fitness at the common generation
+    "baseline_mean",  # pooled baseline mean (every ok baseline trial of the population)
+    "pct_vs_pooled",  # improvement % of amr_mean over the pooled baseline
+    "amr_best",  # best AMR fitness up to the common generation
+    "paired_mean_diff",  # mean AMR j - baseline j (same seed) over generations 0..common
+)
+
+
+def mean_ci(
+    values: Sequence[float], ci: float = 0.95
+) -> tuple[float | None, float | None, float | None, int]:
+    """(mean, low, high, n) of the finite values: Student-t CI; low/high None for n < 2."""
+    from scipy import stats
+
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    n = int(x.size)
+    if n == 0:
+        return None, None, None, 0
+    m = float(x.mean())
+    if n < 2:
+        return m, None, None, n
+    half = float(stats.t.ppf(0.5 + ci / 2, n - 1) * x.std(ddof=1) / math.sqrt(n))
+    return m, m - half, m + half, n
+
+
+def _study_populations(manifest: dict[str, Any]) -> list[dict[str, Any]]:
+    pops = (manifest.get("config") or {}).get("populations") or []
+    return [p for p in pops if isinstance(p, dict) and p.get("name")]
+
+
+def _population_entry(manifest: dict[str, Any], name: str) -> dict[str, Any] | None:
+    return next((p for p in _study_populations(manifest) if p["name"] == name), None)
+
+
+def _population_info(info: RunInfo, name: str) -> RunInfo:
+    """A run's info narrowed to one population: its env and GA sizes from the manifest."""
+    from dataclasses import replace
+
+    entry = _population_entry(info.manifest, name)
+    if entry is None:
+        return replace(info, population_name=name)
+    cfg = info.manifest.get("config") or {}
+    ga = {**(cfg.get("ga") or {}), **(entry.get("ga") or {})}
+
+    def num(key: str) -> int | None:
+        v = ga.get(key)
+        return int(v) if isinstance(v, int | float) else None
+
+    pop, base = num("population"), num("baseline_per_generation")
+    return replace(
+        info,
+        env_id=entry.get("env") or cfg.get("env") or info.env_id,
+        generations=num("generations"),
+        population=pop,
+        baseline_per_generation=base,
+        trials_per_generation=pop + base if pop is not None and base is not None else None,
+        population_name=name,
+    )
+
+
+def _key_population(key: Any) -> str | None:
+    try:
+        return split_population(str(key))[0]
+    except ValueError:
+        return None
+
+
+def _with_population(table: pa.Table, default: str) -> pa.Table:
+    """Every trial row names its population: the `population` column where written, else the
+    key's prefix (`reacher-s1.g003-amr-07`), else the run's name (a single population)."""
+    ids = table.column("trial_id").to_pylist()
+    have = (
+        table.column("population").to_pylist()
+        if "population" in table.column_names
+        else [None] * len(ids)
+    )
+    pops = pa.array(
+        [
+            p if p is not None else (_key_population(k) or default)
+            for p, k in zip(have, ids, strict=True)
+        ],
+        pa.string(),
+    )
+    if "population" in table.column_names:
+        return table.set_column(table.column_names.index("population"), "population", pops)
+    return table.append_column("population", pops)
+
+
+def _population_row(res: Results, common: int | None) -> dict[str, Any]:
+    """One population's figures at generation `common` (default: its last with AMR data)."""
+    info = res.info
+    s = res.generation_summary()
+    with_amr = s[s.amr_n > 0]
+    g = (
+        common
+        if common is not None
+        else (int(with_amr.generation.max()) if len(with_amr) else None)
+    )
+    row: dict[str, Any] = {
+        "population": info.population_name,
+        "env_id": info.env_id,
+        "seed": _population_seed(info),
+        "generations": info.generations,
+        "generations_complete": int(s.complete.sum()) if len(s) else 0,
+        "last_generation": int(with_amr.generation.max()) if len(with_amr) else None,
+        "generation": g,
+        "ok": int(s.trials.sum() - s.failed.sum()) if len(s) else 0,
+        "failed": int(s.failed.sum()) if len(s) else 0,
+    }
+    at = s[s.generation == g] if g is not None else s.iloc[0:0]
+    pooled, _, _ = res.baseline_pooled()
+    amr_mean = _none(at.amr_mean.iloc[0]) if len(at) else None
+    upto = s[s.generation <= g] if g is not None else s.iloc[0:0]
+    best = upto.amr_best.astype(float).max() if len(upto) else None
+    paired = res.paired((0, g), n_boot=1000) if g is not None else None
+    row.update(
+        amr_mean=amr_mean,
+        baseline_mean=pooled,
+        pct_vs_pooled=_pct(amr_mean, pooled),
+        amr_best=_none(best),
+        paired_mean_diff=paired.mean_diff if paired else None,
+    )
+    return row
+
+
+def _population_seed(info: RunInfo) -> int | None:
+    cfg = info.manifest.get("config") or {}
+    entry = _population_entry(info.manifest, info.population_name or "") or {}
+    seed = entry.get("seed", cfg.get("seed"))
+    return int(seed) if isinstance(seed, int) else None
+
+
+def _last_complete_with_amr(res: Results) -> int | None:
+    s = res.generation_summary()
+    s = s[(s.amr_n > 0) & s.complete]
+    return int(s.generation.max()) if len(s) else None
+
+
+def study_summary(res: Results, ci: float = 0.95) -> dict[str, pd.DataFrame]:
+    """Per population and across the populations of each environment (GA replicates):
+
+    - `populations`: one row per population: env, GA seed, generations complete, the common
+      generation of its environment and, at it, the `STUDY_METRICS`;
+    - `across`: one row per environment: number of replicates, common generation and, per
+      metric, `<metric>`, `<metric>_ci_low`, `<metric>_ci_high` (mean and CI over replicates);
+    - `curves`: per (environment, generation): over the replicates with that generation,
+      n and the mean and CI of the AMR mean, the baseline mean and pct_vs_pooled.
+    """
+    views = {name: res.for_population(name) for name in res.population_names()}
+    try:
+        envs: dict[str, list[str]] = {}
+        for name, v in views.items():
+            envs.setdefault(v.info.env_id or "unknown", []).append(name)
+        common: dict[str, int | None] = {}
+        for env, names in envs.items():
+            lasts = [_last_complete_with_amr(views[n]) for n in names]
+            common[env] = None if any(g is None for g in lasts) else min(lasts)  # type: ignore[type-var]
+        rows = []
+        for env, names in envs.items():
+            for n in names:
+                g = common[env]
+                rows.append(_population_row(views[n], g))
+        populations = pd.DataFrame(rows)
+        across = []
+        for env, names in envs.items():
+            sub = populations[populations.env_id.fillna("unknown") == env]
+            out: dict[str, Any] = {
+                "env_id": env,
+                "replicates": len(names),
+                "generation": common[env],
+            }
+            for metric in STUDY_METRICS:
+                m, lo, hi, n = mean_ci(list(sub[metric]), ci)
+                out.update(
+                    {metric: m, f"{metric}_ci_low": lo, f"{metric}_ci_high": hi, f"{metric}_n": n}
+                )
+            across.append(out)
+        curves = []
+        for env, names in envs.items():
+            per = {n: views[n].generation_summary() for n in names}
+            gens = sorted({int(g) for s in per.values() for g in s.generation})
+            for g in gens:
+                out = {"env_id": env, "generation": g}
+                for col in ("amr_mean", "baseline_mean", "pct_vs_pooled"):
+                    vals = [
+                        _none(s.loc[s.generation == g, col].iloc[0])
+                        for s in per.values()
+                        if (s.generation == g).any()
+                    ]
+                    m, lo, hi, n = mean_ci([v for v in vals if v is not None], ci)
+                    out.update({col: m, f"{col}_ci_low": lo, f"{col}_ci_high": hi, f"{col}_n": n})
+                curves.append(out)
+        return {
+            "populations": populations,
+            "across": pd.DataFrame(across),
+            "curves": pd.DataFrame(curves),
+        }
+    finally:
+        for v in views.values():
+            v.close()

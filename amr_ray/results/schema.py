@@ -6,6 +6,7 @@
   trials/generation=N/<key>.parquet         one row per trial (written once)
   episodes/generation=N/<key>.parquet       one row per episode (written once)
   generations/generation=N.json             marker: generation N complete
+  generations/population=P/generation=N.json  in a study: population P's generation N
   status.json                               live progress (overwritten)
 ```
 Paths here are relative to the results root and use "/" on every filesystem.
@@ -57,6 +58,7 @@ TRIALS_SCHEMA: Final = pa.schema(
         ("ended_at", pa.float64()),  # unix time of its last report
         ("num_failures", pa.int64()),  # Tune retries before the final attempt
         ("tune_trial_id", pa.string()),
+        ("population", pa.string()),  # never null: a single-population run's is its name
         ("schema_version", pa.int64()),
     ]
 )
@@ -156,8 +158,22 @@ def episodes_file(generation: int, key: str) -> str:
     return f"{partition_dir(EPISODES, generation)}/{key}.parquet"
 
 
-def generation_marker(generation: int) -> str:
-    return f"{GENERATIONS}/generation={int(generation)}.json"
+def generation_marker(generation: int, population: str | None = None) -> str:
+    """`generations/generation=N.json`; a study's population's:
+    `generations/population=<name>/generation=N.json`."""
+    if population is None:
+        return f"{GENERATIONS}/generation={int(generation)}.json"
+    return f"{population_marker_dir(population)}/generation={int(generation)}.json"
+
+
+def population_marker_dir(population: str) -> str:
+    return f"{GENERATIONS}/population={population}"
+
+
+def population_of_marker(path: str) -> str | None:
+    """The population of a study's generation marker path, None for a run's own."""
+    m = re.search(r"(?:^|/)population=([^/]+)/", path)
+    return m.group(1) if m else None
 
 
 def temp_name(final: str) -> str:

@@ -41,6 +41,7 @@ from amr_ray.results.schema import (
     generation_marker,
     generation_of,
     partition_dir,
+    split_population,
     trial_file,
 )
 from amr_ray.results.store import Store
@@ -191,6 +192,8 @@ def trial_row(
         "started_at": _float(last.get("trial_started_at")),
         "ended_at": _float(last.get("reported_at")),
         "num_failures": int(num_failures),
+        # a study member names its population; a single-population run's is the run's name
+        "population": _str(m.get("population")) or _str(experiment.get("name")),
     }
 
 
@@ -289,6 +292,16 @@ def write_manifest(results: Store | str, run_id: str, experiment: Mapping[str, A
     return bool(_retry(lambda: store.write_once(RUN_MANIFEST, _json_bytes(manifest))))
 
 
+def study_populations(experiment: Mapping[str, Any]) -> dict[str, tuple[int, int]]:
+    """A study's populations: name -> (generations, trials per generation); {} without."""
+    if not experiment.get("populations"):
+        return {}
+    from amr_ray.config import from_dict
+
+    pops = from_dict(dict(experiment)).population_configs()
+    return {n: (c.ga.generations, c.trials_per_generation) for n, c in pops.items()}
+
+
 def _trials_per_generation(experiment: Mapping[str, Any]) -> int:
     ga = experiment.get("ga") or {}
     return int(ga.get("population", 10)) + int(ga.get("baseline_per_generation", 2))
@@ -307,13 +320,17 @@ def read_trial_statuses(results: Store | str) -> dict[str, tuple[int, str]]:
 
 
 def write_generation_marker(
-    results: Store | str, generation: int, trials_per_generation: int
+    results: Store | str, generation: int, trials_per_generation: int, population: str | None = None
 ) -> bool:
-    """generations/generation=N.json once all P+B trials of N are written. True if new."""
+    """generations/generation=N.json once all P+B trials of N are written. True if new.
+
+    In a study, `population`'s marker, once that population's P+B trials of N are written."""
     store = _as_store(results)
-    if store.exists(generation_marker(generation)):
+    if store.exists(generation_marker(generation, population)):
         return False
     files = store.list_files(partition_dir(TRIALS, generation), ".parquet")
+    if population is not None:
+        files = [f for f in files if f.rsplit("/", 1)[-1].startswith(f"{population}.")]
     if len(files) < trials_per_generation:
         return False
     rows = []
@@ -337,8 +354,11 @@ def write_generation_marker(
         "completed_at": done_at,
         "schema_version": SCHEMA_VERSION,
     }
+    if population is not None:
+        marker["population"] = population
     data = _json_bytes(marker)
-    return bool(_retry(lambda: store.write_once(generation_marker(generation), data)))
+    final = generation_marker(generation, population)
+    return bool(_retry(lambda: store.write_once(final, data)))
 
 
 def write_status(results: Store | str, status: Mapping[str, Any]) -> None:
@@ -373,14 +393,21 @@ class ResultsWriter:
         self._episodes: dict[str, dict[int, dict[str, Any]]] = {}
         self._running: dict[str, int] = {}  # key -> generation
         self._ended = False  # the driver's experiment loop has ended (done or interrupted)
+        # a study: population -> (generations, trials per generation); {} for a single one
+        self.populations = study_populations(experiment)
+        self._complete_pop: set[tuple[str, int]] = set()
 
     def setup(self) -> None:
         """Manifest (kept on resume) and what an earlier driver already wrote."""
         write_manifest(self.store, self.run_id, self.experiment)
         self._written = read_trial_statuses(self.store)
-        for gen in sorted({g for g, _ in self._written.values()}):
-            self._maybe_complete(gen)
+        for key, (gen, _) in sorted(self._written.items(), key=lambda kv: kv[1][0]):
+            self._maybe_complete(gen, self._population(key))
         self.update_status(force=True)
+
+    def _population(self, key: str) -> str | None:
+        """A study member's population (its key's prefix); None in a single-population run."""
+        return split_population(key)[0] if self.populations else None
 
     # trial events -------------------------------------------------------------------------
     def is_written(self, key: str) -> bool:
@@ -438,11 +465,13 @@ class ResultsWriter:
         status = "error" if error is not None else str((last or {}).get("status") or "ok")
         self._written[key] = (gen, status)
         self._episodes.pop(key, None)
-        if self._maybe_complete(gen):
+        if self._maybe_complete(gen, self._population(key)):
             self.update_status(force=True)
         return wrote
 
-    def _maybe_complete(self, gen: int) -> bool:
+    def _maybe_complete(self, gen: int, population: str | None = None) -> bool:
+        if population is not None:
+            return self._maybe_complete_population(gen, population)
         if gen in self._complete:
             return False
         n = sum(1 for g, _ in self._written.values() if g == gen)
@@ -455,6 +484,46 @@ class ResultsWriter:
             return True
         return False
 
+    def _maybe_complete_population(self, gen: int, population: str) -> bool:
+        if (population, gen) in self._complete_pop or population not in self.populations:
+            return False
+        tpg = self.populations[population][1]
+        n = sum(
+            1
+            for k, (g, _) in self._written.items()
+            if g == gen and self._population(k) == population
+        )
+        if n < tpg:
+            return False
+        if write_generation_marker(self.store, gen, tpg, population) or self.store.exists(
+            generation_marker(gen, population)
+        ):
+            self._complete_pop.add((population, gen))
+            return True
+        return False
+
+    def _population_status(self) -> dict[str, dict[str, Any]]:
+        """status.json's per-population counts in a study."""
+        out: dict[str, dict[str, Any]] = {}
+        for name, (generations, tpg) in self.populations.items():
+            mine = [v for k, v in self._written.items() if self._population(k) == name]
+            statuses = [s for _, s in mine]
+            running = [g for k, g in self._running.items() if self._population(k) == name]
+            complete = sum(1 for p, _ in self._complete_pop if p == name)
+            out[name] = {
+                "generations": generations,
+                "trials_per_generation": tpg,
+                "generation": max([g for g, _ in mine] + running, default=0),
+                "generations_complete": complete,
+                "done": statuses.count("ok"),
+                "failed": len(statuses) - statuses.count("ok"),
+                "running": len(running),
+                "written": len(statuses),
+                "total": generations * tpg,
+                "finished": complete >= generations,
+            }
+        return out
+
     # status -------------------------------------------------------------------------------
     def set_running(self, running: Mapping[str, int]) -> None:
         """Which members run now ({key: generation}), as the driver sees them."""
@@ -465,8 +534,11 @@ class ResultsWriter:
         gens = [g for g, _ in self._written.values()] + list(self._running.values())
         updated, unix = _now()
         finished = self.generations > 0 and len(self._complete) >= self.generations
+        pops = self._population_status() if self.populations else None
+        if pops is not None:
+            finished = all(p["finished"] for p in pops.values())
         state = "finished" if finished else ("stopped" if self._ended else "running")
-        return {
+        status = {
             "run_id": self.run_id,
             "name": self.experiment.get("name"),
             "env_id": self.experiment.get("env"),
@@ -485,6 +557,11 @@ class ResultsWriter:
             "updated_at_unix": unix,
             "pid": os.getpid(),
         }
+        if pops is not None:  # a study: the totals over its populations, and each one's
+            status["populations"] = pops
+            status["total"] = sum(p["total"] for p in pops.values())
+            status["generations_complete"] = min(p["generations_complete"] for p in pops.values())
+        return status
 
     def update_status(self, *, force: bool = False) -> bool:
         """Write status.json if forced or `status_interval_s` has passed. True if written."""

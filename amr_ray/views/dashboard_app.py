@@ -15,7 +15,15 @@ import altair as alt
 import pandas as pd
 import streamlit as st
 
-from amr_ray.results.query import FileCache, Results, RunInfo, fingerprint, list_runs
+from amr_ray.results.query import (
+    STUDY_METRICS,
+    FileCache,
+    Results,
+    RunInfo,
+    fingerprint,
+    list_runs,
+    study_summary,
+)
 from amr_ray.results.schema import STATUSES
 
 REFRESH_S = 5.0
@@ -42,14 +50,15 @@ def file_cache() -> FileCache:
     return FileCache()
 
 
-def load_run(uri: str) -> dict[str, Any]:
-    """Everything the views show; recomputed only when the store has changed."""
-    return _load_run(uri, fingerprint(uri))
+def load_run(uri: str, population: str | None = None) -> dict[str, Any]:
+    """Everything the views show; recomputed only when the store has changed.
+    `population`: one population of a study."""
+    return _load_run(uri, fingerprint(uri), population)
 
 
 @st.cache_data(max_entries=8, show_spinner=False)
-def _load_run(uri: str, fp: tuple[Any, ...]) -> dict[str, Any]:  # fp: part of the cache key
-    res = Results.open(uri, file_cache())
+def _load_run(uri: str, fp: tuple[Any, ...], population: str | None = None) -> dict[str, Any]:
+    res = Results.open(uri, file_cache(), population)  # fp: part of the cache key
     try:
         imp = res.improvement()
         paired = res.paired()
@@ -458,14 +467,14 @@ def lineage_section(data: dict[str, Any]) -> None:
     )
 
 
-def run_view(info: RunInfo) -> None:
-    data = load_run(info.uri)
+def run_view(info: RunInfo, population: str | None = None) -> None:
+    data = load_run(info.uri, population)
     progress_section(info, data)
     if data["empty"]:
         st.info("This run has no trial results yet.")
         return
     # widgets whose range depends on the run get a key per run (state must not leak)
-    run_key = hashlib.sha1(info.uri.encode()).hexdigest()[:10]
+    run_key = hashlib.sha1(f"{info.uri}#{population}".encode()).hexdigest()[:10]
     tabs = st.tabs(["Fitness", "Learning curves", "Trials", "Genomes", "Lineage"])
     with tabs[0]:
         fitness_section(data)
@@ -477,6 +486,113 @@ def run_view(info: RunInfo) -> None:
         genomes_section(data)
     with tabs[4]:
         lineage_section(data)
+
+
+# -- studies: several populations in one run --------------------------------------------------
+ALL_POPULATIONS = "all populations (study summary)"
+METRIC_LABELS = {
+    "amr_mean": "AMR mean",
+    "baseline_mean": "baseline mean",
+    "pct_vs_pooled": "AMR vs baseline %",
+    "amr_best": "AMR best",
+    "paired_mean_diff": "paired diff",
+}
+
+
+def load_study(uri: str) -> dict[str, Any]:
+    return _load_study(uri, fingerprint(uri))
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def _load_study(uri: str, fp: tuple[Any, ...]) -> dict[str, Any]:  # fp: part of the cache key
+    res = Results.open(uri, file_cache())
+    try:
+        if res.empty or not res.is_study:
+            return {"is_study": res.is_study and not res.empty, "names": res.population_names()}
+        summary = study_summary(res)
+        return {
+            "is_study": True,
+            "names": res.population_names(),
+            "status": res.progress(),
+            "populations_status": res.population_status(),
+            **summary,
+        }
+    finally:
+        res.close()
+
+
+def _ci(m: Any, lo: Any, hi: Any, metric: str) -> str:
+    if m is None or pd.isna(m):
+        return "n/a"
+    f = (lambda x: f"{x:+.1f}%") if metric == "pct_vs_pooled" else (lambda x: f"{x:.2f}")
+    return f(m) if lo is None or pd.isna(lo) else f"{f(m)} [{f(lo)}, {f(hi)}]"
+
+
+def _population_progress(name: str, s: dict[str, Any], pops: pd.DataFrame) -> dict[str, Any]:
+    env = pops.loc[pops.population == name, "env_id"]
+    return {
+        "population": name,
+        "env": env.iloc[0] if len(env) else None,
+        "generations complete": f"{s.get('generations_complete', 0)} / {s.get('generations', '?')}",
+        "running": s.get("running", 0),
+        "written": f"{s.get('written', 0)} / {s.get('total', '?')}",
+        "failed": s.get("failed", 0),
+    }
+
+
+def study_view(info: RunInfo) -> None:
+    data = load_study(info.uri)
+    st.subheader(f"Study {info.name}: {len(data['names'])} populations")
+    if "populations" not in data:
+        st.info("This study has no trial results yet.")
+        return
+    pops = data["populations"]
+    status = data["populations_status"]
+    prog = pd.DataFrame([_population_progress(n, status.get(n, {}), pops) for n in data["names"]])
+    st.markdown("**Progress per population**")
+    show_table(prog)
+    st.markdown("**Across populations** — mean and 95% CI over the GA replicates of each env,"
+                " at the last generation every replicate has complete")  # fmt: skip
+    across = data["across"]
+    rows = []
+    for r in across.to_dict("records"):
+        row = {"env": r["env_id"], "replicates": r["replicates"], "generation": r["generation"]}
+        for m in STUDY_METRICS:
+            row[METRIC_LABELS[m]] = _ci(r[m], r[f"{m}_ci_low"], r[f"{m}_ci_high"], m)
+        rows.append(row)
+    show_table(pd.DataFrame(rows))
+    curves = data["curves"]
+    for env in curves.env_id.drop_duplicates():
+        sub = curves[curves.env_id == env]
+        parts = []
+        for col, label in (("amr_mean", "AMR"), ("baseline_mean", "baseline")):
+            part = sub[["generation", col, f"{col}_ci_low", f"{col}_ci_high", f"{col}_n"]].copy()
+            part.columns = ["generation", "mean", "lo", "hi", "n"]
+            part["series"] = label
+            parts.append(part)
+        frame = pd.concat(parts).dropna(subset=["mean"])
+        base = alt.Chart(frame).encode(
+            x=gen_x(),
+            color=alt.Color("series:N", scale=color_scale(["AMR", "baseline"]), title=None),
+        )
+        band = (
+            base.transform_filter("isValid(datum.lo)")
+            .mark_area(opacity=0.18)
+            .encode(
+                y=alt.Y(
+                    "lo:Q", title="fitness (mean over replicates)", scale=alt.Scale(zero=False)
+                ),
+                y2="hi:Q",
+            )
+        )
+        line = base.mark_line(point=True).encode(
+            y="mean:Q",
+            tooltip=["series", "generation", alt.Tooltip("mean:Q", format=".2f"), "n"],
+        )
+        st.markdown(f"**{env}**: AMR and baseline mean per generation, 95% CI over replicates")
+        show_chart((band + line).properties(height=300))
+    with st.expander("Per-population numbers"):
+        show_table(pops)
 
 
 def main() -> None:
@@ -505,11 +621,27 @@ def main() -> None:
         st.header("Run")
         choice = st.selectbox("run / environment", range(len(runs)), format_func=labels.__getitem__)
         info = runs[choice]
-        st.caption(f"run_id `{info.run_id}` · env `{info.env_id}`")
+        study = load_study(info.uri)
+        population = None
+        if study["is_study"]:
+            names = study["names"]
+            pick = st.selectbox(
+                "population",
+                [None, *names],
+                format_func=lambda n: ALL_POPULATIONS if n is None else n,
+                key=f"population-{info.uri}",
+            )
+            population = pick
+        else:
+            st.caption(f"run_id `{info.run_id}` · env `{info.env_id}`")
         st.caption(f"results `{root}`")
         live = load_run(info.uri)["progress"]["state"] == "running"
         auto = st.toggle("auto-refresh", value=live, help=f"reload every {REFRESH_S:.0f} s")
-    st.fragment(run_every=REFRESH_S if auto else None)(run_view)(info)
+    every = REFRESH_S if auto else None
+    if study["is_study"] and population is None:
+        st.fragment(run_every=every)(study_view)(info)
+    else:
+        st.fragment(run_every=every)(run_view)(info, population)
 
 
 main()

@@ -17,7 +17,15 @@ import sys
 from collections.abc import Sequence
 from typing import Any, TextIO
 
-from amr_ray.results.query import Results, RunInfo, list_runs, store_exists
+from amr_ray.results.query import (
+    STUDY_METRICS,
+    FileCache,
+    Results,
+    RunInfo,
+    list_runs,
+    store_exists,
+    study_summary,
+)
 
 # The paper's reported improvement of AMR over the baseline after 75 generations (§5).
 PAPER_IMPROVEMENT_PCT: dict[str, float] = {"Reacher": 35.4, "Ant": 18.9}
@@ -250,7 +258,7 @@ def render_text(reports: Sequence[dict[str, Any]]) -> str:
     for env, runs in _by_env(reports):
         lines += [f"== {env} ==", ""]
         for r in runs:
-            lines.append(f"run {r['name']} (run_id {r['run_id']}): {r['results']}")
+            lines.append(f"{_run_title(r)} (run_id {r['run_id']}): {r['results']}")
             lines += ["  " + x for x in _header(r)]
             lines.append(
                 f"  {'gen':>4} {'AMR n':>5} {'AMR mean +/- std':>22} {'AMR best':>10}"
@@ -282,7 +290,10 @@ def render_markdown(reports: Sequence[dict[str, Any]]) -> str:
     for env, runs in _by_env(reports):
         lines += [f"## {env}", ""]
         for r in runs:
-            lines += [f"### Run `{r['name']}`", "", f"Results: `{r['results']}`", ""]
+            title = f"Run `{r['name']}`"
+            if r.get("population"):
+                title = f"Population `{r['population']}` of study `{r['name']}`"
+            lines += [f"### {title}", "", f"Results: `{r['results']}`", ""]
             lines += [f"- {x}" for x in _header(r)]
             lines += [f"- improvement: {x}" for x in _improvement_lines(r)]
             lines.append(f"- {_paired_line(r['paired']['all'], 'all generations')}")
@@ -347,10 +358,16 @@ def run_report(
         return 2
     runs = list_runs(results)
     reports = []
+    studies = []
     for info, fig_dir in zip(runs, _figure_dirs(runs, out or "."), strict=True):
-        res = Results.open(info.uri)
+        res = Results.open(info.uri, FileCache())
         try:
             if res.empty:
+                continue
+            if res.is_study:
+                reps, study = _study_reports(res, fig_dir if out else None, n_boot, seed)
+                reports += reps
+                studies.append(study)
                 continue
             rep = build_run_report(res, n_boot=n_boot, seed=seed)
             if out is not None:
@@ -359,13 +376,189 @@ def run_report(
         finally:
             res.close()
     if fmt == "json":
-        stdout.write(json.dumps({"results": results, "runs": reports}, indent=2, allow_nan=False))
+        doc: dict[str, Any] = {"results": results, "runs": reports}
+        if studies:
+            doc["studies"] = studies
+        stdout.write(json.dumps(doc, indent=2, allow_nan=False))
         stdout.write("\n")
     elif not reports:
         stdout.write(f"No results yet under {results}: no trial has been written.\n")
     else:
         stdout.write(render_text(reports) if fmt == "text" else render_markdown(reports))
+        if studies:
+            render = render_study_text if fmt == "text" else render_study_markdown
+            stdout.write("\n" + render(studies))
     return 0
+
+
+# -- studies ---------------------------------------------------------------------------------
+def _run_title(r: dict[str, Any]) -> str:
+    if r.get("population"):
+        return f"population {r['population']} of study {r['name']}"
+    return f"run {r['name']}"
+
+
+def _records(df: Any) -> list[dict[str, Any]]:
+    return [{k: _clean(v) for k, v in row.items()} for row in df.to_dict("records")]
+
+
+def build_study_report(res: Results) -> dict[str, Any]:
+    """The across-populations part of a study's report (query.study_summary), JSON-ready."""
+    s = study_summary(res)
+    return {
+        "name": res.info.name,
+        "results": res.info.uri,
+        "run_id": res.info.run_id,
+        "populations": _records(s["populations"]),
+        "across": _records(s["across"]),
+        "curves": _records(s["curves"]),
+        "figures": [],
+    }
+
+
+def _study_reports(
+    res: Results, fig_dir: str | None, n_boot: int, seed: int
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """One report per population (figures under DIR/<run>/<population>/) and the study's."""
+    reports = []
+    for name in res.population_names():
+        view = res.for_population(name)
+        try:
+            if view.empty:
+                continue
+            rep = build_run_report(view, n_boot=n_boot, seed=seed)
+            rep["population"] = name
+            if fig_dir is not None:
+                rep["figures"] = write_figures(view, os.path.join(fig_dir, name))
+            reports.append(rep)
+        finally:
+            view.close()
+    study = build_study_report(res)
+    if fig_dir is not None:
+        study["figures"] = write_study_figures(study, fig_dir)
+    return reports, study
+
+
+_STUDY_LABELS = {
+    "amr_mean": "AMR mean fitness",
+    "baseline_mean": "baseline mean (pooled)",
+    "pct_vs_pooled": "AMR vs pooled baseline",
+    "amr_best": "AMR best fitness",
+    "paired_mean_diff": "paired diff (AMR j - baseline j)",
+}
+
+
+def _ci_text(row: dict[str, Any], metric: str) -> str:
+    m, lo, hi = row[metric], row[f"{metric}_ci_low"], row[f"{metric}_ci_high"]
+    if m is None:
+        return "n/a"
+    fmt = _pct if metric == "pct_vs_pooled" else (lambda x: f"{x:+.2f}")
+    ci = "" if lo is None else f" [95% CI {fmt(lo)}, {fmt(hi)}]"
+    return f"{fmt(m)}{ci}"
+
+
+def _study_lines(st: dict[str, Any]) -> list[str]:
+    lines = []
+    for row in st["across"]:
+        n, g = row["replicates"], row["generation"]
+        at = (
+            "no generation complete in every replicate"
+            if g is None
+            else f"at generation {g}, the last one complete in every replicate"
+        )
+        lines.append(f"{row['env_id']}: {n} GA replicate(s), {at}")
+        pops = [p for p in st["populations"] if p["env_id"] == row["env_id"]]
+        for p in pops:
+            lines.append(
+                f"  {p['population']:<20} seed {p['seed']!s:>6}  generations"
+                f" {p['generations_complete']}/{p['generations'] or '?'}  AMR mean"
+                f" {_f(p['amr_mean'])}  baseline {_f(p['baseline_mean'])}"
+                f"  {_pct(p['pct_vs_pooled'])}"
+            )
+        for metric in STUDY_METRICS:
+            lines.append(
+                f"  mean over replicates, {_STUDY_LABELS[metric]}: {_ci_text(row, metric)}"
+            )
+    return lines
+
+
+def render_study_text(studies: Sequence[dict[str, Any]]) -> str:
+    lines: list[str] = []
+    for st in studies:
+        lines += [
+            f"== study {st['name']}: across populations (mean and 95% CI over GA seeds) ==",
+            "",
+        ]
+        lines += _study_lines(st)
+        for f in st["figures"]:
+            lines.append(f"figure: {f}")
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def render_study_markdown(studies: Sequence[dict[str, Any]]) -> str:
+    lines: list[str] = []
+    for st in studies:
+        lines += [f"## Study `{st['name']}`: across populations", ""]
+        lines += [
+            "| env | replicates | generation | "
+            + " | ".join(_STUDY_LABELS[m] for m in STUDY_METRICS)
+            + " |",
+            "|---|---:|---:|" + "---:|" * len(STUDY_METRICS),
+        ]
+        for row in st["across"]:
+            cells = " | ".join(_ci_text(row, m) for m in STUDY_METRICS)
+            lines.append(
+                f"| {row['env_id']} | {row['replicates']} | {row['generation']} | {cells} |"
+            )
+        lines.append("")
+        for f in st["figures"]:
+            lines.append(f"![{os.path.basename(f)}]({f})")
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def write_study_figures(study: dict[str, Any], out_dir: str) -> list[str]:
+    """study_fitness.png: per environment, the mean over replicates of the AMR and baseline
+    means per generation with their 95% CI bands."""
+    from matplotlib import ticker
+    from matplotlib.figure import Figure
+
+    curves = study["curves"]
+    envs = list(dict.fromkeys(c["env_id"] for c in curves))
+    if not envs:
+        return []
+    os.makedirs(out_dir, exist_ok=True)
+    fig = Figure(figsize=(6 * len(envs), 4.2), dpi=110, layout="constrained")
+    axes = fig.subplots(1, len(envs), squeeze=False)[0]
+    for ax, env in zip(axes, envs, strict=True):
+        rows = [c for c in curves if c["env_id"] == env]
+        for prefix, label, color in (
+            ("baseline_mean", "baseline DDPG", "tab:gray"),
+            ("amr_mean", "AMR", "tab:blue"),
+        ):
+            pts = [r for r in rows if r[prefix] is not None]
+            g = [r["generation"] for r in pts]
+            ax.plot(g, [r[prefix] for r in pts], color=color, marker="o", markersize=3,
+                    label=f"{label}, mean over replicates")  # fmt: skip
+            band = [r for r in pts if r[f"{prefix}_ci_low"] is not None]
+            if band:
+                ax.fill_between(
+                    [r["generation"] for r in band],
+                    [r[f"{prefix}_ci_low"] for r in band],
+                    [r[f"{prefix}_ci_high"] for r in band],
+                    color=color,
+                    alpha=0.2,
+                    linewidth=0,
+                )
+        n = next((r["replicates"] for r in study["across"] if r["env_id"] == env), "?")
+        ax.set_title(f"{env}: {n} GA replicate(s), 95% CI")
+        ax.set_xlabel("generation")
+        ax.xaxis.set_major_locator(ticker.MaxNLocator(integer=True))
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    axes[0].set_ylabel("fitness (sum of returns)")
+    return [_save(fig, out_dir, "study_fitness.png")]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
