@@ -134,3 +134,16 @@ def test_study_keys_in_a_hive_partitioned_store(tmp_path):
         assert list(res.generations()) == [0, 1]
     finally:
         res.close()
+
+
+def test_paper_yaml_is_the_four_experiments_as_one_study():
+    study = load_config(ROOT / "tune_configs" / "paper.yaml")
+    pops = study.population_configs()
+    assert len(pops) == 12 and study.study_trials_per_generation == 12 * 12
+    for env in ("reacher", "swimmer", "halfcheetah", "ant"):
+        for seed in (0, 1, 2):
+            alone = load_config(ROOT / "tune_configs" / f"{env}.yaml", [f"seed={seed}"])
+            mine = pops[f"{env}-s{seed}"]
+            keys = {"env", "seed", "ga", "agent", "amr"}
+            assert mine.model_dump(include=keys) == alone.model_dump(include=keys), env
+            assert (mine.ga.generations, mine.ga.population, mine.agent.episodes) == (75, 10, 200)

@@ -1,0 +1,125 @@
+"""The console of a study: one line per finished trial and one per finished generation of each
+population, like `progress.ConsoleProgress` for a single population."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Mapping
+from typing import Any, TextIO
+
+from ray.tune import Callback
+
+from amr_ray.service.progress import _fmt_s, _mean
+
+
+class StudyProgress(Callback):
+    """Counts trials by (population, generation) and arm from Tune's trial events.
+
+    `populations`: name -> (generations, trials per generation), in config order."""
+
+    def __init__(
+        self,
+        populations: Mapping[str, tuple[int, int]],
+        out: TextIO | None = None,
+        results: str | None = None,
+    ) -> None:
+        self.populations = dict(populations)
+        self.results = results  # on --resume, counts start from what is already written
+        self._out = out
+        self._reset()
+
+    def _reset(self) -> None:
+        self.t0 = time.monotonic()
+        self.done: dict[tuple[str, int], dict[str, list[float]]] = defaultdict(
+            lambda: defaultdict(list)
+        )
+        self.failed: dict[tuple[str, int], int] = defaultdict(int)
+        self.finished_here = 0
+        self.written = 0
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"populations": self.populations, "results": self.results}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._out = None
+        self._reset()
+
+    @property
+    def total(self) -> int:
+        return sum(g * n for g, n in self.populations.values())
+
+    def setup(self, **info: Any) -> None:
+        if not self.results:
+            return
+        from amr_ray.results.query import Results
+
+        res = Results.open(self.results)
+        try:
+            trials = res.trials()
+        finally:
+            res.close()
+        for t in trials.itertuples():
+            where = (str(t.population), int(t.generation))
+            if t.status == "ok":
+                self.done[where][t.arm].append(float(t.fitness))
+            else:
+                self.failed[where] += 1
+            self.written += 1
+
+    def _print(self, line: str) -> None:
+        print(line, file=self._out or sys.stdout, flush=True)
+
+    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        res = trial.last_result or {}
+        ok = res.get("status") == "ok" and math.isfinite(res.get("fitness", math.nan))
+        if not (res.get("trial_done") or res.get("status") == "nan"):
+            return  # interrupted: rerun on resume, not counted
+        self._finish(trials, trial, res.get("fitness") if ok else None, res.get("status", "error"))
+
+    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._finish(trials, trial, None, "error")
+
+    def _finish(self, trials: list, trial: Any, fitness: float | None, status: str) -> None:
+        m = (trial.config or {}).get("member", {})
+        pop, g, arm = str(m.get("population")), int(m.get("generation", -1)), m.get("arm", "?")
+        where = (pop, g)
+        if fitness is None:
+            self.failed[where] += 1
+        else:
+            self.done[where][arm].append(float(fitness))
+        self.finished_here += 1
+        self.written += 1
+        generations, per_gen = self.populations.get(pop, (0, 0))
+        n_done = sum(len(v) for v in self.done[where].values()) + self.failed[where]
+        running = sum(1 for t in trials if t.status == "RUNNING" and t is not trial)
+        shown = f"{fitness:.1f}" if fitness is not None else status
+        per_trial = (time.monotonic() - self.t0) / max(self.finished_here, 1)
+        # remaining work spread over the CPUs that ran at once (ETA of the whole study)
+        eta = (self.total - self.written) * per_trial
+        self._print(
+            f"{pop} gen {g + 1}/{generations}  {m.get('key', trial.trial_id)} {shown:>9}  "
+            f"[{n_done}/{per_gen} done; study {self.written}/{self.total} written, {running} "
+            f"running]  elapsed {_fmt_s(time.monotonic() - self.t0)}  ETA {_fmt_s(eta)}"
+        )
+        if n_done == per_gen:
+            self._print(self.generation_line(pop, g))
+
+    def generation_line(self, pop: str, g: int) -> str:
+        where = (pop, g)
+        generations = self.populations.get(pop, (0, 0))[0]
+        amr, base = self.done[where]["amr"], self.done[where]["baseline"]
+        line = (
+            f"== {pop} generation {g + 1}/{generations}: AMR best "
+            f"{max(amr, default=math.nan):.1f} mean {_mean(amr):.1f} (n={len(amr)})"
+        )
+        if base:
+            b = _mean(base)
+            gain = (_mean(amr) - b) / abs(b) * 100 if b else math.nan
+            line += f" | baseline mean {b:.1f} (n={len(base)}) | AMR vs baseline {gain:+.1f}%"
+        if self.failed[where]:
+            line += f" | {self.failed[where]} failed"
+        return line
