@@ -39,6 +39,11 @@ class GAConfig(_Section):
     mutation_scale: float = Field(0.1, ge=0.0)
     baseline_per_generation: int = Field(2, ge=0)
     init_range: float = Field(1.0, gt=0.0)
+    # What the GA selects on: "score" = the paper's cumulative raw learning return (SPEC §3);
+    # "eval_final" = the mean return of the trial's last noise-free evaluation;
+    # "eval_auc" = the mean over all its evaluation points (area under the evaluation curve).
+    # The evaluation measures need agent.eval_every > 0.
+    fitness: Literal["score", "eval_final", "eval_auc"] = "score"
 
     @model_validator(mode="after")
     def _counts(self) -> GAConfig:
@@ -69,6 +74,12 @@ class AgentConfig(_Section):
     learning_starts: int = Field(1000, ge=1)
     noise_start: float = Field(3.0, ge=0.0)
     noise_end: float = Field(0.0, ge=0.0)
+    # Noise-free evaluation of the current actor (sigma 0, no replay writes, no updates) on
+    # env seeds shared by every member and arm of the run: after every `eval_every` learning
+    # episodes and after the last one; 0 = no evaluation.
+    eval_every: int = Field(20, ge=0)
+    # Episodes per evaluation point (the same env seeds at every point).
+    eval_episodes: int = Field(5, ge=1)
 
 
 class AMRConfig(_Section):
@@ -119,6 +130,15 @@ class ExperimentConfig(_Section):
         if v not in gym.registry:
             raise ValueError(f"unknown gymnasium env id {v!r}")
         return v
+
+    @model_validator(mode="after")
+    def _fitness_needs_evaluation(self) -> ExperimentConfig:
+        if self.ga.fitness != "score" and self.agent.eval_every == 0:
+            raise ValueError(
+                f"ga.fitness: {self.ga.fitness!r} needs noise-free evaluations"
+                " (agent.eval_every > 0)"
+            )
+        return self
 
     @property
     def trials_per_generation(self) -> int:

@@ -141,3 +141,29 @@ def test_existing_experiment_needs_resume(tmp_path, capsys):
     code = main(["run", str(ROOT / "tune_configs" / "smoke.yaml"), "--storage", str(tmp_path)])
     assert code == 2
     assert "pass --resume" in capsys.readouterr().err
+
+
+def test_evaluation_and_fitness_measure_fields():
+    c = from_dict({})
+    assert (c.agent.eval_every, c.agent.eval_episodes, c.ga.fitness) == (20, 5, "score")
+    c = load_config(None, ["ga.fitness=eval_auc", "agent.eval_every=10", "agent.eval_episodes=3"])
+    assert (c.agent.eval_every, c.agent.eval_episodes, c.ga.fitness) == (10, 3, "eval_auc")
+    assert load_config(None, ["agent.eval_every=0"]).agent.eval_every == 0  # score needs none
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["ga.fitness=eval_final", "agent.eval_every=0"], "ga.fitness: 'eval_final' needs"),
+        (["ga.fitness=eval_auc", "agent.eval_every=0"], "ga.fitness: 'eval_auc' needs"),
+        (["ga.fitness=best"], "ga.fitness:"),
+        (["agent.eval_every=-1"], "agent.eval_every:"),
+        (["agent.eval_every=2.5"], "agent.eval_every:"),
+        (["agent.eval_episodes=0"], "agent.eval_episodes:"),
+    ],
+)
+def test_bad_evaluation_fields_name_the_field(overrides, message):
+    with pytest.raises(ConfigError) as e:
+        load_config(None, overrides)
+    line = str(e.value)
+    assert "\n" not in line and line.startswith("config error: ") and message in line

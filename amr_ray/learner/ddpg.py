@@ -9,7 +9,7 @@ Read this top to bottom against Algorithm 1 (and SPEC §1-§2):
             a = clip(mu(s) + N(0, sigma_e^2), low, high)                    DDPGAgent.act
             s', r, terminated, truncated = env.step(a)
             x = [|delta|, r, H(s), H(s')] with the current networks         DDPGAgent.remember
-            r' = r + beta * A(x)              (A = 0 for the baseline)
+            r' = r + beta * A(x) (+ shift)    (A = 0 for the baseline; shift: 'shift' arm)
             store (s, a, r', s', terminated) in R
             once |R| >= learning_starts:                                    DDPGAgent.learn
                 sample 32 transitions uniformly with replacement
@@ -17,11 +17,14 @@ Read this top to bottom against Algorithm 1 (and SPEC §1-§2):
                 critic: Adam step on mean (y - Q(s, a))^2
                 actor:  Adam step on -mean Q(s, mu(s))
                 Q' <- tau Q + (1 - tau) Q',  mu' <- tau mu + (1 - tau) mu'
+        every `eval_every` episodes and after the last:                     AgentRun.evaluate
+            noise-free evaluation of mu on the run's evaluation seeds       (evaluate.py)
     fitness = sum over episodes of the raw return (never r')
 
 The arithmetic lives in `kernels.py` (compiled); this module holds the algorithm's flow and
 all of its state, which `state_dict`/`load_state_dict` capture exactly, so a trial restored
-from a checkpoint continues bit for bit as if it had never stopped.
+from a checkpoint continues bit for bit as if it had never stopped. The evaluation
+(`evaluate.py`) reads the actor and nothing else: a run learns the same with or without it.
 """
 
 from __future__ import annotations
@@ -36,8 +39,13 @@ import numpy as np
 
 from amr_ray.config import AgentConfig, AMRConfig
 from amr_ray.learner import kernels
-from amr_ray.learner.amr import check_genome, transition_augmentation
+from amr_ray.learner.amr import GENOME_SIZE, check_genome, transition_augmentation
+from amr_ray.learner.evaluate import SEED_SPLIT, EvalRecord, eval_due, eval_seeds, evaluate
+from amr_ray.learner.measures import eval_auc, eval_final, point_means
 from amr_ray.learner.replay import ReplayBuffer
+
+# Version of AgentRun.state_dict (a trial checkpoint). 1: unversioned (before evaluations).
+CHECKPOINT_VERSION = 2
 
 
 def noise_sigma(cfg: AgentConfig, episode: int) -> float:
@@ -71,14 +79,17 @@ class DDPGAgent:
         amr: AMRConfig,
         genome: np.ndarray | None,
         rng: np.random.Generator,
+        reward_shift: float = 0.0,
     ) -> None:
         self.cfg = cfg
         self.beta = amr.beta
+        self.reward_shift = float(reward_shift)  # constant added to r' (the 'shift' arm)
         self.genome = None if genome is None else check_genome(genome)
         self.rng = rng
         self.low = np.ascontiguousarray(low, dtype=np.float64)
         self.high = np.ascontiguousarray(high, dtype=np.float64)
         act_dim = self.low.shape[0]
+        self.obs_dim, self.act_dim = obs_dim, act_dim
         self.actor = init_mlp(rng, obs_dim, cfg.actor_hidden, act_dim)
         self.critic = init_mlp(rng, obs_dim + act_dim, cfg.critic_hidden, 1)
         self.actor_target = self.actor.copy()
@@ -113,10 +124,14 @@ class DDPGAgent:
     def remember(
         self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool
     ) -> float:
-        """Store the transition with r' = r + beta * A in replay; returns A."""
+        """Store the transition with r' = r + beta * A + reward_shift in replay; returns A."""
         aug = self.augment(s, a, r, s2, terminated)
-        self.replay.add(s, a, r + self.beta * aug, s2, terminated)
+        self.replay.add(s, a, self.stored_reward(r, aug), s2, terminated)
         return aug
+
+    def stored_reward(self, r: float, aug: float) -> float:
+        """r' = r + beta * A + reward_shift: what replay holds and the agent learns from."""
+        return r + self.beta * aug + self.reward_shift
 
     @property
     def ready(self) -> bool:
@@ -165,7 +180,7 @@ class DDPGAgent:
 class EpisodeRecord:
     episode: int
     ret: float  # raw return: the score
-    augmented_return: float  # sum of r' = r + beta*A: what the agent learned from
+    augmented_return: float  # sum of r' = r + beta*A (+ shift): what the agent learned from
     steps: int
     noise_sigma: float
     mean_abs_aug: float
@@ -193,11 +208,18 @@ class TrialResult:
     env_steps: int
     status: str  # "ok" | "nan"
     history: list[EpisodeRecord] = field(default_factory=list)
+    eval_final: float = math.nan  # mean return of the last evaluation point (NaN: none)
+    eval_auc: float = math.nan  # mean over evaluation points of their mean return
+    evaluations: list[EvalRecord] = field(default_factory=list)
+    # the final actor: obs_dim, act_dim, actor_hidden, action_low, action_high, actor (flat
+    # parameters in kernels.py's layout)
+    actor: dict[str, Any] = field(default_factory=dict)
 
 
 def episode_seed(seed: int, episode: int) -> int:
-    """The env reset seed of an episode: independent of what ran before, so restores match."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+    """The env reset seed of a learning episode: independent of what ran before, so restores
+    match; < 2**31, so never an evaluation seed (evaluate.eval_seeds are >= 2**31)."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0]) % SEED_SPLIT
 
 
 def make_env(env_id: str, max_episode_steps: int) -> gym.Env:
@@ -213,7 +235,9 @@ class AgentRun:
     """One agent learning for `cfg.episodes` episodes: the body of a trial.
 
     Iterate it (or call `run_episode`) to get one `EpisodeRecord` per episode; save and
-    restore it between episodes with `state_dict`/`load_state_dict`.
+    restore it between episodes with `state_dict`/`load_state_dict`. `seed` is the trial's
+    (it seeds the networks, noise, sampling and training episodes); `eval_seed` is the
+    EXPERIMENT's, from which alone the evaluation env seeds derive (shared by all members).
     """
 
     def __init__(
@@ -223,20 +247,27 @@ class AgentRun:
         amr: AMRConfig,
         genome: np.ndarray | list[float] | None,
         seed: int,
+        *,
+        eval_seed: int = 0,
+        reward_shift: float = 0.0,
     ) -> None:
         self.env_id = env_id
         self.cfg = cfg
         self.seed = seed
+        self.eval_seed = int(eval_seed)
         self.env = make_env(env_id, cfg.max_episode_steps)
         space = self.env.action_space
         obs_dim = int(np.prod(self.env.observation_space.shape))
         g = None if genome is None else np.asarray(genome, dtype=np.float64)
         rng = np.random.default_rng(seed)
-        self.agent = DDPGAgent(obs_dim, space.low, space.high, cfg, amr, g, rng)
+        self.agent = DDPGAgent(obs_dim, space.low, space.high, cfg, amr, g, rng, reward_shift)
         self.episode = 0
         self.env_steps = 0
         self.status = "ok"
         self.history: list[EpisodeRecord] = []
+        self.eval_env: gym.Env | None = None  # its own env: the training env is untouched
+        self.evaluations: list[EvalRecord] = []
+        self.eval_s = 0.0  # wall time spent in evaluations
 
     @property
     def done(self) -> bool:
@@ -259,7 +290,7 @@ class AgentRun:
             s2 = np.asarray(obs, dtype=np.float64).ravel()
             aug = agent.remember(s, a, r, s2, terminated)
             ret += r
-            aug_ret += r + agent.beta * aug
+            aug_ret += agent.stored_reward(r, aug)
             abs_aug += abs(aug)
             steps += 1
             if agent.ready:
@@ -288,41 +319,114 @@ class AgentRun:
         losses = (rec.critic_loss, rec.actor_loss) if updates else ()
         if not all(math.isfinite(v) for v in (ret, aug_ret, abs_aug, *losses)):
             self.status = "nan"  # diverged: stop here, the GA counts it as failed
+        elif eval_due(self.episode, self.cfg.episodes, self.cfg.eval_every):
+            self.evaluate()
         return rec
+
+    def evaluate(self) -> list[EvalRecord]:
+        """One noise-free evaluation point of the current actor (evaluate.py), recorded."""
+        t0 = time.perf_counter()
+        if self.eval_env is None:
+            self.eval_env = make_env(self.env_id, self.cfg.max_episode_steps)
+        agent = self.agent
+        point = self.evaluations[-1].eval_index + 1 if self.evaluations else 0
+        recs = evaluate(
+            self.eval_env, agent.actor, self.cfg.actor_hidden, agent.low, agent.high,
+            eval_seeds(self.eval_seed, self.cfg.eval_episodes),
+            eval_index=point, after_episode=self.episode,
+        )  # fmt: skip
+        self.evaluations.extend(recs)
+        self.eval_s += time.perf_counter() - t0
+        return recs
+
+    @property
+    def last_eval_return(self) -> float | None:
+        """Mean return of the evaluation point that followed the latest episode, if any."""
+        if not self.evaluations or self.evaluations[-1].after_episode != self.episode:
+            return None
+        return point_means(self.evaluations)[-1]
+
+    @property
+    def learner_s(self) -> float:
+        """Wall time in learning episodes and evaluations so far (restored ones included)."""
+        return math.fsum(r.wall_s for r in self.history) + self.eval_s
+
+    def actor_export(self) -> dict[str, Any]:
+        """The current actor as plain data (the agents/ row of the results store)."""
+        agent = self.agent
+        return {
+            "obs_dim": agent.obs_dim,
+            "act_dim": agent.act_dim,
+            "actor_hidden": self.cfg.actor_hidden,
+            "action_low": agent.low.tolist(),
+            "action_high": agent.high.tolist(),
+            "actor": agent.actor.tolist(),
+        }
 
     def __iter__(self):
         while not self.done:
             yield self.run_episode()
 
     def result(self) -> TrialResult:
+        # math.fsum: exact, so the fitness the GA sees equals the one the writer recomputes
         return TrialResult(
-            fitness=sum(r.ret for r in self.history),
-            augmented_fitness=sum(r.augmented_return for r in self.history),
+            fitness=math.fsum(r.ret for r in self.history),
+            augmented_fitness=math.fsum(r.augmented_return for r in self.history),
             episodes=self.episode,
             env_steps=self.env_steps,
             status=self.status,
             history=list(self.history),
+            eval_final=eval_final(self.evaluations),
+            eval_auc=eval_auc(self.evaluations),
+            evaluations=list(self.evaluations),
+            actor=self.actor_export(),
         )
+
+    def _identity(self) -> dict[str, Any]:
+        """What a checkpoint must agree on to be this agent's."""
+        agent = self.agent
+        return {
+            "version": CHECKPOINT_VERSION,
+            "env_id": self.env_id,
+            "seed": self.seed,
+            "eval_seed": self.eval_seed,
+            "obs_dim": agent.obs_dim,
+            "act_dim": agent.act_dim,
+            "actor_hidden": self.cfg.actor_hidden,
+            "critic_hidden": self.cfg.critic_hidden,
+            "genome_size": 0 if agent.genome is None else GENOME_SIZE,
+            "reward_shift": agent.reward_shift,
+        }
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "env_id": self.env_id,
-            "seed": self.seed,
+            **self._identity(),
             "episode": self.episode,
             "env_steps": self.env_steps,
             "status": self.status,
             "history": [r.to_dict() for r in self.history],
+            "evaluations": [r.to_dict() for r in self.evaluations],
+            "eval_s": self.eval_s,
             "agent": self.agent.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state["env_id"] != self.env_id or state["seed"] != self.seed:
-            raise ValueError("checkpoint belongs to another agent (env or seed differ)")
+        """Restore a checkpoint; a ValueError names everything in which it is not this agent's
+        (version, env, seeds, shapes, genome size, reward shift) and nothing is changed."""
+        want = self._identity()
+        got = {**{k: state[k] for k in want if k in state}, "version": state.get("version", 1)}
+        diff = [f"{k} {got[k]!r} (expected {v!r})" for k, v in want.items() if got.get(k, v) != v]
+        if diff:
+            raise ValueError("checkpoint does not fit this agent: " + ", ".join(diff))
         self.episode = int(state["episode"])
         self.env_steps = int(state["env_steps"])
         self.status = state["status"]
         self.history = [EpisodeRecord.from_dict(d) for d in state["history"]]
+        self.evaluations = [EvalRecord.from_dict(d) for d in state["evaluations"]]
+        self.eval_s = float(state["eval_s"])
         self.agent.load_state_dict(state["agent"])
 
     def close(self) -> None:
         self.env.close()
+        if self.eval_env is not None:
+            self.eval_env.close()

@@ -68,19 +68,20 @@ def amr_trial(config: dict[str, Any]) -> None:
     single_thread()
     exp: ExperimentConfig = from_dict(config["experiment"])
     member = config["member"]
-    run = AgentRun(exp.env, exp.agent, exp.amr, member["genome"], member["seed"])
+    run = AgentRun(
+        exp.env, exp.agent, exp.amr, member["genome"], member["seed"],
+        eval_seed=exp.seed, reward_shift=float(member.get("reward_shift") or 0.0),
+    )  # fmt: skip
     _restore(run)
     import ray
 
     node_id = ray.get_runtime_context().get_node_id()
     ids = {k: member[k] for k in ("key", "generation", "member", "arm")}
-    learner_s = sum(r.wall_s for r in run.history)
     try:
         while not run.done:
             if exp.faults and _should_crash(exp.faults, member, run.episode):
                 raise InjectedFault(f"injected fault in {member['key']} at episode {run.episode}")
             rec = run.run_episode()
-            learner_s += rec.wall_s
             res = run.result()
             episode = rec.to_dict()
             episode["episode_wall_s"] = episode.pop("wall_s")
@@ -90,7 +91,7 @@ def amr_trial(config: dict[str, Any]) -> None:
                 "fitness": res.fitness,
                 "augmented_fitness": res.augmented_fitness,
                 "env_steps": res.env_steps,
-                "learner_s": learner_s,
+                "learner_s": run.learner_s,
                 "trial_wall_s": time.perf_counter() - t0,
                 "trial_started_at": started_at,  # of this attempt (retries start anew)
                 "reported_at": time.time(),
@@ -99,8 +100,12 @@ def amr_trial(config: dict[str, Any]) -> None:
                 "status": res.status,
                 "trial_done": run.done,
             }
+            if run.last_eval_return is not None:  # an evaluation point just ran
+                metrics["eval_return"] = run.last_eval_return
             if run.done:
                 metrics["history"] = [r.to_dict() for r in res.history]
+                metrics["evaluations"] = [r.to_dict() for r in res.evaluations]
+                metrics.update(eval_final=res.eval_final, eval_auc=res.eval_auc, actor=res.actor)
                 _report(metrics, None)
             elif run.episode % exp.ray.checkpoint_every == 0:
                 _report(metrics, run)
