@@ -17,6 +17,7 @@ from amr_ray.evolution.genetics import (
     crossover,
     crossover_weights,
     draw_two_parents,
+    fitness_of,
     initial_generation,
     mutate,
     next_generation,
@@ -172,8 +173,9 @@ def test_mutated_fraction_matches_rate() -> None:
 
 def test_crossover_weights_decide_the_genes() -> None:
     ga = ga_config(population=400, parents=2, baseline_per_generation=0)
-    # weights: best 100 + eps, second eps -> gene-wise almost always from the best
-    values = [0.0] * 398 + [-100.0, 0.0]
+    # min over all valid agents is 0: weights best 100 + eps, second eps -> gene-wise almost
+    # always from the best
+    values = [0.0] * 400
     values[0] = 100.0
     gen0, gen1 = _children_of(ga, values)
     best = np.array(gen0[0].genome)
@@ -325,3 +327,57 @@ def test_evolution_record_advance_finish_and_state() -> None:
     evo.advance()
     assert evo.finished and evo.members == [] and not evo.generation_complete
     assert len(evo.summaries) == 2
+
+
+# --- SPEC §3 (changed 2026-12-14): the crossover floor is the min over all valid agents ----
+
+
+def test_crossover_weights_with_a_floor() -> None:
+    np.testing.assert_allclose(
+        crossover_weights([-10.0, -5.0], eps=1e-3, floor=-20.0), [10.001, 15.001]
+    )
+    with pytest.raises(ValueError):
+        crossover_weights([-10.0, -5.0], floor=-7.0)  # above a parent's fitness
+    with pytest.raises(ValueError):
+        crossover_weights([-10.0, -5.0], floor=-math.inf)
+
+
+def test_the_kth_parent_has_a_real_chance() -> None:
+    ga = ga_config(population=400, parents=5, baseline_per_generation=0)
+    values = [float(v) for v in np.linspace(0.0, 50.0, 400)]  # the rest: 0 .. 50
+    top = [100.0, 90.0, 80.0, 70.0, 60.0]
+    for i, v in zip((10, 20, 30, 40, 50), top, strict=True):
+        values[i] = v
+    values[5] = -math.inf  # failed agents are not part of the min
+    values[6] = math.nan
+    gen0, gen1 = _children_of(ga, values)
+    kth = gen0[50].key  # the 5th parent, fitness 60: weight 60 - 0 + eps (was eps)
+    w = np.array(top)  # min over all valid AMR agents = 0.0
+    total = w.sum()
+    p_kth = w[4] / total + sum(w[i] / total * w[4] / (total - w[i]) for i in range(4))
+    drawn = sum(kth in c.parent_ids for c in amr(gen1))
+    assert p_kth > 0.3 and binomial_ok(drawn, 400, p_kth)
+    assert {k for c in amr(gen1) for k in c.parent_ids} == {
+        gen0[i].key for i in (10, 20, 30, 40, 50)
+    }
+
+
+def test_with_only_the_parents_valid_the_kth_keeps_eps() -> None:
+    ga = ga_config(population=10, parents=5, baseline_per_generation=0)
+    values = [-math.inf] * 10
+    values[:5] = [10.0, 9.0, 8.0, 7.0, 6.0]  # the min over valid agents is the K-th parent's
+    gen0, gen1 = _children_of(ga, values)
+    assert all(gen0[4].key not in c.parent_ids for c in amr(gen1))
+
+
+def test_fitness_of_maps_the_measure_to_its_field() -> None:
+    result = {"fitness": -100.0, "eval_final": -7.5, "eval_auc": -9.0}
+    assert fitness_of(result, "score") == -100.0
+    assert fitness_of(result, "eval_final") == -7.5
+    assert fitness_of(result, "eval_auc") == -9.0
+    assert fitness_of({"fitness": -1.0}, "eval_final") == -math.inf  # no evaluations
+    assert fitness_of({"eval_auc": math.nan}, "eval_auc") == -math.inf
+    assert fitness_of({"eval_auc": None}, "eval_auc") == -math.inf
+    assert fitness_of(None, "score") == -math.inf
+    with pytest.raises(ValueError, match="unknown fitness measure"):
+        fitness_of(result, "return")

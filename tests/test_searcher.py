@@ -385,3 +385,20 @@ def test_bad_state_version_rejected() -> None:
     s = EvolutionSearcher(experiment(), run_id="r")
     with pytest.raises(ValueError):
         s.set_state({**s.get_state(), "version": 99})
+
+
+def test_fitness_measure_follows_ga_fitness() -> None:
+    result = {
+        "fitness": -50.0,
+        "eval_final": -3.0,
+        "eval_auc": -4.0,
+        "status": "ok",
+        "trial_done": True,
+    }
+    assert trial_fitness(result, False) == -50.0
+    assert trial_fitness(result, False, "eval_auc") == -4.0
+    exp = {**experiment(fitness="eval_final"), "agent": {"eval_every": 2}}
+    s = EvolutionSearcher(exp, run_id="r")
+    tid, cfg = drain(s)[0]
+    s.on_trial_complete(tid, {**result, "key": cfg["member"]["key"]})
+    assert s._evolution.fitness[cfg["member"]["key"]] == -3.0

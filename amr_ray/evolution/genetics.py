@@ -91,6 +91,21 @@ def as_fitness(value: Any) -> float:
     return f if math.isfinite(f) else -math.inf
 
 
+# ga.fitness -> the field of a trial's result (last report or trials/ row) it selects on
+FITNESS_FIELDS: dict[str, str] = {
+    "score": "fitness",  # the paper's: sum of raw returns over the learning episodes
+    "eval_final": "eval_final",  # mean return of the last noise-free evaluation
+    "eval_auc": "eval_auc",  # mean over the evaluation points of their mean return
+}
+
+
+def fitness_of(result: Mapping[str, Any] | None, measure: str) -> float:
+    """The GA fitness of a trial's result under the measure `ga.fitness`; -inf if unusable."""
+    if measure not in FITNESS_FIELDS:
+        raise ValueError(f"unknown fitness measure {measure!r}: one of {list(FITNESS_FIELDS)}")
+    return as_fitness((result or {}).get(FITNESS_FIELDS[measure]))
+
+
 # --- pure operators ----------------------------------------------------------------------
 
 
@@ -110,14 +125,23 @@ def select_parents(fitness: npt.ArrayLike, k: int) -> npt.NDArray[np.intp]:
     return order[np.isfinite(f[order])][:k]
 
 
-def crossover_weights(fitness: npt.ArrayLike, eps: float = EPS) -> FloatArray:
-    """w_i = f_i - min_j f_j + eps: positive for negative fitness, uniform when all equal."""
+def crossover_weights(
+    fitness: npt.ArrayLike, eps: float = EPS, floor: float | None = None
+) -> FloatArray:
+    """w_i = f_i - min_j f_j + eps: positive for negative fitness, uniform when all equal.
+
+    `floor` is the min_j f_j: by SPEC §3 the min over ALL valid AMR agents of the generation
+    (so the weakest parent still has a real chance); default the min of `fitness` itself.
+    """
     f = np.asarray(fitness, dtype=np.float64)
     if f.size == 0 or not np.all(np.isfinite(f)):
         raise ValueError("crossover_weights: needs finite fitness values")
     if eps <= 0:
         raise ValueError("crossover_weights: eps must be > 0")
-    return f - f.min() + eps
+    low = f.min() if floor is None else float(floor)
+    if not (math.isfinite(low) and low <= f.min()):
+        raise ValueError("crossover_weights: floor must be finite and <= every fitness")
+    return f - low + eps
 
 
 def draw_two_parents(weights: FloatArray, rng: np.random.Generator) -> tuple[int, int]:
@@ -237,7 +261,9 @@ def next_generation(
 
     n_elites = min(ga.elites, len(parents))
     children: list[_Child] = [(genomes[i], (parents[i].key,), 0) for i in range(n_elites)]
-    weights = crossover_weights(f[chosen]) if len(parents) >= 2 else None
+    # SPEC §3 (changed 2026-12-14): the min is over all valid AMR agents, not the K parents
+    floor = float(f[np.isfinite(f)].min()) if len(parents) >= 2 else None
+    weights = crossover_weights(f[chosen], floor=floor) if len(parents) >= 2 else None
     for _ in range(ga.population - n_elites):
         if weights is not None:
             a, b = draw_two_parents(weights, rng)

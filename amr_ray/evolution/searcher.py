@@ -61,7 +61,7 @@ from ray.tune import Callback
 from ray.tune.search import Searcher
 
 from amr_ray.config import ExperimentConfig, from_dict, to_dict
-from amr_ray.evolution.genetics import Evolution, as_fitness
+from amr_ray.evolution.genetics import Evolution, fitness_of
 
 logger = logging.getLogger(__name__)
 
@@ -77,7 +77,7 @@ def _key_of(result: Mapping[str, Any] | None) -> str | None:
     return key if isinstance(key, str) else None
 
 
-def trial_fitness(result: Mapping[str, Any] | None, error: bool) -> float:
+def trial_fitness(result: Mapping[str, Any] | None, error: bool, measure: str = "score") -> float:
     """The GA fitness of a completed trial: -inf unless it finished cleanly.
 
     Clean: no error, a result with status "ok", not stopped early (trial_done not False),
@@ -87,7 +87,7 @@ def trial_fitness(result: Mapping[str, Any] | None, error: bool) -> float:
         return -math.inf
     if result.get("trial_done", True) is False:
         return -math.inf
-    return as_fitness(result.get("fitness"))
+    return fitness_of(result, measure)  # ga.fitness: score, eval_final or eval_auc
 
 
 class EvolutionSearcher(Searcher):
@@ -147,7 +147,7 @@ class EvolutionSearcher(Searcher):
                 ids[key].discard(trial_id)
                 if not ids[key]:
                     del ids[key]
-        fitness = trial_fitness(result, error)
+        fitness = trial_fitness(result, error, self._experiment["ga"].get("fitness", "score"))
         if not math.isfinite(fitness) and key in self._running:
             return  # another confirmed copy of this member is still running
         self._running.pop(key, None)
