@@ -107,7 +107,10 @@ def test_atomic_naming(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
 
     monkeypatch.setattr(store_mod.os, "link", spy)
     run = write_run(str(tmp_path), generations=1, population=2, baseline=1, episodes=2)
-    assert len(seen) == 3 * 2 + 2  # 3 trials x (episodes, trials) + run.json + marker
+    # 3 trials x (episodes, evaluations, agents, trials) + run.json + marker
+    assert len(seen) == 3 * 4 + 2
+    assert [os.path.basename(d) for _, d in seen[1:5]] == ["g000-amr-00.parquet"] * 4
+    assert "/trials/" in seen[4][1]  # the trials row is the commit: written last
     assert not [f for f in _files(run.results) if ".tmp-" in f]
 
     # a writer killed mid-write leaves a hidden temp file: readers ignore it

@@ -36,13 +36,18 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from amr_ray.results.schema import (
+    AGENTS,
+    AGENTS_SCHEMA,
     EPISODES,
     EPISODES_SCHEMA,
+    EVALUATIONS,
+    EVALUATIONS_SCHEMA,
     GENERATIONS,
     RUN_MANIFEST,
     STATUS,
     TRIALS,
     TRIALS_SCHEMA,
+    agents_file,
     gene_names,
     generation_of,
 )
@@ -349,13 +354,15 @@ def _age(status: dict[str, Any]) -> float:
 
 
 class Results:
-    """One results directory loaded into DuckDB (Arrow tables `trials` and `episodes`)."""
+    """One results directory loaded into DuckDB (Arrow tables `trials`, `episodes` and
+    `evaluations`; an `agents` row is read on demand, file by file)."""
 
     def __init__(self, uri: str, cache: FileCache | None = None) -> None:
         self.store = Store.open(uri)
         self.info = _run_info(self.store) if self.store.exists() else RunInfo(uri, uri)
         self._trials = _load_table(self.store, TRIALS, TRIALS_SCHEMA, cache)
         self._episodes = _load_table(self.store, EPISODES, EPISODES_SCHEMA, cache)
+        self._evaluations = _load_table(self.store, EVALUATIONS, EVALUATIONS_SCHEMA, cache)
         self._status = _read_json(self.store, STATUS) or {}
         self._markers = sorted(
             g
@@ -366,6 +373,7 @@ class Results:
         self._con = duckdb.connect()
         self._con.register("trials_raw", self._trials)
         self._con.register("episodes_raw", self._episodes)
+        self._con.register("evaluations_raw", self._evaluations)
         # A trial appears once; should a key ever repeat, the first file read wins.
         self._con.execute(
             "CREATE VIEW trials AS SELECT * FROM trials_raw "
@@ -374,6 +382,10 @@ class Results:
         self._con.execute(
             "CREATE VIEW episodes AS SELECT * FROM episodes_raw "
             "QUALIFY row_number() OVER (PARTITION BY trial_id, episode) = 1"
+        )
+        self._con.execute(
+            "CREATE VIEW evaluations AS SELECT * FROM evaluations_raw "
+            "QUALIFY row_number() OVER (PARTITION BY trial_id, eval_index, eval_episode) = 1"
         )
 
     @classmethod
@@ -422,6 +434,43 @@ class Results:
             " ORDER BY generation, arm, member, episode",
             [lo, hi, arms is None, list(arms or []), trial_ids is None, list(trial_ids or [])],
         )
+
+    def evaluations(
+        self,
+        *,
+        arms: Sequence[str] | None = None,
+        generations: tuple[int, int] | None = None,
+        trial_ids: Sequence[str] | None = None,
+    ) -> pd.DataFrame:
+        """evaluations/ rows (one per noise-free evaluation episode), optionally filtered,
+        ordered by generation, arm, member, eval_index, eval_episode."""
+        lo, hi = generations or (-(2**62), 2**62)
+        return self._q(
+            "SELECT * FROM evaluations WHERE generation BETWEEN ? AND ?"
+            " AND (? OR list_contains(?, arm)) AND (? OR list_contains(?, trial_id))"
+            " ORDER BY generation, arm, member, eval_index, eval_episode",
+            [lo, hi, arms is None, list(arms or []), trial_ids is None, list(trial_ids or [])],
+        )
+
+    def agent(self, trial_id: str) -> dict[str, Any] | None:
+        """The agents/ row of a trial as a dict (its final actor, genome, env, shapes), or
+        None if the store has none. Reads that one file only."""
+        gen = self._q("SELECT generation FROM trials WHERE trial_id = ? LIMIT 1", [trial_id])
+        if not gen.empty:
+            candidates = [agents_file(int(gen.generation[0]), trial_id)]
+        else:  # not committed (yet): look for the file itself
+            name = f"/{trial_id}.parquet"
+            candidates = [f for f in self.store.list_files(AGENTS, ".parquet") if f.endswith(name)]
+        for rel in candidates:
+            if not self.store.exists(rel):
+                continue
+            table = _conform(
+                pq.read_table(self.store.path(rel), filesystem=self.store.fs), AGENTS_SCHEMA
+            )
+            rows = table.select(list(AGENTS_SCHEMA.names)).to_pylist()
+            if rows:
+                return rows[0]
+        return None
 
     def generations(self) -> list[int]:
         return [

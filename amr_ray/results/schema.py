@@ -5,6 +5,8 @@
   run.json                                  manifest (written once)
   trials/generation=N/<key>.parquet         one row per trial (written once)
   episodes/generation=N/<key>.parquet       one row per episode (written once)
+  evaluations/generation=N/<key>.parquet    one row per noise-free evaluation episode (once)
+  agents/generation=N/<key>.parquet         one row: the trial's final actor (written once)
   generations/generation=N.json             marker: generation N complete
   status.json                               live progress (overwritten)
 ```
@@ -23,6 +25,8 @@ SCHEMA_VERSION: Final = 1
 
 TRIALS: Final = "trials"
 EPISODES: Final = "episodes"
+EVALUATIONS: Final = "evaluations"
+AGENTS: Final = "agents"
 GENERATIONS: Final = "generations"
 RUN_MANIFEST: Final = "run.json"
 STATUS: Final = "status.json"
@@ -58,6 +62,13 @@ TRIALS_SCHEMA: Final = pa.schema(
         ("num_failures", pa.int64()),  # Tune retries before the final attempt
         ("tune_trial_id", pa.string()),
         ("schema_version", pa.int64()),
+        # noise-free evaluation (issue 8): null without evaluations (agent.eval_every = 0)
+        ("eval_final", pa.float64()),  # mean return of the last evaluation point
+        ("eval_auc", pa.float64()),  # mean over the evaluation points of their mean return
+        ("population", pa.string()),  # never null; a single-population run: its name
+        ("source_run_id", pa.string()),  # `amr-ray evaluate`: the run the genome came from
+        ("source_trial_id", pa.string()),  # ... and its trial; null in a GA run
+        ("reward_shift", pa.float64()),  # null unless arm = 'shift'
     ]
 )
 
@@ -82,9 +93,68 @@ EPISODES_SCHEMA: Final = pa.schema(
     ]
 )
 
-SCHEMAS: Final = {TRIALS: TRIALS_SCHEMA, EPISODES: EPISODES_SCHEMA}
+EVALUATIONS_SCHEMA: Final = pa.schema(
+    [
+        ("run_id", pa.string()),
+        ("trial_id", pa.string()),
+        ("generation", pa.int64()),
+        ("member", pa.int64()),
+        ("arm", pa.string()),
+        ("eval_index", pa.int64()),  # 0, 1, ...: the trial's evaluation points in order
+        ("after_episode", pa.int64()),  # learning episodes done before it
+        ("eval_episode", pa.int64()),  # 0 .. agent.eval_episodes-1 within the point
+        ("env_seed", pa.int64()),  # >= 2**31, from the experiment seed only: pairs arms
+        ("return", pa.float64()),  # raw return with sigma 0
+        ("steps", pa.int64()),
+        ("schema_version", pa.int64()),
+    ]
+)
+
+AGENTS_SCHEMA: Final = pa.schema(
+    [
+        ("run_id", pa.string()),
+        ("trial_id", pa.string()),
+        ("generation", pa.int64()),
+        ("member", pa.int64()),
+        ("arm", pa.string()),
+        ("env_id", pa.string()),
+        ("obs_dim", pa.int64()),
+        ("act_dim", pa.int64()),
+        ("actor_hidden", pa.int64()),
+        ("action_low", pa.list_(pa.float64())),
+        ("action_high", pa.list_(pa.float64())),
+        # the final actor's flat parameters in learner/kernels.py's layout:
+        # W1 (obs, hidden) | b1 (hidden) | W2 (hidden, act) | b2 (act), a = low + (tanh + 1)
+        # * (high - low) / 2; null for a trial that failed without a last report
+        ("actor", pa.list_(pa.float64())),
+        ("genome", pa.list_(pa.float64())),  # null for baseline
+        ("beta", pa.float64()),
+        ("reward_shift", pa.float64()),  # null unless arm = 'shift'
+        ("schema_version", pa.int64()),
+    ]
+)
+
+SCHEMAS: Final = {
+    TRIALS: TRIALS_SCHEMA,
+    EPISODES: EPISODES_SCHEMA,
+    EVALUATIONS: EVALUATIONS_SCHEMA,
+    AGENTS: AGENTS_SCHEMA,
+}
 TRIAL_COLUMNS: Final = tuple(TRIALS_SCHEMA.names)
 EPISODE_COLUMNS: Final = tuple(EPISODES_SCHEMA.names)
+EVALUATION_COLUMNS: Final = tuple(EVALUATIONS_SCHEMA.names)
+AGENT_COLUMNS: Final = tuple(AGENTS_SCHEMA.names)
+# The fields of a trial's `evaluations` records (evaluations/ minus the ids).
+EVALUATION_RECORD_FIELDS: Final = (
+    "eval_index",
+    "after_episode",
+    "eval_episode",
+    "env_seed",
+    "return",
+    "steps",
+)
+# The fields of a trial's `actor` (agents/ columns it fills).
+ACTOR_FIELDS: Final = ("obs_dim", "act_dim", "actor_hidden", "action_low", "action_high", "actor")
 # The per-episode fields of a trial's `history` records (episodes/ minus the ids).
 EPISODE_RECORD_FIELDS: Final = (
     "episode",
@@ -139,6 +209,14 @@ def trial_file(generation: int, key: str) -> str:
 
 def episodes_file(generation: int, key: str) -> str:
     return f"{partition_dir(EPISODES, generation)}/{key}.parquet"
+
+
+def evaluations_file(generation: int, key: str) -> str:
+    return f"{partition_dir(EVALUATIONS, generation)}/{key}.parquet"
+
+
+def agents_file(generation: int, key: str) -> str:
+    return f"{partition_dir(AGENTS, generation)}/{key}.parquet"
 
 
 def generation_marker(generation: int) -> str:

@@ -7,8 +7,9 @@ Two layers:
 - `ResultsWriter`, the bookkeeping of one run (what is written, what runs, live status), and
   `ResultsCallback`, a thin `ray.tune.Callback` adapter over it.
 
-Every trial is written exactly once: the episodes file first, then the one-row trials file
-(the "commit"), both write-once, so crashes, retries and resumes never duplicate a trial.
+Every trial is written exactly once: the episodes, evaluations and agents files first, then
+the one-row trials file (the "commit"), all write-once, so crashes, retries and resumes never
+duplicate a trial.
 Non-finite floats (NaN losses before learning starts, a diverged return) are stored as null.
 """
 
@@ -29,15 +30,20 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from ray.tune import Callback
 
+from amr_ray.learner.measures import eval_auc, eval_final
 from amr_ray.results.schema import (
+    AGENTS_SCHEMA,
     EPISODE_RECORD_FIELDS,
     EPISODES_SCHEMA,
+    EVALUATIONS_SCHEMA,
     RUN_MANIFEST,
     SCHEMA_VERSION,
     STATUS,
     TRIALS,
     TRIALS_SCHEMA,
+    agents_file,
     episodes_file,
+    evaluations_file,
     generation_marker,
     generation_of,
     partition_dir,
@@ -132,6 +138,63 @@ def episode_rows(
     return rows
 
 
+def _sorted_evaluations(evaluations: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    by_index = {
+        (int(e["eval_index"]), int(e["eval_episode"])): e
+        for e in evaluations
+        if e.get("eval_index") is not None and e.get("eval_episode") is not None
+    }
+    return [by_index[i] for i in sorted(by_index)]
+
+
+def evaluation_rows(
+    config: Mapping[str, Any], evaluations: Sequence[Mapping[str, Any]]
+) -> list[dict[str, Any]]:
+    """evaluations/ rows for one trial: the ids plus each evaluation record, in order."""
+    ids = {k: v for k, v in _ids(config, None).items() if k != "tune_trial_id"}
+    return [
+        {
+            **ids,
+            "eval_index": int(e["eval_index"]),
+            "after_episode": _int(e.get("after_episode")),
+            "eval_episode": int(e["eval_episode"]),
+            "env_seed": _int(e.get("env_seed")),
+            "return": _float(e.get("return")),
+            "steps": _int(e.get("steps")),
+        }
+        for e in _sorted_evaluations(evaluations)
+    ]
+
+
+def _floats(x: Any) -> list[float] | None:
+    return None if x is None else [float(v) for v in x]
+
+
+def _reward_shift(member: Mapping[str, Any]) -> float | None:
+    return _float(member.get("reward_shift")) if member.get("arm") == "shift" else None
+
+
+def agent_row(config: Mapping[str, Any], actor: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The agents/ row of one trial: its final actor (null fields when none was reported)."""
+    ids = {k: v for k, v in _ids(config, None).items() if k != "tune_trial_id"}
+    m = _member(config)
+    experiment = config.get("experiment") or {}
+    actor = actor or {}
+    return {
+        **ids,
+        "env_id": _str(experiment.get("env")),
+        "obs_dim": _int(actor.get("obs_dim")),
+        "act_dim": _int(actor.get("act_dim")),
+        "actor_hidden": _int(actor.get("actor_hidden")),
+        "action_low": _floats(actor.get("action_low")),
+        "action_high": _floats(actor.get("action_high")),
+        "actor": _floats(actor.get("actor")),
+        "genome": _floats(m.get("genome")),
+        "beta": _float((experiment.get("amr") or {}).get("beta")),
+        "reward_shift": _reward_shift(m),
+    }
+
+
 def trial_row(
     config: Mapping[str, Any],
     last: Mapping[str, Any] | None,
@@ -141,11 +204,14 @@ def trial_row(
     error: str | None = None,
     tune_trial_id: str | None = None,
     num_failures: int = 0,
+    evaluations: Sequence[Mapping[str, Any]] = (),
 ) -> dict[str, Any]:
     """The trials/ row of one trial.
 
-    `fitness` is the sum of raw returns over `episodes` (contracts: over `history`); for an
-    errored trial it is null. `wall_s` is Tune's `time_total_s` when reported.
+    `fitness` is the sum of raw returns over `episodes` (contracts: over `history`), and
+    `eval_final`/`eval_auc` come from `evaluations` (learner/measures.py, the same bits the
+    trial reported); for an errored trial all three are null. `wall_s` is Tune's
+    `time_total_s` when reported.
     """
     if status not in ("ok", "error", "nan"):
         raise ValueError(f"status must be ok, error or nan, got {status!r}")
@@ -191,6 +257,12 @@ def trial_row(
         "started_at": _float(last.get("trial_started_at")),
         "ended_at": _float(last.get("reported_at")),
         "num_failures": int(num_failures),
+        "eval_final": None if status == "error" else _float(eval_final(evaluations)),
+        "eval_auc": None if status == "error" else _float(eval_auc(evaluations)),
+        "population": str(m.get("population") or experiment.get("name") or ""),
+        "source_run_id": _str(m.get("source_run_id")),
+        "source_trial_id": _str(m.get("source_trial_id")),
+        "reward_shift": _reward_shift(m),
     }
 
 
@@ -228,11 +300,15 @@ def write_trial(
     error: str | None = None,
     tune_trial_id: str | None = None,
     num_failures: int = 0,
+    evaluations: Sequence[Mapping[str, Any]] | None = None,
+    actor: Mapping[str, Any] | None = None,
 ) -> bool:
-    """Write one trial (episodes file, then trials row), each once. True if the row was new.
+    """Write one trial (episodes, evaluations and agents files, then the trials row), each
+    once. True if the row was new.
 
     `config` is the Tune trial's config (with `member`, `run_id`, `experiment`); `last` its
-    last report. `episodes` defaults to `last["history"]`. `status` defaults to 'error' when
+    last report. `episodes` defaults to `last["history"]`, `evaluations` to
+    `last["evaluations"]`, `actor` to `last["actor"]`. `status` defaults to 'error' when
     `error` is given, else the report's status ('ok' | 'nan').
     """
     store = _as_store(results)
@@ -242,6 +318,11 @@ def write_trial(
         return False
     if episodes is None:
         episodes = list((last or {}).get("history") or [])
+    final = (last or {}) if error is None else {}  # a failed trial has no final evaluations
+    if evaluations is None:
+        evaluations = list(final.get("evaluations") or [])
+    if actor is None:
+        actor = final.get("actor")
     if status is None:
         status = "error" if error is not None else str((last or {}).get("status") or "ok")
     ep_rows = episode_rows(config, episodes, tune_trial_id=tune_trial_id)
@@ -253,9 +334,14 @@ def write_trial(
         error=error,
         tune_trial_id=tune_trial_id,
         num_failures=num_failures,
+        evaluations=evaluations,
     )
     ep_data = _parquet_bytes(ep_rows, EPISODES_SCHEMA)
     _retry(lambda: store.write_once(episodes_file(gen, key), ep_data))
+    ev_data = _parquet_bytes(evaluation_rows(config, evaluations), EVALUATIONS_SCHEMA)
+    _retry(lambda: store.write_once(evaluations_file(gen, key), ev_data))
+    ag_data = _parquet_bytes([agent_row(config, actor)], AGENTS_SCHEMA)
+    _retry(lambda: store.write_once(agents_file(gen, key), ag_data))
     row_data = _parquet_bytes([row], TRIALS_SCHEMA)
     return bool(_retry(lambda: store.write_once(trial_file(gen, key), row_data)))
 
