@@ -6,6 +6,10 @@ process start to the end of the first learning step: imports, the `learning_star
 without learning, and any compilation or compiled-code cache loading. The compiled kernels
 are cached on disk (numba), so a machine's first process pays ~30 s here and later ones
 ~1 s: run `amr-ray bench` twice to see both.
+
+The noise-free evaluations (agent.eval_every, agent.eval_episodes; the config's defaults
+unless --eval-every/--eval-episodes) run as in a trial and are timed apart: eval_s, eval_steps,
+eval_steps_per_s and eval_share (eval_s / run_s); steps_per_s counts learning episodes only.
 """
 
 from __future__ import annotations
@@ -35,7 +39,13 @@ def process_start_time() -> float:
         return time.time()
 
 
-def bench(env_id: str, steps: int, seed: int = 0) -> dict[str, float | int | str]:
+def bench(
+    env_id: str,
+    steps: int,
+    seed: int = 0,
+    eval_every: int | None = None,
+    eval_episodes: int | None = None,
+) -> dict[str, float | int | str]:
     from amr_ray.config import AgentConfig, AMRConfig
     from amr_ray.learner.ddpg import AgentRun, make_env
 
@@ -43,7 +53,11 @@ def bench(env_id: str, steps: int, seed: int = 0) -> dict[str, float | int | str
     probe = make_env(env_id, AgentConfig().max_episode_steps)
     ep_len = probe.spec.max_episode_steps if probe.spec else None
     probe.close()
-    cfg = AgentConfig(episodes=max(1, math.ceil(steps / (ep_len or 1000))))
+    evals = {"eval_every": eval_every, "eval_episodes": eval_episodes}
+    cfg = AgentConfig(
+        episodes=max(1, math.ceil(steps / (ep_len or 1000))),
+        **{k: v for k, v in evals.items() if v is not None},
+    )
     genome = np.random.default_rng(seed).uniform(-1.0, 1.0, 25)
     run = AgentRun(env_id, cfg, AMRConfig(), genome, seed)
     t_start = process_start_time()
@@ -57,15 +71,24 @@ def bench(env_id: str, steps: int, seed: int = 0) -> dict[str, float | int | str
             steady_steps += rec.steps
             steady_s += rec.wall_s
     run.close()
+    eval_steps = sum(r.steps for r in run.evaluations)
+    run_s = time.time() - t_run
     return {
         "env": env_id,
         "steps": run.env_steps,
         "steps_per_s": steady_steps / steady_s if steady_s else float("nan"),
         "warmup_s": (run.agent.first_update_wall or math.nan) - t_start,
-        "run_s": time.time() - t_run,
+        "run_s": run_s,
         "total_s": time.time() - t_start,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "updates": run.agent.updates,
+        "eval_every": cfg.eval_every,
+        "eval_episodes": cfg.eval_episodes,
+        "eval_points": len({r.eval_index for r in run.evaluations}),
+        "eval_steps": eval_steps,
+        "eval_s": run.eval_s,
+        "eval_steps_per_s": eval_steps / run.eval_s if run.eval_s else None,
+        "eval_share": run.eval_s / run_s if run_s else None,
     }
 
 
@@ -74,6 +97,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=20_000, help="environment steps to run")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--eval-every", type=int, default=None, help="agent.eval_every (default: the config's)"
+    )
+    p.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=None,
+        help="agent.eval_episodes (default: the config's)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,7 +117,12 @@ def run(args: argparse.Namespace) -> int:
     if args.steps <= 0:
         print("bench: --steps must be positive", file=sys.stderr)
         return 2
-    out = bench(args.env, args.steps, args.seed)
+    if (args.eval_every is not None and args.eval_every < 0) or (
+        args.eval_episodes is not None and args.eval_episodes < 1
+    ):
+        print("bench: --eval-every must be >= 0 and --eval-episodes >= 1", file=sys.stderr)
+        return 2
+    out = bench(args.env, args.steps, args.seed, args.eval_every, args.eval_episodes)
     if args.json:
         print(json.dumps(out))
     else:

@@ -273,3 +273,14 @@ def test_actor_export_is_the_flat_actor():
     assert a["action_low"] == [-2.0] and a["action_high"] == [2.0]
     assert len(a["actor"]) == kernels.mlp_size(3, FAST.actor_hidden, 1)
     np.testing.assert_array_equal(np.array(a["actor"]), run.agent.actor)
+
+
+def test_bench_reports_the_evaluation_cost():
+    from amr_ray.bench import bench
+
+    out = bench("Pendulum-v1", 400, eval_every=1, eval_episodes=2)  # 2 episodes of 200 steps
+    assert (out["eval_points"], out["eval_steps"]) == (2, 2 * 2 * 200)
+    assert out["eval_s"] > 0 and 0 < out["eval_share"] < 1 and out["eval_steps_per_s"] > 0
+    off = bench("Pendulum-v1", 200, eval_every=0)
+    assert (off["eval_points"], off["eval_steps"], off["eval_s"]) == (0, 0, 0.0)
+    assert off["eval_steps_per_s"] is None  # strict JSON: no NaN
