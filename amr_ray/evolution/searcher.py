@@ -61,11 +61,12 @@ from ray.tune import Callback
 from ray.tune.search import Searcher
 
 from amr_ray.config import ExperimentConfig, from_dict, to_dict
-from amr_ray.evolution.genetics import Evolution, fitness_of
+from amr_ray.evolution.genetics import fitness_of
+from amr_ray.evolution.study import Study
 
 logger = logging.getLogger(__name__)
 
-STATE_VERSION = 1
+STATE_VERSION = 2  # 2: the plan is a Study (evolution/study.py)
 _LIVE = ("PENDING", "RUNNING", "PAUSED")  # Trial statuses that will still report
 
 
@@ -106,7 +107,10 @@ class EvolutionSearcher(Searcher):
         )
         self._experiment: dict[str, Any] = to_dict(cfg)
         self._run_id = run_id
-        self._evolution = Evolution(cfg.ga, cfg.seed)
+        # the plan: one population (a run) or several (a study); each trial gets its
+        # population's own experiment (env, seed, agent settings)
+        self._evolution = Study.from_config(cfg)
+        self._experiments = _population_experiments(self._experiment)
         self._trial_keys: dict[str, str] = {}  # trial id -> key, current generation
         self._running: dict[str, set[str]] = {}  # key -> confirmed in-flight trial ids
         self._unconfirmed: dict[str, set[str]] = {}  # key -> trial ids in flight at save
@@ -132,7 +136,8 @@ class EvolutionSearcher(Searcher):
         self._running.setdefault(key, set()).add(trial_id)
         member = evo.member(key)
         assert member is not None
-        return {"experiment": self._experiment, "run_id": self._run_id, "member": member.to_dict()}
+        experiment = self._experiments[member.population or ""]
+        return {"experiment": experiment, "run_id": self._run_id, "member": member.to_dict()}
 
     def on_trial_complete(
         self, trial_id: str, result: dict[str, Any] | None = None, error: bool = False
@@ -147,7 +152,9 @@ class EvolutionSearcher(Searcher):
                 ids[key].discard(trial_id)
                 if not ids[key]:
                     del ids[key]
-        fitness = trial_fitness(result, error, self._experiment["ga"].get("fitness", "score"))
+        member = evo.member(key)
+        ga = self._experiments[(member.population if member else None) or ""]["ga"]
+        fitness = trial_fitness(result, error, ga.get("fitness", "score"))
         if not math.isfinite(fitness) and key in self._running:
             return  # another confirmed copy of this member is still running
         self._running.pop(key, None)
@@ -155,9 +162,12 @@ class EvolutionSearcher(Searcher):
         evo.record(key, fitness)
         if evo.generation_complete:
             evo.advance()
-            self._trial_keys.clear()
-            self._running.clear()
-            self._unconfirmed.clear()
+            # forget the members of the generations that ended (a study's other populations
+            # keep theirs)
+            self._trial_keys = {t: k for t, k in self._trial_keys.items() if evo.member(k)}
+            for ids in (self._running, self._unconfirmed):
+                for k in [k for k in ids if evo.member(k) is None]:
+                    del ids[k]
 
     def set_max_concurrency(self, max_concurrent: int) -> bool:
         self._max_concurrent = max_concurrent
@@ -197,7 +207,8 @@ class EvolutionSearcher(Searcher):
     def _next_key(self) -> str | None:
         evo = self._evolution
         busy = evo.fitness.keys() | self._running.keys() | self._unconfirmed.keys()
-        fresh = next((m.key for m in evo.members if m.key not in busy), None)
+        nxt = evo.next_member(busy)  # fair across a study's populations
+        fresh = None if nxt is None else nxt.key
         if fresh is not None or not self._unconfirmed:
             return fresh
         # No view of Tune's trials after a restore: re-issue rather than wait forever.
@@ -230,7 +241,8 @@ class EvolutionSearcher(Searcher):
             raise ValueError(f"searcher state version {state.get('version')!r} not supported")
         self._run_id = str(state["run_id"])
         self._experiment = dict(state["experiment"])
-        self._evolution = Evolution.from_state(state["evolution"])
+        self._evolution = Study.from_state(state["evolution"])
+        self._experiments = _population_experiments(self._experiment)
         self._trial_keys = dict(state["trial_keys"])
         self._running = {}
         self._unconfirmed = {k: set(v) for k, v in state["in_flight"].items()}
@@ -248,7 +260,7 @@ class EvolutionSearcher(Searcher):
     # --- progress ---------------------------------------------------------------------
 
     @property
-    def evolution(self) -> Evolution:
+    def evolution(self) -> Study:
         return self._evolution
 
     @property
@@ -260,7 +272,7 @@ class EvolutionSearcher(Searcher):
         recorded = evo.fitness.values()
         return {
             "generation": evo.generation,
-            "generations": evo.ga.generations,
+            "generations": evo.generations,
             "finished": evo.finished,
             "members": len(evo.members),
             "issued": len(evo.fitness.keys() | self._running.keys() | self._unconfirmed.keys()),
@@ -269,6 +281,12 @@ class EvolutionSearcher(Searcher):
             "failed": sum(1 for v in recorded if not math.isfinite(v)),
             "generations_done": evo.summaries,
         }
+
+
+def _population_experiments(experiment: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each population's own experiment (a study's env/seed/overrides), by name."""
+    pops = from_dict(dict(experiment)).population_configs()
+    return {name: to_dict(c) for name, c in pops.items()}
 
 
 class SearcherObserver(Callback):

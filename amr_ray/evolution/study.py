@@ -187,6 +187,23 @@ class Study:
         self._index = None
         return done
 
+    @property
+    def generations(self) -> int:
+        """Generations planned (the longest population's)."""
+        return max(evo.ga.generations for evo in self.evolutions.values())
+
+    @property
+    def summaries(self) -> list[dict[str, Any]]:
+        """Completed generations' summaries, population by population (a study's carry the
+        population's name)."""
+        if not self.prefix:
+            return [s for evo in self.evolutions.values() for s in evo.summaries]
+        return [
+            {**s, "population": name}
+            for name, evo in self.evolutions.items()
+            for s in evo.summaries
+        ]
+
     # -- scheduling -----------------------------------------------------------------------
     def next_member(self, in_flight: Collection[str]) -> Member | None:
         """The member a free CPU should run next, or None if every current member is

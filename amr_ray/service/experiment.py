@@ -115,7 +115,7 @@ def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
     from amr_ray.service.trial import amr_trial
 
     if cfg.ray.reuse_actors:
-        keep_actors_warm(cfg.trials_per_generation)
+        keep_actors_warm(cfg.study_trials_per_generation)
     trainable = tune.with_resources(amr_trial, {"cpu": cfg.ray.cpus_per_trial})
     path = experiment_path(cfg)
     if resume and tune.Tuner.can_restore(path):
@@ -126,14 +126,17 @@ def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
     callbacks = [
         searcher.observer(),
         ResultsCallback(results_path(cfg), run_id=run_id, experiment=to_dict(cfg)),
-        ConsoleProgress(cfg.ga.generations, cfg.trials_per_generation, results=results_path(cfg)),
+        _progress(cfg)
+        or ConsoleProgress(
+            cfg.ga.generations, cfg.trials_per_generation, results=results_path(cfg)
+        ),
     ]
     tuner = tune.Tuner(
         trainable,
         tune_config=tune.TuneConfig(
             search_alg=searcher,
             num_samples=-1,  # the searcher says when the GA is over (Searcher.FINISHED)
-            max_concurrent_trials=cfg.trials_per_generation,
+            max_concurrent_trials=cfg.study_trials_per_generation,  # all of a study's
             reuse_actors=cfg.ray.reuse_actors,
             trial_name_creator=trial_name,
             trial_dirname_creator=trial_name,
@@ -180,13 +183,16 @@ def run(args: argparse.Namespace) -> int:
     try:
         tuner, resumed = build_tuner(cfg, args.resume)
         total = cfg.ga.generations * cfg.trials_per_generation
-        print(
-            f"amr-ray: {'resuming' if resumed else 'starting'} {cfg.name!r} on {cfg.env}: "
-            f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
-            f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
-            f"{cfg.agent.episodes} episodes, on {where}",
-            flush=True,
-        )
+        if cfg.is_study:
+            _print_study(cfg, resumed, where)
+        else:
+            print(
+                f"amr-ray: {'resuming' if resumed else 'starting'} {cfg.name!r} on {cfg.env}: "
+                f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
+                f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
+                f"{cfg.agent.episodes} episodes, on {where}",
+                flush=True,
+            )
         print(f"amr-ray: results -> {results_path(cfg)}", flush=True)
         grid = tuner.fit()
     finally:
@@ -196,8 +202,76 @@ def run(args: argparse.Namespace) -> int:
     return _finish(cfg, grid, time.monotonic() - t0)
 
 
+# -- studies ---------------------------------------------------------------------------------
+def _progress(cfg: ExperimentConfig) -> Any:
+    """A study's console (per population), or None for a single population."""
+    if not cfg.is_study:
+        return None
+    from amr_ray.service.study_progress import StudyProgress
+
+    pops = {
+        n: (c.ga.generations, c.trials_per_generation) for n, c in cfg.population_configs().items()
+    }
+    return StudyProgress(pops, results=results_path(cfg))
+
+
+def _print_study(cfg: ExperimentConfig, resumed: bool, where: str) -> None:
+    pops = cfg.population_configs()
+    total = sum(c.ga.generations * c.trials_per_generation for c in pops.values())
+    print(
+        f"amr-ray: {'resuming' if resumed else 'starting'} study {cfg.name!r}: {len(pops)}"
+        f" populations, {total} trials, up to {cfg.study_trials_per_generation} at once, on"
+        f" {where}",
+        flush=True,
+    )
+    for name, c in pops.items():
+        print(
+            f"amr-ray:   {name}: {c.env}, seed {c.seed}, {c.ga.generations} generations x"
+            f" ({c.ga.population} AMR + {c.ga.baseline_per_generation} baseline) trials of"
+            f" {c.agent.episodes} episodes",
+            flush=True,
+        )
+
+
+def _finish_study(cfg: ExperimentConfig, wall_s: float) -> int:
+    from amr_ray.results.query import Results
+
+    res = Results.open(results_path(cfg))
+    try:
+        trials = res.trials()
+        done = {}
+        for name in cfg.population_configs():
+            view = res.for_population(name)
+            try:
+                done[name] = view.progress()["generations_complete"]
+            finally:
+                view.close()
+    finally:
+        res.close()
+    pops = cfg.population_configs()
+    finished = sum(1 for n, c in pops.items() if done.get(n, 0) >= c.ga.generations)
+    ok = int((trials.status == "ok").sum()) if len(trials) else 0
+    learner = float(trials["learner_s"].sum()) if len(trials) else 0.0
+    print(
+        f"amr-ray: {finished}/{len(pops)} populations complete: {ok} trials ok,"
+        f" {len(trials) - ok} failed, in {wall_s:.0f}s ({learner:.0f}s of it learning);"
+        f" results at {results_path(cfg)}",
+        flush=True,
+    )
+    if finished < len(pops):
+        print(
+            "amr-ray: stopped before the end; run the same command with --resume to continue",
+            file=sys.stderr,
+        )
+        return 130
+    return 0
+
+
 def _finish(cfg: ExperimentConfig, grid: Any, wall_s: float) -> int:
     from amr_ray.results.query import Results
+
+    if cfg.is_study:
+        return _finish_study(cfg, wall_s)
 
     res = Results.open(results_path(cfg))
     try:
