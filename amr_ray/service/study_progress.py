@@ -39,6 +39,7 @@ class StudyProgress(Callback):
         self.failed: dict[tuple[str, int], int] = defaultdict(int)
         self.finished_here = 0
         self.written = 0
+        self.counted: set[str] = set()  # keys counted (a resumed run may rerun a written one)
 
     def __getstate__(self) -> dict[str, Any]:
         return {"populations": self.populations, "results": self.results}
@@ -63,6 +64,7 @@ class StudyProgress(Callback):
         finally:
             res.close()
         for t in trials.itertuples():
+            self.counted.add(str(t.trial_id))
             where = (str(t.population), int(t.generation))
             if t.status == "ok":
                 self.done[where][t.arm].append(float(t.fitness))
@@ -85,6 +87,10 @@ class StudyProgress(Callback):
 
     def _finish(self, trials: list, trial: Any, fitness: float | None, status: str) -> None:
         m = (trial.config or {}).get("member", {})
+        key = str(m.get("key", trial.trial_id))
+        if key in self.counted:
+            return  # written before (this driver or an earlier one): the store has it once
+        self.counted.add(key)
         pop, g, arm = str(m.get("population")), int(m.get("generation", -1)), m.get("arm", "?")
         where = (pop, g)
         if fitness is None:
