@@ -1,0 +1,72 @@
+"""A study as a Ray job on the real two-node test cluster (tests/_ray_cluster.py: head and
+worker with 1 CPU each, private ports and temp dirs): both populations complete, every trial
+exactly once per population, and the trials ran on both nodes."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
+from tests._service import sets, small_experiment
+
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNTIME_ENV = ROOT / "deploy" / "runtime_env.yaml"
+G, P, B, E = 2, 2, 1, 10
+POPS = {"ra": ("Reacher-v5", 1), "rb": ("Reacher-v5", 2)}
+STUDY = [
+    *small_experiment(G, P, B, E),
+    # a fresh actor per trial: trials spread over the nodes deterministically (see
+    # tests/test_cluster_e2e.py)
+    "ray.reuse_actors=false",
+    "populations=["
+    + ", ".join(f"{{name: {n}, env: {e}, seed: {s}}}" for n, (e, s) in POPS.items())
+    + "]",
+]
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
+    root = tmp_path_factory.mktemp("rcs")
+    if len(str(root / "head")) > MAX_TEMP_DIR:
+        root = Path(tempfile.mkdtemp(prefix="amr-rcs-", dir="/tmp"))
+    c = LocalCluster(root, workers=1, num_cpus=1)
+    try:
+        c.start()
+        yield c
+    finally:
+        c.stop()
+
+
+def test_study_job_uses_both_nodes(cluster: LocalCluster) -> None:
+    nodes = cluster.node_ids()
+    assert len(nodes) == 2
+    storage = cluster.root / "storage"
+    cmd = ["amr-ray", "run", "tune_configs/smoke.yaml", "--storage", str(storage),
+           "--name", "study", *sets(STUDY)]  # fmt: skip
+    cluster.submit("amr-study-1", cmd, working_dir=str(ROOT), runtime_env=str(RUNTIME_ENV))
+    status = cluster.wait_job("amr-study-1", ("SUCCEEDED",), 900)
+    logs = cluster.job_logs("amr-study-1")
+    assert status == "SUCCEEDED", logs[-6000:]
+    assert "Ray cluster at" in logs and "starting study 'study': 2 populations" in logs
+    results = storage / "study" / "results"
+    files = sorted(p for p in (results / "trials").glob("generation=*/*.parquet"))
+    rows = pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
+    trials = rows.to_pylist()
+    assert len(trials) == len(POPS) * G * (P + B)
+    assert len({t["trial_id"] for t in trials}) == len(trials)
+    for pop in POPS:
+        mine = [t for t in trials if t["population"] == pop]
+        assert len(mine) == G * (P + B) and all(t["trial_id"].startswith(f"{pop}.") for t in mine)
+    assert all(t["status"] == "ok" for t in trials), [t["error"] for t in trials]
+    where = {t["node_id"] for t in trials}
+    assert where == nodes, f"trials ran on {where} only; cluster nodes are {nodes}"
+    survivors = cluster.stop()
+    assert survivors == [], survivors
