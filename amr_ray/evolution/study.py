@@ -19,9 +19,10 @@ The plan protocol (TEAM.md), from the searcher's side:
 
 Work order (`next_member`): a free CPU goes to the population with the fewest trials in
 flight, ties to the one furthest behind (lowest generation), then to config order; within a
-population, members in their order (AMR members, then baselines). So no CPU idles while any
-population has an unissued member, and a population at its barrier leaves its CPUs to the
-others.
+population, members in their order (AMR members, then baselines). Only when no current member
+waits, members that may run ahead of their barrier (`ahead()`, where a population's plan
+offers them: its next baselines). So no CPU idles while any population has an unissued
+member, and a population at its barrier leaves its CPUs to the others.
 
 A run without `populations` is a Study of one population named after the experiment, with
 unprefixed keys (`g003-amr-07`): the same members as a bare `Evolution`.
@@ -94,6 +95,7 @@ class Study:
             name: Evolution(ga, seed) for name, (ga, seed) in populations.items()
         }
         self._index: dict[str, tuple[str, Member]] | None = None
+        self._ahead: dict[str, tuple[str, Member]] | None = None
 
     @classmethod
     def from_config(cls, cfg: ExperimentConfig) -> Study:
@@ -124,9 +126,24 @@ class Study:
             }
         return self._index
 
+    def _ahead_index(self) -> dict[str, tuple[str, Member]]:
+        """key -> (population, member) of the members that may run before their generation
+        (`Evolution.ahead()`: the next generation's baselines), where the plan offers them."""
+        if self._ahead is None:
+            self._ahead = {}
+            for name, evo in self.evolutions.items():
+                get = getattr(evo, "ahead", None)
+                for m in get() if callable(get) else []:
+                    w = self._wrap(name, m)
+                    self._ahead[w.key] = (name, w)
+        return self._ahead
+
+    def _find(self, key: str) -> tuple[str, Member] | None:
+        return self._members_index().get(key) or self._ahead_index().get(key)
+
     def _locate(self, key: str) -> tuple[Evolution, str]:
         """The population's Evolution and its own key for one of our keys (KeyError if none)."""
-        hit = self._members_index().get(key)
+        hit = self._find(key)
         if hit is None:
             raise KeyError(f"{key} is not a current member of any population")
         name, _ = hit
@@ -135,7 +152,7 @@ class Study:
         return evo, own
 
     def population_of(self, key: str) -> str | None:
-        hit = self._members_index().get(key)
+        hit = self._find(key)
         return None if hit is None else hit[0]
 
     # -- the plan protocol ----------------------------------------------------------------
@@ -168,7 +185,8 @@ class Study:
         return any(evo.generation_complete for evo in self.evolutions.values())
 
     def member(self, key: str) -> Member | None:
-        hit = self._members_index().get(key)
+        """A current member, or one of `ahead()`, with this key; None otherwise."""
+        hit = self._find(key)
         return None if hit is None else hit[1]
 
     def record(self, key: str, fitness: Any) -> bool:
@@ -184,8 +202,13 @@ class Study:
             raise RuntimeError("no population has a complete generation")
         for name in done:
             self.evolutions[name].advance()
-        self._index = None
+        self._index = self._ahead = None
         return done
+
+    def ahead(self) -> list[Member]:
+        """Members of later generations that depend on no fitness (each population's next
+        baselines, where its plan offers them): they may run before their barrier."""
+        return [m for _, m in self._ahead_index().values()]
 
     @property
     def generations(self) -> int:
@@ -218,8 +241,13 @@ class Study:
                 flying[name] += 1
             elif key not in recorded and name not in fresh:
                 fresh[name] = m
-        if not fresh:
-            return None
+        for key, (name, _) in self._ahead_index().items():
+            if key in busy:
+                flying[name] += 1
+        if not fresh:  # no current member waits: work that may run ahead of its barrier
+            ahead = [m for k, (_, m) in self._ahead_index().items()
+                     if k not in busy and k not in recorded]  # fmt: skip
+            return ahead[0] if ahead else None
         order = list(self.evolutions)
         name = min(
             fresh,
@@ -266,7 +294,7 @@ class Study:
         study.evolutions = {
             str(p["name"]): Evolution.from_state(p["evolution"]) for p in state["populations"]
         }
-        study._index = None
+        study._index = study._ahead = None
         return study
 
 
