@@ -243,6 +243,11 @@ def _check_populations(cfg: ExperimentConfig) -> None:
         except ValidationError as e:
             # e.g. "config error: agent.episodes: ..." -> "populations[1].agent.episodes: ..."
             raise ValueError(f"{where}.{_one_line(e).removeprefix('config error: ')}") from None
+        if eff.ga.fitness != cfg.ga.fitness:
+            raise ValueError(
+                f"{where}.ga.fitness: a study has one fitness measure, the run's ga.fitness"
+                f" ({cfg.ga.fitness!r})"
+            )
         same = repr(eff.model_dump(include={"env", "seed", *POPULATION_SECTIONS}))
         if same in settings:
             raise ValueError(

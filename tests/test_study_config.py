@@ -76,6 +76,7 @@ BAD = [
     ("populations=[{name: a, seed: 3}, {name: b, seed: 3}]", "populations[1]: same env, seed"),
     ("populations=[{name: a}]\nfaults=[{population: z}]", "faults[0].population: no population"),
     ("populations={name: a}", "populations:"),
+    ("populations=[{name: a}, {name: b, ga: {fitness: eval_auc}}]", "populations[1].ga.fitness:"),
 ]
 
 
