@@ -92,6 +92,16 @@ def test_smoke_experiment(tmp_path):
             for b in list(sub.itertuples())[i + 1 :]
         ]
         assert max(overlaps) > 0, f"generation {g} ran one trial at a time"
+    # noise-free evaluation (default eval_every 20: one point after the last episode, 5
+    # episodes on the run's shared seeds) and the final actor travel to the store
+    evals = table(tmp_path / "smoke" / "results", "evaluations")
+    assert set(evals.groupby("trial_id").size()[trials.trial_id]) == {5}
+    assert (evals.after_episode == 20).all() and evals.groupby("trial_id").env_seed.apply(
+        tuple
+    ).nunique() == 1
+    assert trials.eval_final.notna().all() and (trials.population == "smoke").all()
+    agents = table(tmp_path / "smoke" / "results", "agents")
+    assert sorted(agents.trial_id) == sorted(trials.trial_id) and agents.actor.notna().all()
     print(f"smoke wall time {wall:.1f}s")
 
 
