@@ -82,10 +82,14 @@ class RayConfig(_Section):
     num_cpus: int | None = Field(None, gt=0)
     cpus_per_trial: float = Field(1.0, gt=0.0)
     max_failures: int = Field(2, ge=0)
-    checkpoint_every: int = Field(10, gt=0)
-    # Every report is a round trip between the trial and the driver: with Reacher's 50-step
-    # episodes, reporting each one costs about as much as the learning (see README).
-    report_every: int = Field(1, gt=0)
+    # Seconds of a trial's work at risk: a trial checkpoints (its own file, see
+    # service/checkpoints.py) once this much time has passed since its last checkpoint;
+    # 0 = after every episode (tests).
+    checkpoint_s: float = Field(30.0, ge=0.0)
+    # Seconds between a running trial's progress reports (the console's and dashboard's live
+    # view); every report is a round trip to the driver, so not every episode. The last
+    # report of a trial is always sent. 0 = every episode.
+    report_s: float = Field(3.0, ge=0.0)
     reuse_actors: bool = True
 
 
@@ -98,6 +102,10 @@ class FaultRule(_Section):
     at_episode: int = Field(1, ge=0)
     # crash on the first `times` attempts (retries included); a large number: every attempt
     times: int = Field(1, ge=1)
+    # A deterministic hold instead of a crash: at `at_episode` the trial writes the file
+    # `<hold_until>.reached` and waits until the file `hold_until` exists (tests that kill at
+    # an exact point). Every attempt holds; `times` is ignored.
+    hold_until: str | None = None
 
 
 class ExperimentConfig(_Section):

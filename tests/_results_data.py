@@ -17,8 +17,8 @@ import numpy as np
 
 from amr_ray.config import load_config, to_dict
 from amr_ray.evolution.genetics import member_key
+from amr_ray.results.run_writer import ResultsWriter
 from amr_ray.results.schema import results_uri
-from amr_ray.results.writer import ResultsWriter
 
 RUN_ID = "run-test-0001"
 

@@ -29,7 +29,7 @@ TINY = [
     "ga.baseline_per_generation=1",
     "agent.episodes=6",
     "agent.learning_starts=100",
-    "ray.checkpoint_every=2",
+    "ray.checkpoint_s=0",
 ]
 
 

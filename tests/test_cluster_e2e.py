@@ -43,7 +43,7 @@ SMALL = small_experiment(G, P, B, E)
 SPREAD = [*SMALL, "ray.reuse_actors=false"]
 # The stop/resume run (default actor reuse) is longer, so that the stop lands mid-experiment.
 G2, E2 = 3, 100
-LONGER = [*SMALL, f"ga.generations={G2}", f"agent.episodes={E2}", "ray.checkpoint_every=10"]
+LONGER = [*SMALL, f"ga.generations={G2}", f"agent.episodes={E2}", "ray.checkpoint_s=0.5"]
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
 """Config: the paper's defaults, overrides, and one clear line for every bad config."""
 
+import json
 import subprocess
 import sys
 
@@ -133,11 +134,39 @@ def test_run_missing_file_exits_2_with_one_line(tmp_path):
 
 
 def test_existing_experiment_needs_resume(tmp_path, capsys):
-    exp = tmp_path / "smoke"
-    exp.mkdir()
-    # what Tune leaves behind for a restorable experiment
-    (exp / "tuner.pkl").write_bytes(b"")
-    (exp / "experiment_state-2026-01-01_00-00-00.json").write_text("{}")
+    results = tmp_path / "smoke" / "results"
+    results.mkdir(parents=True)
+    # the store holds a run (the store decides, not Tune's experiment state)
+    (results / "run.json").write_text('{"run_id": "abc", "config": {}}')
     code = main(["run", str(ROOT / "tune_configs" / "smoke.yaml"), "--storage", str(tmp_path)])
     assert code == 2
-    assert "pass --resume" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "pass --resume" in err and len(err.strip().splitlines()) == 1
+
+
+def test_resume_of_nothing_is_an_error(tmp_path, capsys):
+    smoke = str(ROOT / "tune_configs" / "smoke.yaml")
+    code = main(["run", smoke, "--storage", str(tmp_path), "--resume"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "no experiment 'smoke'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "smoke").exists()
+
+
+def test_resume_with_a_changed_config_names_the_fields(tmp_path, capsys):
+    from amr_ray.config import load_config, to_dict
+
+    smoke = str(ROOT / "tune_configs" / "smoke.yaml")
+    results = tmp_path / "smoke" / "results"
+    results.mkdir(parents=True)
+    cfg = to_dict(load_config(smoke))
+    (results / "run.json").write_text(json.dumps({"run_id": "abc", "config": cfg}))
+    args = ["run", smoke, "--storage", str(tmp_path), "--resume"]
+    code = main([*args, "--set", "agent.gamma=0.5", "--set", "seed=3"])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(
+        "differs from the run's in agent.gamma, seed (only ga.generations may grow)"
+    )
+    code = main([*args, "--set", "ga.generations=1"])  # fewer generations: a change too
+    assert code == 2 and "ga.generations" in capsys.readouterr().err

@@ -325,3 +325,27 @@ def test_evolution_record_advance_finish_and_state() -> None:
     evo.advance()
     assert evo.finished and evo.members == [] and not evo.generation_complete
     assert len(evo.summaries) == 2
+
+
+def test_ahead_baselines_equal_the_bred_ones_and_carry_their_fitness() -> None:
+    from amr_ray.config import GAConfig
+    from amr_ray.evolution.genetics import Evolution
+
+    ga = GAConfig(generations=3, population=4, parents=2, baseline_per_generation=2)
+    evo = Evolution(ga, seed=5)
+    ahead = evo.ahead()
+    assert [m.key for m in ahead] == ["g001-baseline-00", "g001-baseline-01"]
+    assert evo.record("g001-baseline-01", -3.0)  # before generation 0 is complete
+    assert not evo.generation_complete
+    for i, m in enumerate(evo.members):
+        evo.record(m.key, float(i))
+    evo.advance()
+    assert evo.generation == 1 and evo.fitness == {"g001-baseline-01": -3.0}
+    assert [m for m in evo.members if m.arm == "baseline"] == ahead
+    assert evo.summaries[0]["baseline"]["n"] == 2  # generation 0's own baselines only
+    evo2 = Evolution.from_state(evo.to_state())
+    assert evo2.fitness == evo.fitness and evo2.ahead() == evo.ahead()
+    for m in evo.members:
+        evo.record(m.key, 1.0)
+    evo.advance()
+    assert evo.ahead() == []  # the last generation has nothing ahead

@@ -23,13 +23,15 @@ from _results_data import RUN_ID, reports, trial_config, write_run
 from amr_ray.evolution.genetics import member_key
 from amr_ray.results import store as store_mod
 from amr_ray.results.query import FileCache, Results, list_runs
+from amr_ray.results.run_writer import ResultsWriter
 from amr_ray.results.schema import (
     EPISODE_COLUMNS,
     TRIAL_COLUMNS,
     results_uri,
     trial_file,
 )
-from amr_ray.results.writer import ResultsCallback, ResultsWriter, write_trial
+from amr_ray.results.writer import write_trial
+from amr_ray.service.results_callback import ResultsCallback
 
 
 def _files(root: str) -> list[str]:
@@ -258,7 +260,8 @@ def test_tune_callback_adapter(tmp_path: Path) -> None:
     bad = t.loc["g000-amr-01"]
     assert bad.status == "error" and bad.error.startswith("2 (occurred at y)")
     assert bad.error.endswith("ray::f\nValueError: boom") and bad.num_failures == 3
-    assert res.episodes(trial_ids=["g000-amr-01"]).episode.tolist() == [0, 1]
+    # the retry continues from its checkpoint and reports again from there
+    assert res.episodes(trial_ids=["g000-amr-01"]).episode.tolist() == [1]
     status = json.loads((Path(results) / "status.json").read_text())
     assert status["state"] == "stopped" and status["done"] == 1 and status["failed"] == 1
     assert status["running"] == 0 and member_key(0, "amr", 1) == "g000-amr-01"

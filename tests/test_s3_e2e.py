@@ -37,7 +37,7 @@ PREFIX = "exp"
 NAME = "s3smoke"
 
 G, P, B, E = 2, 2, 1, 10
-SMALL = [*small_experiment(G, P, B, E), "ray.checkpoint_every=4"]
+SMALL = [*small_experiment(G, P, B, E), "ray.checkpoint_s=0"]
 
 
 def _free_port() -> int:

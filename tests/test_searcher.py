@@ -6,15 +6,14 @@ import itertools
 import json
 import math
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
 from ray.tune.search import ConcurrencyLimiter, Searcher
 
-from amr_ray.config import from_dict
-from amr_ray.evolution.searcher import EvolutionSearcher, trial_fitness
+from amr_ray.evolution.genetics import Evolution
+from amr_ray.evolution.searcher import EvolutionSearcher, PlanSearcher, replay, trial_fitness
 
 P, B, G = 4, 2, 3
 
@@ -75,31 +74,39 @@ def run_to_end(s: EvolutionSearcher) -> list[dict[str, Any]]:
 def test_contract_config_barrier_and_finish() -> None:
     s = EvolutionSearcher(experiment(), run_id="run-1")
     assert (s.metric, s.mode) == ("fitness", "max")
+    amr = lambda g: [f"g{g:03d}-amr-{j:02d}" for j in range(P)]  # noqa: E731
+    base = lambda g: [f"g{g:03d}-baseline-{j:02d}" for j in range(B)] if g < G else []  # noqa: E731
+    ahead: list = []
     for gen in range(G):
         batch = drain(s)
         keys = [cfg["member"]["key"] for _, cfg in batch]
-        assert keys == [f"g{gen:03d}-amr-{j:02d}" for j in range(P)] + [
-            f"g{gen:03d}-baseline-{j:02d}" for j in range(B)
-        ]
+        # this generation (its baselines went out ahead, before the previous barrier), then
+        # the next generation's baselines, which depend on no fitness
+        assert keys == (amr(gen) + base(gen) if gen == 0 else amr(gen)) + base(gen + 1)
+        cut = len(batch) - len(base(gen + 1))
+        current, nxt = ahead + batch[:cut], batch[cut:]
         tid, cfg = batch[0]
-        assert set(cfg) == {"experiment", "run_id", "member"}
+        assert set(cfg) == {"run_id", "member"}  # the experiment travels with_parameters
         assert cfg["run_id"] == "run-1"
-        assert from_dict(cfg["experiment"]).ga.population == P
         assert set(cfg["member"]) == {
             "key", "generation", "member", "arm", "genome", "seed", "parent_ids",
             "mutated_genes",
         }  # fmt: skip
         assert len(cfg["member"]["genome"]) == 25
         json.dumps(cfg, allow_nan=False)
+        for tid, cfg in nxt[:1]:  # an ahead member may finish before the barrier
+            s.on_trial_complete(tid, ok(cfg))
         # barrier: nothing more until every member of this generation completed
-        for tid, cfg in batch[:-1]:
+        for tid, cfg in current[:-1]:
             s.on_trial_complete(tid, ok(cfg))
             assert s.suggest(new_id()) is None
-        assert s.state_summary()["completed"] == P + B - 1
-        s.on_trial_complete(*batch[-1][:1], result=ok(batch[-1][1]))
+        assert s.state_summary()["generation"] == gen
+        s.on_trial_complete(current[-1][0], result=ok(current[-1][1]))
+        assert s.state_summary()["generation"] == gen + 1
+        ahead = nxt[1:]
+        assert s.state_summary()["completed"] == min(len(nxt), 1)
     assert s.suggest(new_id()) == Searcher.FINISHED
-    summary = s.state_summary()
-    assert summary["finished"] and len(summary["generations_done"]) == G
+    assert s.state_summary()["finished"] and len(s.evolution.summaries) == G
 
 
 def test_lineage_refers_to_previous_generation_top_k() -> None:
@@ -186,202 +193,138 @@ def test_baseline_seeds_are_paired() -> None:
             assert m["seed"] == twin["seed"] and m["genome"] is None
 
 
-def _save_load(s: EvolutionSearcher, tmp_path: Path) -> EvolutionSearcher:
-    path = tmp_path / "state.json"
-    s.save(str(path))
-    json.loads(path.read_text())  # strict JSON (no NaN / Infinity)
-    fresh = EvolutionSearcher(experiment(), run_id="other")
-    fresh.restore(str(path))
-    return fresh
+def _fitness_of(member: dict[str, Any]) -> float:
+    return ok({"member": member})["fitness"]
 
 
-def tune_trial(tid: str, cfg: dict[str, Any], status: str = "PENDING") -> SimpleNamespace:
-    return SimpleNamespace(trial_id=tid, config=cfg, status=status)
-
-
-def test_restore_mid_generation_continues_identically(tmp_path: Path) -> None:
+@pytest.mark.parametrize("stored", [0, 3, P + B, P + B + 1, 2 * (P + B) + 1, G * (P + B)])
+def test_rebuilt_from_the_store_hands_out_exactly_the_rest(stored: int) -> None:
+    """A fresh searcher seeded with the fitness of the trials already in the store (any
+    prefix of a run, in completion order) hands out exactly the members not in it, and the
+    run ends with the same members and fitness as an uninterrupted one."""
     reference = run_to_end(EvolutionSearcher(experiment(), run_id="r"))
-
-    s = EvolutionSearcher(experiment(), run_id="r")
-    issued = []
-    for tid, cfg in drain(s):  # generation 0 done
-        issued.append(cfg["member"])
-        s.on_trial_complete(tid, ok(cfg))
-    batch = take(s, 4)  # generation 1: 4 issued ...
-    issued += [cfg["member"] for _, cfg in batch]
-    for tid, cfg in batch[:2]:  # ... 2 of them completed, 2 in flight
-        s.on_trial_complete(tid, ok(cfg))
-
-    r = _save_load(s, tmp_path)
-    assert r.run_id == "r"
-    assert r.state_summary()["running"] == 2 and r.state_summary()["completed"] == 2
-    # Tune resumed the unfinished trials under their old ids (default ResumeConfig)
-    r.observe_trials(
-        [tune_trial(t, c, "TERMINATED") for t, c in batch[:2]]
-        + [tune_trial(t, c, "PENDING") for t, c in batch[2:]]
-    )
-    more = drain(r)  # the 2 never issued members, nothing re-issued
-    assert [c["member"]["key"] for _, c in more] == ["g001-baseline-00", "g001-baseline-01"]
-    issued += [c["member"] for _, c in more]
-    for tid, cfg in batch[2:] + more:
-        r.on_trial_complete(tid, ok(cfg))
-    issued += run_to_end(r)
-    assert issued == reference
-
-    again = EvolutionSearcher(experiment(), run_id="r")
-    run_to_end(again)
-    reference_state = again.evolution.to_state()
-    assert r.evolution.to_state() == reference_state
+    done = reference[:stored]  # completion order of run_to_end = issue order
+    recorded = {m["key"]: _fitness_of(m) for m in done}
+    s = EvolutionSearcher(experiment(), run_id="r", recorded=recorded)
+    assert s.replayed == len(recorded)
+    rest = run_to_end(s)
+    assert not {m["key"] for m in rest} & recorded.keys()
+    assert sorted(done + rest, key=lambda m: m["key"]) == sorted(reference, key=lambda m: m["key"])
 
 
-def test_failures_survive_restore(tmp_path: Path) -> None:
-    s = EvolutionSearcher(experiment(), run_id="r")
-    batch = drain(s)
-    s.on_trial_complete(batch[0][0], None, error=True)
-    r = _save_load(s, tmp_path)
-    assert r.evolution.fitness == {"g000-amr-00": -math.inf}
-    assert r.state_summary()["failed"] == 1
+def test_a_missing_trial_of_an_early_generation_is_run_again() -> None:
+    reference = run_to_end(EvolutionSearcher(experiment(), run_id="r"))
+    recorded = {m["key"]: _fitness_of(m) for m in reference}
+    lost = "g000-amr-02"
+    del recorded[lost]  # its file was deleted
+    s = EvolutionSearcher(experiment(), run_id="r", recorded=recorded)
+    again = drain(s)
+    assert [c["member"]["key"] for _, c in again] == [lost]
+    s.on_trial_complete(again[0][0], ok(again[0][1]))
+    # everything after it is in the store: the plan replays to the end
+    assert s.suggest(new_id()) == Searcher.FINISHED
 
 
-def _restored_with_in_flight(tmp_path: Path) -> tuple[EvolutionSearcher, list]:
-    s = EvolutionSearcher(experiment(), run_id="r")
-    batch = drain(s)
-    for tid, cfg in batch[:4]:
-        s.on_trial_complete(tid, ok(cfg))
-    return _save_load(s, tmp_path), batch  # batch[4:] (the baselines) were in flight
+def test_failed_trials_in_the_store_stay_failed() -> None:
+    s0 = EvolutionSearcher(experiment(), run_id="r")
+    batch = drain(s0)
+    recorded = {c["member"]["key"]: _fitness_of(c["member"]) for _, c in batch}
+    recorded["g000-amr-01"] = -math.inf
+    s = EvolutionSearcher(experiment(), run_id="r", recorded=recorded)
+    assert s.evolution.generation == 1
+    assert s.evolution.summaries[0]["amr"]["failed"] == 1
+    nxt = drain(s)
+    assert not any("g000-amr-01" in c["member"]["parent_ids"] for _, c in nxt)
 
 
-def test_lost_in_flight_trial_is_reissued(tmp_path: Path) -> None:
-    r, batch = _restored_with_in_flight(tmp_path)
-    (t4, c4), (_, c5) = batch[4:]
-    # Tune came back with only one of them (the other was never in its experiment state)
-    r.observe_trials([tune_trial(t4, c4, "PENDING")])
-    again = drain(r)
-    assert [c["member"] for _, c in again] == [c5["member"]]
-    assert drain(r) == []  # and only once
-    r.on_trial_complete(t4, ok(c4, 1.0))
-    r.on_trial_complete(again[0][0], ok(c5, 2.0))
-    assert r.evolution.generation == 1  # no hang: the generation completed
-    assert r.evolution.summaries[0]["baseline"]["mean"] == 1.5
+def test_more_generations_continue_the_evolution() -> None:
+    short = run_to_end(EvolutionSearcher(experiment(generations=2), run_id="r"))
+    recorded = {m["key"]: _fitness_of(m) for m in short}
+    s = EvolutionSearcher(experiment(generations=3), run_id="r", recorded=recorded)
+    rest = run_to_end(s)
+    assert {m["generation"] for m in rest} == {2} and len(rest) == P + B
+    full = run_to_end(EvolutionSearcher(experiment(generations=3), run_id="r"))
+    assert sorted(short + rest, key=lambda m: m["key"]) == sorted(full, key=lambda m: m["key"])
 
 
-def test_skipped_trials_count_as_lost(tmp_path: Path) -> None:
-    r, batch = _restored_with_in_flight(tmp_path)
-    # ResumeConfig(unfinished=SKIP): Tune keeps them but marks them TERMINATED
-    r.observe_trials([tune_trial(t, c, "TERMINATED") for t, c in batch])
-    again = drain(r)
-    assert [c["member"]["key"] for _, c in again] == ["g000-baseline-00", "g000-baseline-01"]
-
-
-def test_restarted_trial_with_new_id_is_adopted(tmp_path: Path) -> None:
-    r, batch = _restored_with_in_flight(tmp_path)
-    (_, c4), (t5, c5) = batch[4:]
-    # ResumeConfig(unfinished=RESTART): same config, new trial ids
-    r.observe_trials([tune_trial("new4", c4), tune_trial("new5", c5, "RUNNING")])
-    assert r.suggest(new_id()) is None  # nothing to re-issue
-    r.on_trial_complete("new4", None, error=True)
-    r.on_trial_complete("new5", ok(c5, 3.0))
-    r.on_trial_complete(t5, ok(c5, 99.0))  # a stale copy: ignored
-    assert r.evolution.summaries[0]["baseline"] == {
-        "n": 2, "failed": 1, "best": 3.0, "mean": 3.0
-    }  # fmt: skip
-
-
-def test_live_trial_our_state_never_issued_is_adopted(tmp_path: Path) -> None:
-    s = EvolutionSearcher(experiment(), run_id="r")
-    batch = take(s, 3)
-    path = tmp_path / "s.json"
-    s.save(str(path))
-    # a torn checkpoint: our state was saved after 3 suggestions, Tune's trial list after 4
-    batch += take(s, 1)
-    r = EvolutionSearcher(experiment(), run_id="r")
-    r.restore(str(path))
-    r.observe_trials([tune_trial(t, c) for t, c in batch])
-    keys = [c["member"]["key"] for _, c in drain(r)]
-    assert keys == ["g000-baseline-00", "g000-baseline-01"]  # amr-03 is not run twice
-    r.on_trial_complete(batch[3][0], ok(batch[3][1], 7.0))
-    assert r.evolution.fitness == {"g000-amr-03": 7.0}
-
-
-def test_without_observer_in_flight_are_reissued_last(tmp_path: Path) -> None:
-    s = EvolutionSearcher(experiment(), run_id="r")
-    take(s, 3)
-    r = _save_load(s, tmp_path)  # 3 in flight, 3 never issued, no trial list from Tune
-    keys = [c["member"]["key"] for _, c in drain(r)]
-    assert keys == [
-        "g000-amr-03", "g000-baseline-00", "g000-baseline-01",  # fresh ones first
-        "g000-amr-00", "g000-amr-01", "g000-amr-02",  # then the unconfirmed, once
-    ]  # fmt: skip
-    assert drain(r) == []
-
-
-def test_stale_copy_failing_does_not_preempt_the_reissued_one(tmp_path: Path) -> None:
+def test_duplicate_copies_and_unknown_keys_are_ignored() -> None:
     s = EvolutionSearcher(experiment(), run_id="r")
     batch = drain(s)
-    old_tid, cfg = batch[0]
-    for tid, c in batch[1:]:
-        s.on_trial_complete(tid, ok(c))
-    r = _save_load(s, tmp_path)
-    (new_tid, new_cfg), = drain(r)  # fmt: skip
-    assert new_cfg["member"] == cfg["member"]
-    r.on_trial_complete(old_tid, None, error=True)  # the old copy turns up and fails
-    assert r.evolution.generation == 0
-    r.on_trial_complete(new_tid, ok(new_cfg, 4.0))
-    assert r.evolution.generation == 1
-    assert r.evolution.summaries[0]["amr"]["failed"] == 0
+    tid, cfg = batch[0]
+    s.on_trial_complete("other-copy", ok(cfg, 7.0))  # not the copy we wait for
+    assert s.evolution.fitness == {}
+    s.on_trial_complete(tid, ok(cfg, 1.0))
+    assert s.evolution.fitness == {cfg["member"]["key"]: 1.0}
 
 
-def test_first_ok_copy_wins_after_reissue(tmp_path: Path) -> None:
-    s = EvolutionSearcher(experiment(), run_id="r")
-    batch = drain(s)
-    old_tid, cfg = batch[0]
-    r = _save_load(s, tmp_path)
-    r.observe_trials([])  # Tune lost everything
-    again = {c["member"]["key"]: t for t, c in drain(r)}
-    assert len(again) == P + B
-    r.on_trial_complete(old_tid, ok(cfg, 5.0))  # yet the old one reports first
-    r.on_trial_complete(again[cfg["member"]["key"]], ok(cfg, 6.0))
-    assert r.evolution.fitness == {cfg["member"]["key"]: 5.0}
-
-
-def test_max_concurrency(tmp_path: Path) -> None:
+def test_max_concurrency() -> None:
     s = EvolutionSearcher(experiment(), run_id="r")
     limited = ConcurrencyLimiter(s, max_concurrent=2)  # delegates the limit to us
     first = [(t, limited.suggest(t)) for t in (new_id(), new_id(), new_id())]
     assert first[2][1] is None and first[1][1] is not None
     limited.on_trial_complete(first[0][0], ok(first[0][1]))
-    tid = new_id()
-    assert limited.suggest(tid)["member"]["key"] == "g000-amr-02"
-    # after a restore, lost trials do not hold a slot
-    r = _save_load(s, tmp_path)
-    r.set_max_concurrency(2)
-    r.observe_trials([])
-    assert len(drain(r)) == 2
+    assert limited.suggest(new_id())["member"]["key"] == "g000-amr-02"
 
 
-def test_tune_save_to_dir_and_restore_from_dir(tmp_path: Path) -> None:
+def test_state_is_versioned_json_and_round_trips(tmp_path: Path) -> None:
     s = EvolutionSearcher(experiment(), run_id="r")
     batch = drain(s)
     s.on_trial_complete(batch[0][0], ok(batch[0][1], 1.5))
+    s.on_trial_complete(batch[1][0], None, error=True)
     s.save_to_dir(str(tmp_path), session_str="2026-01-01_00-00-00")
     (state_file,) = tmp_path.glob("searcher-state-*")
-    assert json.loads(state_file.read_text())["run_id"] == "r"
-    r = EvolutionSearcher(experiment(), run_id="r")
+    state = json.loads(state_file.read_text())  # strict JSON (no NaN / Infinity)
+    assert state["version"] == 2 and state["plan_type"] == "Evolution"
+    r = EvolutionSearcher(experiment(), run_id="other")
     r.restore_from_dir(str(tmp_path))
-    assert r.evolution.fitness == {"g000-amr-00": 1.5}
-    assert r.state_summary()["running"] == P + B - 1
+    assert r.run_id == "r"
+    assert r.evolution.fitness == {"g000-amr-00": 1.5, "g000-amr-01": -math.inf}
+    with pytest.raises(ValueError, match="version"):
+        r.set_state({**state, "version": 1})
+    with pytest.raises(ValueError, match="plan"):
+        r.set_state({**state, "plan_type": "Study"})
 
 
-def test_observer_is_a_tune_callback() -> None:
-    from ray.tune import Callback
+class FixedPlan:
+    """A one-generation plan (like `amr-ray evaluate`'s): the adapter is generic."""
 
-    s = EvolutionSearcher(experiment(), run_id="r")
-    obs = s.observer()
-    assert isinstance(obs, Callback)
-    obs.on_step_begin(iteration=0, trials=[])  # harmless without a restore
+    def __init__(self, members: list) -> None:
+        self.members, self.fitness, self.generation = list(members), {}, 0
+
+    finished = property(lambda self: self.generation >= 1)
+    generation_complete = property(
+        lambda self: not self.finished and all(m.key in self.fitness for m in self.members)
+    )
+
+    def member(self, key: str):
+        return next((m for m in self.members if m.key == key), None)
+
+    def record(self, key: str, fitness: Any) -> bool:
+        if key in self.fitness:
+            return False
+        self.fitness[key] = float(fitness)
+        return True
+
+    def advance(self) -> None:
+        self.generation, self.members, self.fitness = 1, [], {}
+
+    def to_state(self) -> dict[str, Any]:
+        return {"generation": self.generation}
 
 
-def test_bad_state_version_rejected() -> None:
-    s = EvolutionSearcher(experiment(), run_id="r")
-    with pytest.raises(ValueError):
-        s.set_state({**s.get_state(), "version": 99})
+def test_the_adapter_drives_any_plan() -> None:
+    members = Evolution(from_dict_ga(), 1).members[:3]
+    plan = FixedPlan(members)
+    s = PlanSearcher(plan, run_id="e", recorded={members[1].key: 2.0})
+    batch = drain(s)
+    assert [c["member"]["key"] for _, c in batch] == [members[0].key, members[2].key]
+    for tid, cfg in batch:
+        s.on_trial_complete(tid, ok(cfg, 1.0))
+    assert s.suggest(new_id()) == Searcher.FINISHED
+    assert replay(FixedPlan(members), {m.key: 0.0 for m in members}) == 3
+
+
+def from_dict_ga():
+    from amr_ray.config import GAConfig
+
+    return GAConfig(generations=1, population=3, parents=2, baseline_per_generation=0)

@@ -6,7 +6,10 @@ injected trial crashes that are retried, and one that keeps crashing recorded as
 
 from __future__ import annotations
 
+import json
+import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -95,37 +98,106 @@ def test_smoke_experiment(tmp_path):
     print(f"smoke wall time {wall:.1f}s")
 
 
-def test_driver_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path, tiny_clean):
-    args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "killed",
+def _hold_rule(release: Path, generation: int = 1, member: int = 1, episode: int = 3) -> str:
+    """A fault rule that holds one trial at an episode until `release` exists."""
+    return (f"faults=[{{generation: {generation}, member: {member}, at_episode: {episode},"
+            f" hold_until: '{release}'}}]")  # fmt: skip
+
+
+def _wait_for(cond, driver, log: Path, what: str, timeout_s: float = 300) -> None:
+    """Wait for a state of the run (not for a time): `cond()` true, the driver alive."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert driver.poll() is None, log.read_text()
+        assert time.monotonic() < deadline, f"never reached: {what}\n{log.read_text()}"
+        time.sleep(0.1)
+
+
+def _held_run(tmp_path: Path, tmp: str, name: str) -> tuple[list[str], Path, Path, object]:
+    """Start the tiny run with g001-amr-01 held at episode 3; return once it is held and
+    every other trial that can finish before it has been written (4 of generation 0, and
+    g001-amr-00, g001-amr-02, g001-baseline-00)."""
+    release = tmp_path / "release"
+    args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", name,
             *sets(TINY)]  # fmt: skip
-    results = tmp_path / "killed" / "results"
+    results = tmp_path / name / "results"
+    log = tmp_path / "first.log"
+    driver = start_amr(*args, "--set", _hold_rule(release), tmp=tmp, log=log)
+    reached = Path(f"{release}.reached")
+    _wait_for(lambda: reached.exists() and count_files(results, "trials") == 7, driver, log,
+              "g001-amr-01 held, 7 trials written")  # fmt: skip
+    return args, results, release, driver
+
+
+def test_driver_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path, tiny_clean):
     with ray_tmpdir() as tmp:
-        driver = start_amr(*args, tmp=tmp, log=tmp_path / "first.log")
-        deadline = time.monotonic() + 300
-        # kill it mid-generation 1: some but not all of its trials written
-        while count_files(results, "trials") < 5 and time.monotonic() < deadline:
-            assert driver.poll() is None, (tmp_path / "first.log").read_text()
-            time.sleep(0.2)
-        written = count_files(results, "trials")
-        assert 5 <= written < 8, written
+        args, results, release, driver = _held_run(tmp_path, tmp, "killed")
         driver.kill()  # SIGKILL the driver alone, as a crash would
         driver.wait(timeout=30)
         reap_session(driver.pid)
-
+        # and Tune's state wedged as by a kill mid-write: every state file emptied
+        exp = tmp_path / "killed"
+        wiped = [p for p in exp.iterdir() if p.is_file() and not p.name.startswith(".")]
+        assert any(p.name.startswith("experiment_state") for p in wiped)
+        for p in wiped:
+            p.write_bytes(b"")
+        release.write_text("go")
         p = run_amr(*args, "--resume", tmp=tmp)
     assert p.returncode == 0, p.stdout + p.stderr
-    assert "resuming" in p.stdout
+    assert "resuming" in p.stdout and "7 already in the store" in p.stdout
     # the console counts the trials written before the kill: generation 2 completes on screen
     assert "== generation 2/2" in p.stdout and "[4/4 done" in p.stdout
+    assert "[5/4" not in p.stdout
     trials, _ = check_complete(results, 2, 3, 1)
-    # deterministic GA + trials restored from checkpoints: the same run as an uninterrupted one
+    # deterministic GA + the held trial continued from its own checkpoint: the same run as
+    # an uninterrupted one
     got = trials.set_index("trial_id")
     assert (got.status == "ok").all()
+    assert got.loc["g001-amr-01", "resumed_from_episode"] == 3
     np.testing.assert_allclose(got.fitness[tiny_clean.index], tiny_clean.fitness, rtol=1e-12)
     assert (
         got.parent_ids[tiny_clean.index].map(list).tolist()
         == tiny_clean.parent_ids.map(list).tolist()
     )
+    assert not list((tmp_path / "killed" / "checkpoints").glob("*.ckpt"))  # cleaned up
+
+
+def test_sigterm_stops_cleanly_and_resume_finishes(tmp_path, tiny_clean):
+    with ray_tmpdir() as tmp:
+        args, results, release, driver = _held_run(tmp_path, tmp, "termed")
+        driver.send_signal(signal.SIGTERM)  # while g001-amr-01 is held: it cannot finish
+        code = driver.wait(timeout=120)
+        reap_session(driver.pid)
+        release.write_text("go")
+        status = json.loads((results / "status.json").read_text())
+        p = run_amr(*args, "--resume", tmp=tmp)
+    assert code == 143, (tmp_path / "first.log").read_text()
+    assert status["state"] == "stopped"
+    assert p.returncode == 0, p.stdout + p.stderr
+    trials, _ = check_complete(results, 2, 3, 1)
+    got = trials.set_index("trial_id")
+    np.testing.assert_allclose(got.fitness[tiny_clean.index], tiny_clean.fitness, rtol=1e-12)
+
+
+def test_deleted_trial_file_is_detected_and_run_again(tmp_path, tiny_clean):
+    args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "holey",
+            *sets(TINY)]  # fmt: skip
+    results = tmp_path / "holey" / "results"
+    with ray_tmpdir() as tmp:
+        p = run_amr(*args, tmp=tmp)
+        assert p.returncode == 0, p.stdout + p.stderr
+        lost = results / "trials" / "generation=0" / "g000-amr-02.parquet"
+        lost.unlink()
+        again = run_amr(*args, "--resume", tmp=tmp)
+        fresh = run_amr(*args, tmp=tmp)  # a new run over a store with results: refused
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "7 already in the store" in again.stdout
+    assert "g000-amr-02" in again.stdout and "g001" not in again.stdout.split("results ->")[1]
+    trials, _ = check_complete(results, 2, 3, 1)
+    got = trials.set_index("trial_id")
+    np.testing.assert_allclose(got.fitness[tiny_clean.index], tiny_clean.fitness, rtol=1e-12)
+    assert fresh.returncode == 2 and "pass --resume" in fresh.stderr
+    assert len(fresh.stderr.strip().splitlines()) == 1
 
 
 def test_crashing_trials_are_retried_or_recorded_as_errors(tmp_path, tiny_clean):

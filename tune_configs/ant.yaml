@@ -32,4 +32,4 @@ amr:
 ray:
   cpus_per_trial: 1
   max_failures: 3
-  checkpoint_every: 10
+  checkpoint_s: 30.0

@@ -17,4 +17,4 @@ agent:
   learning_starts: 200
 ray:
   max_failures: 2
-  checkpoint_every: 5
+  checkpoint_s: 30.0

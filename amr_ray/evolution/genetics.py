@@ -204,6 +204,13 @@ def _members(ga: GAConfig, generation: int, seeds: list[int], amr: list[_Child])
     return out
 
 
+def baseline_members(ga: GAConfig, seed: int, generation: int) -> list[Member]:
+    """The baselines of a generation, which depend on no fitness: only on the generation's
+    trial seeds, the first draws of its generator. Equal to those `next_generation` makes."""
+    seeds = trial_seeds(ga.population, generation_rng(seed, generation))
+    return [m for m in _members(ga, generation, seeds, []) if m.arm == "baseline"]
+
+
 def initial_generation(ga: GAConfig, seed: int) -> list[Member]:
     """Generation 0: P genomes uniform in [-init_range, init_range], then B baselines."""
     rng = generation_rng(seed, 0)
@@ -292,14 +299,28 @@ class Evolution:
     def generation_complete(self) -> bool:
         return not self.finished and all(m.key in self.fitness for m in self.members)
 
+    def ahead(self) -> list[Member]:
+        """Members of the next generation that can run now: its baselines, which depend on no
+        fitness. Their fitness may be recorded before this generation completes (it is kept
+        in `fitness` until the generation they belong to)."""
+        nxt = self.generation + 1
+        if self.finished or nxt >= self.ga.generations:
+            return []
+        cached = self.__dict__.get("_ahead")
+        if cached is None or cached[0] != nxt:
+            cached = (nxt, baseline_members(self.ga, self.seed, nxt))
+            self.__dict__["_ahead"] = cached
+        return list(cached[1])
+
     def member(self, key: str) -> Member | None:
-        """The current generation's member with this key, or None."""
-        return next((m for m in self.members if m.key == key), None)
+        """The member with this key of the current generation or of `ahead()`, or None."""
+        found = next((m for m in self.members if m.key == key), None)
+        return found or next((m for m in self.ahead() if m.key == key), None)
 
     def record(self, key: str, fitness: Any) -> bool:
         """Record a member's fitness once; a second report is ignored (returns False)."""
         if self.member(key) is None:
-            raise KeyError(f"{key} is not a member of generation {self.generation}")
+            raise KeyError(f"{key} is not a member of generation {self.generation} (or ahead)")
         if key in self.fitness:
             return False
         self.fitness[key] = as_fitness(fitness)
@@ -309,10 +330,13 @@ class Evolution:
         """Close the complete generation and breed the next (none after the last)."""
         if not self.generation_complete:
             raise RuntimeError(f"generation {self.generation} is not complete")
-        self.summaries.append(_summary(self.generation, self.members, self.fitness))
-        previous, fitness = self.members, self.fitness
+        current = {m.key for m in self.members}
+        fitness = {k: v for k, v in self.fitness.items() if k in current}
+        carried = {k: v for k, v in self.fitness.items() if k not in current}  # ahead
+        self.summaries.append(_summary(self.generation, self.members, fitness))
+        previous = self.members
         self.generation += 1
-        self.fitness = {}
+        self.fitness = carried
         self.members = (
             []
             if self.finished

@@ -56,6 +56,11 @@ TRIALS_SCHEMA: Final = pa.schema(
         ("started_at", pa.float64()),  # unix time the trial's last attempt started
         ("ended_at", pa.float64()),  # unix time of its last report
         ("num_failures", pa.int64()),  # Tune retries before the final attempt
+        # timestamps for the efficiency accounting (benchmarks/efficiency.py), unix seconds
+        ("learn_started_at", pa.float64()),  # env, agent and checkpoint ready; learning starts
+        ("received_at", pa.float64()),  # the driver got the trial's last report
+        ("worker_pid", pa.int64()),  # the trial's worker process (one per CPU slot)
+        ("resumed_from_episode", pa.int64()),  # episodes restored from its checkpoint
         ("tune_trial_id", pa.string()),
         ("schema_version", pa.int64()),
     ]

@@ -135,6 +135,14 @@ class Store:
         with self.fs.open_output_stream(final) as out:
             out.write(data)
 
+    def delete(self, rel: str) -> bool:
+        """Remove the file `rel` if it is there. True if it was removed."""
+        try:
+            self.fs.delete_file(self.path(rel))
+        except (FileNotFoundError, OSError):
+            return False
+        return True
+
 
 def _write_synced(path: str, data: bytes) -> None:
     with open(path, "wb") as f:

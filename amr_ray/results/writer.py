@@ -1,11 +1,9 @@
-"""Driver-side writer of the results store (SPEC §4, docs/contracts.md).
+"""Rows -> files of the results store (SPEC §4, docs/contracts.md).
 
-Two layers:
-- plain functions (`trial_row`, `episode_rows`, `write_trial`, `write_manifest`,
-  `write_generation_marker`, `write_status`) that turn a Tune trial's config and reports into
-  Parquet files; tests feed them real trial records without Ray;
-- `ResultsWriter`, the bookkeeping of one run (what is written, what runs, live status), and
-  `ResultsCallback`, a thin `ray.tune.Callback` adapter over it.
+Plain functions (`trial_row`, `episode_rows`, `write_trial`, `write_manifest`,
+`write_generation_marker`, `write_status`) that turn a trial's config and reports into
+Parquet files; tests feed them real trial records without Ray. The bookkeeping of one run is
+`results/run_writer.py`; the Tune callback that feeds it is `service/results_callback.py`.
 
 Every trial is written exactly once: the episodes file first, then the one-row trials file
 (the "commit"), both write-once, so crashes, retries and resumes never duplicate a trial.
@@ -18,8 +16,6 @@ import io
 import json
 import logging
 import math
-import os
-import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from datetime import UTC, datetime
@@ -27,7 +23,6 @@ from typing import Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
-from ray.tune import Callback
 
 from amr_ray.results.schema import (
     EPISODE_RECORD_FIELDS,
@@ -47,8 +42,6 @@ from amr_ray.results.store import Store
 
 log = logging.getLogger(__name__)
 
-_ERROR_MAX_CHARS = 2000
-_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 _WRITE_ATTEMPTS = 3
 
 
@@ -191,6 +184,10 @@ def trial_row(
         "started_at": _float(last.get("trial_started_at")),
         "ended_at": _float(last.get("reported_at")),
         "num_failures": int(num_failures),
+        "learn_started_at": _float(last.get("learn_started_at")),
+        "received_at": _float(last.get("received_at")),
+        "worker_pid": _int(last.get("worker_pid")),
+        "resumed_from_episode": _int(last.get("resumed_from_episode")),
     }
 
 
@@ -306,6 +303,32 @@ def read_trial_statuses(results: Store | str) -> dict[str, tuple[int, str]]:
     return out
 
 
+class DamagedFile(ValueError):
+    """A file of the store that cannot be read as what its name says (one-line message)."""
+
+
+def read_trial_values(results: Store | str, field: str = "fitness") -> dict[str, dict[str, Any]]:
+    """{key: {"generation", "status", "value"}} of every trial row in the store, `value`
+    being the row's `field` (e.g. fitness). Raises DamagedFile naming an unreadable file."""
+    store = _as_store(results)
+    out: dict[str, dict[str, Any]] = {}
+    for rel in store.list_files(TRIALS, ".parquet"):
+        key = rel.rsplit("/", 1)[-1].removesuffix(".parquet")
+        try:
+            t = pq.read_table(store.path(rel), filesystem=store.fs)
+        except (OSError, pa.ArrowException) as e:
+            raise DamagedFile(f"{store.path(rel)}: unreadable ({e})".splitlines()[0]) from None
+        row = t.to_pylist()[0] if t.num_rows else None
+        if row is None or row.get("trial_id") != key or "status" not in row:
+            raise DamagedFile(f"{store.path(rel)}: not a trial row for {key}")
+        out[key] = {
+            "generation": generation_of(rel) or 0,
+            "status": str(row["status"]),
+            "value": row.get(field),
+        }
+    return out
+
+
 def write_generation_marker(
     results: Store | str, generation: int, trials_per_generation: int
 ) -> bool:
@@ -345,274 +368,3 @@ def write_status(results: Store | str, status: Mapping[str, Any]) -> None:
     """status.json (overwritten; atomically replaced on local disk)."""
     store = _as_store(results)
     _retry(lambda: store.overwrite(STATUS, _json_bytes(status)))
-
-
-# -- one run's bookkeeping -------------------------------------------------------------------
-class ResultsWriter:
-    """Writes one run's store: manifest, trials once each, markers, throttled status."""
-
-    def __init__(
-        self,
-        results: Store | str,
-        *,
-        run_id: str,
-        experiment: Mapping[str, Any],
-        status_interval_s: float = 2.0,
-        clock: Callable[[], float] = time.monotonic,
-    ) -> None:
-        self.store = _as_store(results)
-        self.run_id = run_id
-        self.experiment = dict(experiment)
-        self.trials_per_generation = _trials_per_generation(experiment)
-        self.generations = int((experiment.get("ga") or {}).get("generations", 0))
-        self.status_interval_s = status_interval_s
-        self._clock = clock
-        self._last_status = -math.inf
-        self._written: dict[str, tuple[int, str]] = {}
-        self._complete: set[int] = set()
-        self._episodes: dict[str, dict[int, dict[str, Any]]] = {}
-        self._running: dict[str, int] = {}  # key -> generation
-        self._ended = False  # the driver's experiment loop has ended (done or interrupted)
-
-    def setup(self) -> None:
-        """Manifest (kept on resume) and what an earlier driver already wrote."""
-        write_manifest(self.store, self.run_id, self.experiment)
-        self._written = read_trial_statuses(self.store)
-        for gen in sorted({g for g, _ in self._written.values()}):
-            self._maybe_complete(gen)
-        self.update_status(force=True)
-
-    # trial events -------------------------------------------------------------------------
-    def is_written(self, key: str) -> bool:
-        return key in self._written
-
-    def on_result(
-        self, config: Mapping[str, Any], result: Mapping[str, Any], tune_trial_id: str | None
-    ) -> None:
-        """A report: remember its episode; on the last report (`trial_done`) write the trial."""
-        key = str(_member(config)["key"])
-        self._running[key] = int(_member(config)["generation"])
-        if result.get("episode") is not None:
-            self._episodes.setdefault(key, {})[int(result["episode"])] = episode_record(result)
-        if result.get("trial_done"):
-            self.finish_trial(config, result, tune_trial_id)
-
-    def on_recover(self, config: Mapping[str, Any], checkpoint_episode: int | None) -> None:
-        """A retry resumes from a checkpoint: forget the episodes reported after it."""
-        key = str(_member(config)["key"])
-        known = self._episodes.get(key, {})
-        self._episodes[key] = {
-            i: e
-            for i, e in known.items()
-            if checkpoint_episode is not None and i <= checkpoint_episode
-        }
-
-    def finish_trial(
-        self,
-        config: Mapping[str, Any],
-        last: Mapping[str, Any] | None,
-        tune_trial_id: str | None,
-        *,
-        error: str | None = None,
-        num_failures: int = 0,
-    ) -> bool:
-        """Write a finished (or, with `error`, failed) trial once. True if written now."""
-        member = _member(config)
-        key, gen = str(member["key"]), int(member["generation"])
-        self._running.pop(key, None)
-        if key in self._written:
-            return False
-        history = (last or {}).get("history")
-        episodes = list(history) if history and error is None else None
-        if episodes is None:
-            episodes = list(self._episodes.get(key, {}).values())
-        wrote = write_trial(
-            self.store,
-            config,
-            last,
-            episodes=episodes,
-            error=error,
-            tune_trial_id=tune_trial_id,
-            num_failures=num_failures,
-        )
-        status = "error" if error is not None else str((last or {}).get("status") or "ok")
-        self._written[key] = (gen, status)
-        self._episodes.pop(key, None)
-        if self._maybe_complete(gen):
-            self.update_status(force=True)
-        return wrote
-
-    def _maybe_complete(self, gen: int) -> bool:
-        if gen in self._complete:
-            return False
-        n = sum(1 for g, _ in self._written.values() if g == gen)
-        if n < self.trials_per_generation:
-            return False
-        if write_generation_marker(self.store, gen, self.trials_per_generation) or (
-            self.store.exists(generation_marker(gen))
-        ):
-            self._complete.add(gen)
-            return True
-        return False
-
-    # status -------------------------------------------------------------------------------
-    def set_running(self, running: Mapping[str, int]) -> None:
-        """Which members run now ({key: generation}), as the driver sees them."""
-        self._running = dict(running)
-
-    def status(self) -> dict[str, Any]:
-        statuses = [s for _, s in self._written.values()]
-        gens = [g for g, _ in self._written.values()] + list(self._running.values())
-        updated, unix = _now()
-        finished = self.generations > 0 and len(self._complete) >= self.generations
-        state = "finished" if finished else ("stopped" if self._ended else "running")
-        return {
-            "run_id": self.run_id,
-            "name": self.experiment.get("name"),
-            "env_id": self.experiment.get("env"),
-            "generations": self.generations,
-            "trials_per_generation": self.trials_per_generation,
-            "generation": max(gens) if gens else 0,
-            "generations_complete": len(self._complete),
-            "done": statuses.count("ok"),
-            "failed": len(statuses) - statuses.count("ok"),
-            "running": len(self._running),
-            "written": len(statuses),
-            "total": self.generations * self.trials_per_generation,
-            "finished": finished,
-            "state": state,
-            "updated_at": updated,
-            "updated_at_unix": unix,
-            "pid": os.getpid(),
-        }
-
-    def update_status(self, *, force: bool = False) -> bool:
-        """Write status.json if forced or `status_interval_s` has passed. True if written."""
-        now = self._clock()
-        if not force and now - self._last_status < self.status_interval_s:
-            return False
-        self._last_status = now
-        write_status(self.store, self.status())
-        return True
-
-    def finish(self) -> None:
-        """The experiment loop ended (all done, or interrupted: then `state` is 'stopped')."""
-        self._running.clear()
-        self._ended = True
-        self.update_status(force=True)
-
-
-# -- Tune adapter ----------------------------------------------------------------------------
-def _error_text(trial: Any) -> str:
-    text: str | None = None
-    path = getattr(trial, "error_file", None)
-    if path and os.path.exists(path):
-        with open(path, errors="replace") as f:
-            text = f.read()
-    if not text:
-        try:
-            got = trial.get_error()
-            text = str(got) if got else None
-        except Exception:
-            text = None
-    if not text:
-        return f"trial failed after {getattr(trial, 'num_failures', 0)} failure(s)"
-    last = _ANSI.sub("", text.rsplit("Failure # ", 1)[-1]).strip()
-    return last[-_ERROR_MAX_CHARS:]
-
-
-def _checkpoint_episode(trial: Any) -> int | None:
-    result = getattr(trial, "latest_checkpoint_result", None)
-    metrics = getattr(result, "metrics", None) or {}
-    return _int(metrics.get("episode"))
-
-
-def _has_member(trial: Any) -> bool:
-    member = (getattr(trial, "config", None) or {}).get("member")
-    return isinstance(member, Mapping) and "key" in member
-
-
-class ResultsCallback(Callback):
-    """`ray.tune.Callback` that writes the results store from the driver.
-
-    `ResultsCallback(results_uri, run_id=..., experiment=amr_ray.config.to_dict(cfg))`;
-    the store is opened in `setup`, so the callback pickles without a filesystem handle.
-    """
-
-    def __init__(
-        self,
-        results: str,
-        *,
-        run_id: str,
-        experiment: Mapping[str, Any],
-        status_interval_s: float = 2.0,
-    ) -> None:
-        self.results = results
-        self.run_id = run_id
-        self.experiment = dict(experiment)
-        self.status_interval_s = status_interval_s
-        self._writer: ResultsWriter | None = None
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(self.__dict__)
-        state["_writer"] = None
-        return state
-
-    @property
-    def writer(self) -> ResultsWriter:
-        if self._writer is None:
-            self._writer = ResultsWriter(
-                self.results,
-                run_id=self.run_id,
-                experiment=self.experiment,
-                status_interval_s=self.status_interval_s,
-            )
-            self._writer.setup()
-        return self._writer
-
-    def setup(
-        self, stop: Any = None, num_samples: Any = None, total_num_samples: Any = None, **info: Any
-    ) -> None:
-        _ = self.writer
-
-    def on_trial_result(
-        self, iteration: int, trials: list, trial: Any, result: dict, **info: Any
-    ) -> None:
-        if _has_member(trial):
-            self.writer.on_result(trial.config, result, trial.trial_id)
-
-    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        if not _has_member(trial):
-            return
-        last = trial.last_result or {}
-        # Interrupted trials (no last report, not diverged) are rerun on resume: not written.
-        if last.get("trial_done") or last.get("status") == "nan":
-            self.writer.finish_trial(
-                trial.config, last, trial.trial_id, num_failures=trial.num_failures
-            )
-
-    def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        if _has_member(trial):
-            self.writer.on_recover(trial.config, _checkpoint_episode(trial))
-
-    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        if _has_member(trial):
-            self.writer.finish_trial(
-                trial.config,
-                trial.last_result or {},
-                trial.trial_id,
-                error=_error_text(trial),
-                num_failures=trial.num_failures,
-            )
-
-    def on_step_end(self, iteration: int, trials: list, **info: Any) -> None:
-        running = {
-            str(t.config["member"]["key"]): int(t.config["member"]["generation"])
-            for t in trials
-            if t.status == "RUNNING" and _has_member(t)
-        }
-        self.writer.set_running(running)
-        self.writer.update_status()
-
-    def on_experiment_end(self, trials: list, **info: Any) -> None:
-        self.writer.finish()

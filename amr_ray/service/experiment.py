@@ -6,30 +6,44 @@ Where Ray comes from:
   entrypoint): join that cluster;
 - otherwise: an embedded local Ray with `ray.num_cpus` (default: all cores).
 
-Where things are written: Tune's experiment state under `<storage>/<name>/` and the results
-store at `<storage>/<name>/results` (SPEC §4). `storage` is a local path or a URI pyarrow.fs
-understands; on a multi-node cluster it must be shared (s3://, gs://, or an NFS path),
-because trials checkpoint to it from whichever node they run on.
+Where things are written: the results store at `<storage>/<name>/results` (SPEC §4), the
+trials' checkpoint files at `<storage>/<name>/checkpoints/`, and Tune's experiment state
+under `<storage>/<name>/`. `storage` is a local path or a URI pyarrow.fs understands; on a
+multi-node cluster it must be shared (s3://, gs://, or an NFS path), because trials
+checkpoint to it from whichever node they run on.
+
+The results store is the source of truth; Tune's experiment state is never restored. Every
+invocation builds a fresh Tuner whose searcher replays the fitness recorded in the store
+into the GA (deterministic given config and fitness), so it hands out exactly the trials not
+in the store, each continuing from its own checkpoint where one is intact. `--resume` of an
+experiment whose Tune state is damaged, empty or gone is therefore no different from any
+other, and a trial file that went missing is simply run again.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import logging
 import os
+import signal
 import sys
 import time
 import uuid
+from collections.abc import Mapping
 from typing import Any
 
-from amr_ray.config import ConfigError, ExperimentConfig, load_config, to_dict
-from amr_ray.results.schema import results_uri
+from amr_ray.config import ConfigError, ExperimentConfig, from_dict, load_config, to_dict
+from amr_ray.results.schema import RUN_MANIFEST, TRIALS, results_uri
+from amr_ray.service.checkpoints import checkpoints_uri
 
 # Tune's own per-trial CSV/JSON/TensorBoard loggers are not used: results go to Parquet.
 _TUNE_ENV = {
     "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS": "1",
-    # every checkpoint forces an experiment snapshot (num_to_keep=1): wanted, for --resume
-    "TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S": "0",
+    # Tune's experiment state is a cache we never restore from (the store is the truth):
+    # snapshot it rarely. Trial checkpoints are our own files, so none forces a snapshot.
+    "TUNE_GLOBAL_CHECKPOINT_S": "3600",
     "TUNE_MAX_PENDING_TRIALS_PG": "64",
     "RAY_AIR_NEW_OUTPUT": "0",
 }
@@ -104,31 +118,149 @@ def trial_name(trial: Any) -> str:
     return f"{key}_{trial.trial_id}"
 
 
-def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
-    """A new Tuner, or the restored one when `resume` and a state exists; and if restored."""
+# -- the store decides: new run, resume, refuse -----------------------------------------------
+# Config fields that may differ on --resume: they change how, not what, is computed.
+_RESUME_FREE = ("storage", "ray", "faults")
+
+
+def _flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        path = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flat(v, f"{path}."))
+        else:
+            out[path] = v
+    return out
+
+
+def config_changes(old: Mapping[str, Any], new: ExperimentConfig) -> list[str]:
+    """Fields of `new` that differ from the run's recorded config, except those that may
+    change on resume (`_RESUME_FREE`) and ga.generations when it grows."""
+    with contextlib.suppress(ConfigError):  # fill in defaults the recorded config may lack
+        old = to_dict(from_dict(dict(old)))
+    a, b = _flat(old), _flat(to_dict(new))
+    free = lambda k: k.split(".")[0] in _RESUME_FREE  # noqa: E731
+    diff = sorted(k for k in a.keys() | b.keys() if not free(k) and a.get(k) != b.get(k))
+    g_old, g_new = a.get("ga.generations"), b.get("ga.generations")
+    if "ga.generations" in diff and isinstance(g_old, int) and g_new > g_old:
+        diff.remove("ga.generations")  # more generations: evolve it further
+    return diff
+
+
+def read_manifest(cfg: ExperimentConfig) -> dict[str, Any] | None:
+    from amr_ray.results.store import Store
+
+    store = Store.open(results_path(cfg))
+    data = store.read_bytes(RUN_MANIFEST)
+    if data is None:
+        return None
+    try:
+        manifest = json.loads(data)
+        if not isinstance(manifest, dict) or not isinstance(manifest.get("run_id"), str):
+            raise ValueError("no run_id")
+    except ValueError:
+        raise ConfigError(
+            f"results error: {store.path(RUN_MANIFEST)}: damaged run manifest"
+        ) from None
+    return manifest
+
+
+def check_store(cfg: ExperimentConfig, resume: bool) -> dict[str, Any] | None:
+    """What the store says about this run, before anything starts: the manifest of the run
+    to resume (None for a new run). Refuses (ConfigError, one line) a new run over a store
+    holding results, a --resume of nothing, and a --resume with a changed config."""
+    from amr_ray.results.store import Store
+
+    manifest = read_manifest(cfg)
+    path = results_path(cfg)
+    if not resume:
+        if manifest is not None or Store.open(path).list_files(TRIALS, ".parquet"):
+            raise ConfigError(
+                f"config error: name: {path} holds the results of experiment {cfg.name!r}; "
+                "pass --resume to continue it or choose another --name"
+            )
+        return None
+    if manifest is None:
+        raise ConfigError(f"config error: --resume: no experiment {cfg.name!r} at {path}")
+    changed = config_changes(manifest.get("config") or {}, cfg)
+    if changed:
+        raise ConfigError(
+            f"config error: --resume: the config differs from the run's in {', '.join(changed)}"
+            " (only ga.generations may grow)"
+        )
+    return manifest
+
+
+def recorded_fitness(cfg: ExperimentConfig) -> dict[str, float]:
+    """The GA fitness of every trial in the store, by member key (-inf for failed ones)."""
+    from amr_ray.evolution.genetics import as_fitness
+    from amr_ray.evolution.searcher import MEASURE_FIELDS
+    from amr_ray.results.writer import read_trial_values
+
+    field = MEASURE_FIELDS.get(str(getattr(cfg.ga, "fitness", "score")), "fitness")
+    rows = read_trial_values(results_path(cfg), field)
+    return {
+        k: as_fitness(r["value"]) if r["status"] == "ok" else float("-inf") for k, r in rows.items()
+    }
+
+
+def _drop_stale_checkpoints(cfg: ExperimentConfig, done: Mapping[str, float]) -> None:
+    """Checkpoints of trials already in the store (a kill between the write and the delete)."""
+    from amr_ray.service.checkpoints import Checkpoints
+
+    ckpts = Checkpoints.open(checkpoints_uri(cfg.storage, cfg.name))
+    for key in ckpts.stored_keys():
+        if key in done:
+            ckpts.delete(key)
+
+
+def _write_manifest(cfg: ExperimentConfig, manifest: Mapping[str, Any] | None) -> str:
+    """run.json for a new run; on a resume with more generations, the new size. Run id."""
+    from amr_ray.results.store import Store
+    from amr_ray.results.writer import _json_bytes, write_manifest
+
+    if manifest is None:
+        run_id = uuid.uuid4().hex[:12]
+        write_manifest(results_path(cfg), run_id, to_dict(cfg))
+        return run_id
+    if manifest.get("generations") != cfg.ga.generations:
+        grown = {
+            **manifest,
+            "generations": cfg.ga.generations,
+            "config": {**(manifest.get("config") or {}), "ga": to_dict(cfg)["ga"]},
+        }
+        Store.open(results_path(cfg)).overwrite(RUN_MANIFEST, _json_bytes(grown))
+    return str(manifest["run_id"])
+
+
+def build_tuner(cfg: ExperimentConfig, run_id: str, recorded: Mapping[str, float]) -> Any:
+    """A fresh Tuner whose searcher continues from the store's `recorded` fitness."""
     from ray import tune
 
     from amr_ray.evolution.searcher import EvolutionSearcher
-    from amr_ray.results.writer import ResultsCallback
     from amr_ray.service.actor_cache import keep_actors_warm
     from amr_ray.service.progress import ConsoleProgress
+    from amr_ray.service.results_callback import ResultsCallback
     from amr_ray.service.trial import amr_trial
 
     if cfg.ray.reuse_actors:
         keep_actors_warm(cfg.trials_per_generation)
-    trainable = tune.with_resources(amr_trial, {"cpu": cfg.ray.cpus_per_trial})
-    path = experiment_path(cfg)
-    if resume and tune.Tuner.can_restore(path):
-        return tune.Tuner.restore(path, trainable, resume_unfinished=True), True
-
-    run_id = uuid.uuid4().hex[:12]
-    searcher = EvolutionSearcher(cfg, run_id=run_id)
+    experiment = to_dict(cfg)
+    trainable = tune.with_resources(
+        tune.with_parameters(amr_trial, experiment=experiment), {"cpu": cfg.ray.cpus_per_trial}
+    )
+    searcher = EvolutionSearcher(cfg, run_id=run_id, recorded=recorded)
     callbacks = [
-        searcher.observer(),
-        ResultsCallback(results_path(cfg), run_id=run_id, experiment=to_dict(cfg)),
+        ResultsCallback(
+            results_path(cfg),
+            run_id=run_id,
+            experiment=experiment,
+            checkpoints=checkpoints_uri(cfg.storage, cfg.name),
+        ),
         ConsoleProgress(cfg.ga.generations, cfg.trials_per_generation, results=results_path(cfg)),
     ]
-    tuner = tune.Tuner(
+    return tune.Tuner(
         trainable,
         tune_config=tune.TuneConfig(
             search_alg=searcher,
@@ -142,33 +274,38 @@ def build_tuner(cfg: ExperimentConfig, resume: bool) -> tuple[Any, bool]:
             name=cfg.name,
             storage_path=cfg.storage,
             failure_config=tune.FailureConfig(max_failures=cfg.ray.max_failures),
-            checkpoint_config=tune.CheckpointConfig(num_to_keep=1),
             callbacks=callbacks,
             verbose=0,
         ),
     )
-    return tuner, False
 
 
-def check_fresh(cfg: ExperimentConfig, resume: bool) -> None:
-    """Refuse to start a new run over an existing one (before anything starts)."""
-    from ray.tune import Tuner
+class _Stop:
+    """SIGTERM stops like SIGINT: Tune's SIGINT handler ends the run cleanly (state saved,
+    status.json 'stopped'); the exit code is then 143."""
 
-    path = experiment_path(cfg)
-    if not resume and Tuner.can_restore(path):
-        raise ConfigError(
-            f"config error: name: an experiment {cfg.name!r} exists at {path}; "
-            "pass --resume to continue it or choose another --name"
-        )
+    def __init__(self) -> None:
+        self.terminated = False
+
+    def install(self) -> None:
+        def on_term(signum: int, frame: Any) -> None:
+            self.terminated = True
+            signal.raise_signal(signal.SIGINT)
+
+        signal.signal(signal.SIGTERM, on_term)
 
 
 def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         cfg = resolve_config(args)
-        check_fresh(cfg, args.resume)
+        manifest = check_store(cfg, args.resume)
+        recorded = recorded_fitness(cfg) if manifest is not None else {}
     except ConfigError as e:
         print(e, file=sys.stderr)
+        return 2
+    except ValueError as e:  # a damaged trial file (results.writer.DamagedFile)
+        print(f"results error: {e}", file=sys.stderr)
         return 2
     for k, v in _TUNE_ENV.items():
         os.environ.setdefault(k, v)
@@ -176,15 +313,20 @@ def run(args: argparse.Namespace) -> int:
     # With the auto loggers off, Tune's ResultGrid finds no result.json per trial and says
     # so for every trial; the results are in the Parquet store instead.
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
+    stop = _Stop()
     where = _init_ray(cfg, args.local)
+    stop.install()  # after ray.init, which installs its own handlers
     try:
-        tuner, resumed = build_tuner(cfg, args.resume)
+        run_id = _write_manifest(cfg, manifest)
+        _drop_stale_checkpoints(cfg, recorded)
+        tuner = build_tuner(cfg, run_id, recorded)
         total = cfg.ga.generations * cfg.trials_per_generation
         print(
-            f"amr-ray: {'resuming' if resumed else 'starting'} {cfg.name!r} on {cfg.env}: "
+            f"amr-ray: {'resuming' if manifest else 'starting'} {cfg.name!r} on {cfg.env}: "
             f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
             f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
-            f"{cfg.agent.episodes} episodes, on {where}",
+            f"{cfg.agent.episodes} episodes, on {where}"
+            + (f"; {len(recorded)} already in the store" if manifest else ""),
             flush=True,
         )
         print(f"amr-ray: results -> {results_path(cfg)}", flush=True)
@@ -193,7 +335,8 @@ def run(args: argparse.Namespace) -> int:
         import ray
 
         ray.shutdown()
-    return _finish(cfg, grid, time.monotonic() - t0)
+    code = _finish(cfg, grid, time.monotonic() - t0)
+    return 143 if stop.terminated and code else code
 
 
 def _finish(cfg: ExperimentConfig, grid: Any, wall_s: float) -> int:

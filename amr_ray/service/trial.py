@@ -1,18 +1,29 @@
 """The Tune trainable: one DDPG/AMR agent per trial, on one CPU.
 
-It reports every episode with `ray.tune.report` and checkpoints the whole agent (networks,
-optimisers, replay, RNG, episode counter, episode history) every `ray.checkpoint_every`
-episodes, so a retried trial resumes where its last checkpoint stood and ends with the same
-fitness as an uninterrupted one. The last report carries the episode history, which the
-driver-side results writer turns into Parquet: the trial itself writes no results.
+`tune.with_parameters(amr_trial, experiment=to_dict(cfg))`: the experiment dict travels once
+through Ray's object store, not in every trial's config (Tune persists each trial's config in
+its experiment state). The trial config is docs/contracts.md's (`member`, `run_id`).
+
+What it costs besides learning, and why it is small:
+- checkpoints are our own files (`service/checkpoints.py`), written once `ray.checkpoint_s`
+  seconds of work have passed since the last one (not every N episodes), and Tune never sees
+  them, so they force no experiment-state sync;
+- progress reports go to the driver every `ray.report_s` seconds, not every episode;
+- the last report carries the payload for the results writer (`history`: every episode
+  record, restored from the checkpoint across retries; plus `evaluations` and `actor` where
+  the learner provides them); the driver's results callback takes it out of the result
+  before Tune stores it (service/results_callback.py), so it never reaches Tune's state.
+
+A retried trial (Tune's FailureConfig restarts this function) or a re-issued one (after a
+driver restart) loads the member's checkpoint and ends with the same fitness as an
+uninterrupted one (every episode's env seed derives from the trial seed and the episode).
 """
 
 from __future__ import annotations
 
+import logging
 import os
-import pickle
 import resource
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -21,19 +32,38 @@ from ray import tune
 
 from amr_ray.config import ExperimentConfig, FaultRule, from_dict
 from amr_ray.learner.ddpg import AgentRun
+from amr_ray.service.checkpoints import Checkpoints, checkpoints_uri
 from amr_ray.threads import single_thread
 
-STATE_FILE = "agent.pkl"
+log = logging.getLogger(__name__)
+
+# Fields of the last report that are for the results writer only (docs/contracts.md); the
+# results callback removes them from the result before Tune keeps it.
+PAYLOAD_FIELDS = ("history", "evaluations", "actor")
 
 
 class InjectedFault(RuntimeError):
     """Raised by the fault-injection switch (`faults` in the config), for tests."""
 
 
-def _should_crash(faults: list[FaultRule], member: dict[str, Any], episode: int) -> bool:
+def _rule_applies(rule: FaultRule, member: dict[str, Any], episode: int) -> bool:
     where = (member["generation"], member["member"], member["arm"], episode)
+    return (rule.generation, rule.member, rule.arm, rule.at_episode) == where
+
+
+def _hold(path: str) -> None:
+    """Deterministic hold for tests: say we are here, then wait for the release file."""
+    Path(f"{path}.reached").write_text(str(os.getpid()))
+    while not os.path.exists(path):
+        time.sleep(0.05)
+
+
+def _should_crash(faults: list[FaultRule], member: dict[str, Any], episode: int) -> bool:
     for rule in faults:
-        if (rule.generation, rule.member, rule.arm, rule.at_episode) != where:
+        if not _rule_applies(rule, member, episode):
+            continue
+        if rule.hold_until:
+            _hold(rule.hold_until)
             continue
         # attempts are counted in the trial's own directory, which survives its retries
         marker = Path(tune.get_context().get_trial_dir()) / "injected_faults"
@@ -44,67 +74,96 @@ def _should_crash(faults: list[FaultRule], member: dict[str, Any], episode: int)
     return False
 
 
-def _restore(run: AgentRun) -> None:
-    ckpt = tune.get_checkpoint()
-    if ckpt is None:
-        return
-    with ckpt.as_directory() as d, open(os.path.join(d, STATE_FILE), "rb") as f:
-        run.load_state_dict(pickle.load(f))
+def _experiment(experiment: dict[str, Any] | None, config: dict[str, Any]) -> ExperimentConfig:
+    exp = experiment if experiment is not None else config.get("experiment")
+    if exp is None:
+        raise ValueError("amr_trial: no experiment (use tune.with_parameters(experiment=...))")
+    return from_dict(dict(exp))
 
 
-def _report(metrics: dict[str, Any], run: AgentRun | None) -> None:
-    if run is None:
-        tune.report(metrics)
-        return
-    with tempfile.TemporaryDirectory(prefix="amr-ckpt-") as d:
-        with open(os.path.join(d, STATE_FILE), "wb") as f:
-            pickle.dump(run.state_dict(), f, protocol=pickle.HIGHEST_PROTOCOL)
-        tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(d))
+def _restore(run: AgentRun, ckpts: Checkpoints, member: dict[str, Any], exp: ExperimentConfig):
+    """Load the member's checkpoint into `run`; a state the learner refuses is ignored."""
+    state = ckpts.load(member)
+    if state is None:
+        return run, 0
+    try:
+        run.load_state_dict(state)
+    except (ValueError, KeyError, TypeError) as e:
+        log.warning("checkpoint of %s refused (%s): starting from scratch", member["key"], e)
+        run.close()
+        run = AgentRun(exp.env, exp.agent, exp.amr, member["genome"], member["seed"])
+        return run, 0
+    return run, run.episode
 
 
-def amr_trial(config: dict[str, Any]) -> None:
+def _payload(run: AgentRun) -> dict[str, Any]:
+    """The writer's part of the last report: what the learner has of PAYLOAD_FIELDS."""
+    out: dict[str, Any] = {"history": [r.to_dict() for r in run.history]}
+    for name in PAYLOAD_FIELDS[1:]:
+        get = getattr(run, f"{name}_payload", None)  # learner hook, if it offers one
+        if callable(get):
+            out[name] = get()
+    return out
+
+
+def amr_trial(config: dict[str, Any], experiment: dict[str, Any] | None = None) -> None:
     t0 = time.perf_counter()
     started_at = time.time()
     single_thread()
-    exp: ExperimentConfig = from_dict(config["experiment"])
+    exp = _experiment(experiment, config)
     member = config["member"]
+    ckpts = Checkpoints.open(checkpoints_uri(exp.storage, exp.name))
     run = AgentRun(exp.env, exp.agent, exp.amr, member["genome"], member["seed"])
-    _restore(run)
+    run, resumed_from = _restore(run, ckpts, member, exp)
     import ray
 
     node_id = ray.get_runtime_context().get_node_id()
     ids = {k: member[k] for k in ("key", "generation", "member", "arm")}
     learner_s = sum(r.wall_s for r in run.history)
+    learn_started_at = time.time()
+    last_ckpt = last_report = time.perf_counter()
+    n_ckpt = 0
+
+    def metrics(rec: Any) -> dict[str, Any]:
+        res = run.result()
+        episode = rec.to_dict()
+        episode["episode_wall_s"] = episode.pop("wall_s")
+        return {
+            **ids,
+            **episode,
+            "fitness": res.fitness,
+            "augmented_fitness": res.augmented_fitness,
+            "env_steps": res.env_steps,
+            "learner_s": learner_s,
+            "trial_wall_s": time.perf_counter() - t0,
+            "trial_started_at": started_at,  # of this attempt (retries start anew)
+            "learn_started_at": learn_started_at,  # env, agent and checkpoint ready
+            "resumed_from_episode": resumed_from,
+            "checkpoints_written": n_ckpt,
+            "reported_at": time.time(),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "worker_pid": os.getpid(),
+            "node_id": node_id,
+            "status": res.status,
+            "trial_done": run.done,
+        }
+
     try:
         while not run.done:
             if exp.faults and _should_crash(exp.faults, member, run.episode):
                 raise InjectedFault(f"injected fault in {member['key']} at episode {run.episode}")
             rec = run.run_episode()
             learner_s += rec.wall_s
-            res = run.result()
-            episode = rec.to_dict()
-            episode["episode_wall_s"] = episode.pop("wall_s")
-            metrics: dict[str, Any] = {
-                **ids,
-                **episode,
-                "fitness": res.fitness,
-                "augmented_fitness": res.augmented_fitness,
-                "env_steps": res.env_steps,
-                "learner_s": learner_s,
-                "trial_wall_s": time.perf_counter() - t0,
-                "trial_started_at": started_at,  # of this attempt (retries start anew)
-                "reported_at": time.time(),
-                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                "node_id": node_id,
-                "status": res.status,
-                "trial_done": run.done,
-            }
             if run.done:
-                metrics["history"] = [r.to_dict() for r in res.history]
-                _report(metrics, None)
-            elif run.episode % exp.ray.checkpoint_every == 0:
-                _report(metrics, run)
-            elif run.episode % exp.ray.report_every == 0:
-                _report(metrics, None)
+                tune.report({**metrics(rec), **_payload(run)})
+                break
+            now = time.perf_counter()
+            if now - last_ckpt >= exp.ray.checkpoint_s:
+                ckpts.save(member, run.state_dict())
+                n_ckpt += 1
+                last_ckpt = time.perf_counter()
+            if now - last_report >= exp.ray.report_s:
+                tune.report(metrics(rec))
+                last_report = time.perf_counter()
     finally:
         run.close()

@@ -1,0 +1,180 @@
+"""The bookkeeping of one run's results store: the manifest, every trial written once, the
+generation markers, the live status (status.json). No Ray: the Tune callback that feeds it
+is `amr_ray/service/results_callback.py`; tests drive it with plain dicts."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from amr_ray.results.schema import generation_marker
+from amr_ray.results.store import Store
+from amr_ray.results.writer import (
+    _as_store,
+    _member,
+    _now,
+    _trials_per_generation,
+    episode_record,
+    read_trial_statuses,
+    write_generation_marker,
+    write_manifest,
+    write_status,
+    write_trial,
+)
+
+
+class ResultsWriter:
+    """Writes one run's store: manifest, trials once each, markers, throttled status."""
+
+    def __init__(
+        self,
+        results: Store | str,
+        *,
+        run_id: str,
+        experiment: Mapping[str, Any],
+        status_interval_s: float = 2.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.store = _as_store(results)
+        self.run_id = run_id
+        self.experiment = dict(experiment)
+        self.trials_per_generation = _trials_per_generation(experiment)
+        self.generations = int((experiment.get("ga") or {}).get("generations", 0))
+        self.status_interval_s = status_interval_s
+        self._clock = clock
+        self._last_status = -math.inf
+        self._written: dict[str, tuple[int, str]] = {}
+        self._complete: set[int] = set()
+        self._episodes: dict[str, dict[int, dict[str, Any]]] = {}
+        self._running: dict[str, int] = {}  # key -> generation
+        self._ended = False  # the driver's experiment loop has ended (done or interrupted)
+
+    def setup(self) -> None:
+        """Manifest (kept on resume) and what an earlier driver already wrote."""
+        write_manifest(self.store, self.run_id, self.experiment)
+        self._written = read_trial_statuses(self.store)
+        for gen in sorted({g for g, _ in self._written.values()}):
+            self._maybe_complete(gen)
+        self.update_status(force=True)
+
+    # trial events -------------------------------------------------------------------------
+    def is_written(self, key: str) -> bool:
+        return key in self._written
+
+    def on_result(
+        self, config: Mapping[str, Any], result: Mapping[str, Any], tune_trial_id: str | None
+    ) -> None:
+        """A report: remember its episode; on the last report (`trial_done`) write the trial."""
+        key = str(_member(config)["key"])
+        self._running[key] = int(_member(config)["generation"])
+        if result.get("episode") is not None:
+            self._episodes.setdefault(key, {})[int(result["episode"])] = episode_record(result)
+        if result.get("trial_done"):
+            self.finish_trial(config, result, tune_trial_id)
+
+    def on_recover(self, config: Mapping[str, Any], checkpoint_episode: int | None) -> None:
+        """A retry resumes from a checkpoint: forget the episodes reported after it."""
+        key = str(_member(config)["key"])
+        known = self._episodes.get(key, {})
+        self._episodes[key] = {
+            i: e
+            for i, e in known.items()
+            if checkpoint_episode is not None and i <= checkpoint_episode
+        }
+
+    def finish_trial(
+        self,
+        config: Mapping[str, Any],
+        last: Mapping[str, Any] | None,
+        tune_trial_id: str | None,
+        *,
+        error: str | None = None,
+        num_failures: int = 0,
+    ) -> bool:
+        """Write a finished (or, with `error`, failed) trial once. True if written now."""
+        member = _member(config)
+        key, gen = str(member["key"]), int(member["generation"])
+        self._running.pop(key, None)
+        if key in self._written:
+            return False
+        history = (last or {}).get("history")
+        episodes = list(history) if history and error is None else None
+        if episodes is None:
+            episodes = list(self._episodes.get(key, {}).values())
+        wrote = write_trial(
+            self.store,
+            config,
+            last,
+            episodes=episodes,
+            error=error,
+            tune_trial_id=tune_trial_id,
+            num_failures=num_failures,
+        )
+        status = "error" if error is not None else str((last or {}).get("status") or "ok")
+        self._written[key] = (gen, status)
+        self._episodes.pop(key, None)
+        if self._maybe_complete(gen):
+            self.update_status(force=True)
+        return wrote
+
+    def _maybe_complete(self, gen: int) -> bool:
+        if gen in self._complete:
+            return False
+        n = sum(1 for g, _ in self._written.values() if g == gen)
+        if n < self.trials_per_generation:
+            return False
+        if write_generation_marker(self.store, gen, self.trials_per_generation) or (
+            self.store.exists(generation_marker(gen))
+        ):
+            self._complete.add(gen)
+            return True
+        return False
+
+    # status -------------------------------------------------------------------------------
+    def set_running(self, running: Mapping[str, int]) -> None:
+        """Which members run now ({key: generation}), as the driver sees them."""
+        self._running = dict(running)
+
+    def status(self) -> dict[str, Any]:
+        statuses = [s for _, s in self._written.values()]
+        gens = [g for g, _ in self._written.values()] + list(self._running.values())
+        updated, unix = _now()
+        finished = self.generations > 0 and len(self._complete) >= self.generations
+        state = "finished" if finished else ("stopped" if self._ended else "running")
+        return {
+            "run_id": self.run_id,
+            "name": self.experiment.get("name"),
+            "env_id": self.experiment.get("env"),
+            "generations": self.generations,
+            "trials_per_generation": self.trials_per_generation,
+            "generation": max(gens) if gens else 0,
+            "generations_complete": len(self._complete),
+            "done": statuses.count("ok"),
+            "failed": len(statuses) - statuses.count("ok"),
+            "running": len(self._running),
+            "written": len(statuses),
+            "total": self.generations * self.trials_per_generation,
+            "finished": finished,
+            "state": state,
+            "updated_at": updated,
+            "updated_at_unix": unix,
+            "pid": os.getpid(),
+        }
+
+    def update_status(self, *, force: bool = False) -> bool:
+        """Write status.json if forced or `status_interval_s` has passed. True if written."""
+        now = self._clock()
+        if not force and now - self._last_status < self.status_interval_s:
+            return False
+        self._last_status = now
+        write_status(self.store, self.status())
+        return True
+
+    def finish(self) -> None:
+        """The experiment loop ended (all done, or interrupted: then `state` is 'stopped')."""
+        self._running.clear()
+        self._ended = True
+        self.update_status(force=True)

@@ -1,0 +1,167 @@
+"""The Tune Callback that feeds the results store (`results/run_writer.py`) from the driver.
+
+It also keeps Tune's experiment state small: a trial's last report carries the payload for
+the writer (`history`, `evaluations`, `actor`: trial.PAYLOAD_FIELDS); `on_trial_result` hands
+it to the writer and then removes it from the result, which Tune allows callbacks to modify in
+place before it stores the result as the trial's `last_result` (tune_controller.py,
+`_process_trial_result`). So Tune's state holds a few scalars per trial, however long the run.
+
+Once a trial's row is in the store its checkpoint file is deleted.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import time
+from collections.abc import Mapping
+from typing import Any
+
+from ray.tune import Callback
+
+from amr_ray.results.run_writer import ResultsWriter
+from amr_ray.service.checkpoints import Checkpoints
+from amr_ray.service.trial import PAYLOAD_FIELDS
+
+log = logging.getLogger(__name__)
+
+_ERROR_MAX_CHARS = 2000
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+
+
+def _error_text(trial: Any) -> str:
+    text: str | None = None
+    path = getattr(trial, "error_file", None)
+    if path and os.path.exists(path):
+        with open(path, errors="replace") as f:
+            text = f.read()
+    if not text:
+        try:
+            got = trial.get_error()
+            text = str(got) if got else None
+        except Exception:
+            text = None
+    if not text:
+        return f"trial failed after {getattr(trial, 'num_failures', 0)} failure(s)"
+    last = _ANSI.sub("", text.rsplit("Failure # ", 1)[-1]).strip()
+    return last[-_ERROR_MAX_CHARS:]
+
+
+def _member_of(trial: Any) -> Mapping[str, Any] | None:
+    member = (getattr(trial, "config", None) or {}).get("member")
+    return member if isinstance(member, Mapping) and "key" in member else None
+
+
+class ResultsCallback(Callback):
+    """`ResultsCallback(results_uri, run_id=..., experiment=to_dict(cfg), checkpoints=uri)`.
+
+    The store is opened in `setup`, so the callback pickles without a filesystem handle.
+    """
+
+    def __init__(
+        self,
+        results: str,
+        *,
+        run_id: str,
+        experiment: Mapping[str, Any],
+        checkpoints: str | None = None,
+        status_interval_s: float = 2.0,
+    ) -> None:
+        self.results = results
+        self.run_id = run_id
+        self.experiment = dict(experiment)
+        self.checkpoints = checkpoints
+        self.status_interval_s = status_interval_s
+        self._writer: ResultsWriter | None = None
+        self._ckpts: Checkpoints | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_writer"] = None
+        state["_ckpts"] = None
+        return state
+
+    @property
+    def writer(self) -> ResultsWriter:
+        if self._writer is None:
+            self._writer = ResultsWriter(
+                self.results,
+                run_id=self.run_id,
+                experiment=self.experiment,
+                status_interval_s=self.status_interval_s,
+            )
+            self._writer.setup()
+            if self.checkpoints:
+                self._ckpts = Checkpoints.open(self.checkpoints)
+        return self._writer
+
+    def _config(self, member: Mapping[str, Any]) -> dict[str, Any]:
+        """The writer's view of a trial's config (docs/contracts.md)."""
+        return {"experiment": self.experiment, "run_id": self.run_id, "member": dict(member)}
+
+    def _written(self, key: str) -> None:
+        if self._ckpts is not None:
+            self._ckpts.delete(key)
+
+    def setup(self, **info: Any) -> None:
+        _ = self.writer
+
+    def on_trial_result(
+        self, iteration: int, trials: list, trial: Any, result: dict, **info: Any
+    ) -> None:
+        member = _member_of(trial)
+        if member is None:
+            return
+        if result.get("trial_done"):
+            result["received_at"] = time.time()
+            self.writer.finish_trial(
+                self._config(member), result, trial.trial_id, num_failures=trial.num_failures
+            )
+            self._written(str(member["key"]))
+            for k in PAYLOAD_FIELDS:  # keep it out of Tune's trial state
+                result.pop(k, None)
+        else:
+            self.writer.on_result(self._config(member), result, trial.trial_id)
+
+    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        member = _member_of(trial)
+        if member is None:
+            return
+        last = trial.last_result or {}
+        # An interrupted trial (no last report, not diverged) is re-run on resume: not written.
+        if last.get("trial_done") or last.get("status") == "nan":
+            self.writer.finish_trial(
+                self._config(member), last, trial.trial_id, num_failures=trial.num_failures
+            )
+            self._written(str(member["key"]))
+
+    def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        member = _member_of(trial)
+        if member is not None:  # the retry resumes from its checkpoint: re-reports from there
+            self.writer.on_recover(self._config(member), None)
+
+    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        member = _member_of(trial)
+        if member is None:
+            return
+        self.writer.finish_trial(
+            self._config(member),
+            trial.last_result or {},
+            trial.trial_id,
+            error=_error_text(trial),
+            num_failures=trial.num_failures,
+        )
+        self._written(str(member["key"]))
+
+    def on_step_end(self, iteration: int, trials: list, **info: Any) -> None:
+        running = {}
+        for t in trials:
+            member = _member_of(t)
+            if t.status == "RUNNING" and member is not None:
+                running[str(member["key"])] = int(member["generation"])
+        self.writer.set_running(running)
+        self.writer.update_status()
+
+    def on_experiment_end(self, trials: list, **info: Any) -> None:
+        self.writer.finish()
