@@ -162,7 +162,36 @@ def test_free_cpus_go_to_the_population_with_fewest_in_flight() -> None:
     busy = [m.key for m in study.members if m.population != "b"]
     nxt = study.next_member(busy)
     assert nxt is not None and nxt.population == "b"
-    assert study.next_member([m.key for m in study.members]) is None
+    # every current member running: work that may run ahead of its barrier (each
+    # population's next baselines, genetics.Evolution.ahead), population by population
+    busy = [m.key for m in study.members]
+    nxt = study.next_member(busy)
+    assert nxt is not None and nxt.key == "a-s1.g001-baseline-00"
+    assert [m.key for m in study.ahead()] == [
+        "a-s1.g001-baseline-00", "a-s1.g001-baseline-01", "a-s2.g001-baseline-00",
+        "a-s2.g001-baseline-01", "b.g001-baseline-00",
+    ]  # fmt: skip
+    assert study.next_member(busy + [m.key for m in study.ahead()]) is None
+
+
+def test_ahead_members_are_recorded_and_kept_for_their_generation() -> None:
+    study = Study(POPS)
+    early = study.member("b.g001-baseline-00")
+    assert early is not None and early.population == "b" and early.generation == 1
+    assert study.record(early.key, -3.0)
+    assert study.fitness[early.key] == -3.0
+    for m in study.members:
+        if m.population == "b":
+            study.record(m.key, fitness_of(m))
+    assert study.advance() == ["b"]
+    assert study.member(early.key) in study.members  # now a current member, already recorded
+    assert study.fitness[early.key] == -3.0
+    # the same seeds as the baseline the population's generation 1 would have had anyway
+    evo = Evolution(*POPS["b"])
+    for m in evo.members:
+        evo.record(m.key, fitness_of(m))
+    evo.advance()
+    assert own(early) == evo.member("g001-baseline-00")
 
 
 def test_barrier_is_per_population() -> None:

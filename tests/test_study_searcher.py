@@ -12,6 +12,7 @@ from ray.tune.search import Searcher
 from amr_ray.config import from_dict
 from amr_ray.evolution.genetics import Evolution
 from amr_ray.evolution.searcher import EvolutionSearcher
+from amr_ray.service.trial import _population_experiment
 
 _ids = itertools.count()
 
@@ -57,9 +58,15 @@ def test_each_trial_gets_its_population_experiment_and_barriers_are_per_populati
         if cfg is None:
             break
         batch.append((tid, cfg))
-    assert len(batch) == (4 + 1) + (3 + 1)  # both populations' generation 0 at once
+    # both populations' generation 0 at once, then their next baselines (ahead of the barrier)
+    keys = [cfg["member"]["key"] for _, cfg in batch]
+    assert len(keys) == (4 + 1) + (3 + 1) + (1 + 1)
+    assert keys[-2:] == ["r1.g001-baseline-00", "p2.g001-baseline-00"]
+    batch = batch[:-2]
     for _, cfg in batch:
-        m, exp = cfg["member"], from_dict(cfg["experiment"])
+        # what the trainable runs: the member's population's experiment (service/trial.py)
+        m = cfg["member"]
+        exp = _population_experiment(from_dict(experiment()), m)
         assert m["key"].startswith(f"{m['population']}.") and not exp.populations
         if m["population"] == "p2":
             assert (exp.env, exp.seed, exp.agent.episodes, exp.ga.population) == (
@@ -79,6 +86,9 @@ def test_each_trial_gets_its_population_experiment_and_barriers_are_per_populati
         if c["member"]["population"] == "r1":
             s.on_trial_complete(t, ok(c))
     assert s.evolution.evolutions["r1"].generation == 1
+    # a single-population run: the trial's experiment is the run's
+    solo = from_dict({"name": "solo", "env": "Pendulum-v1"})
+    assert _population_experiment(solo, {"key": "g000-amr-00", "population": None}) is solo
 
 
 def test_study_searcher_runs_each_population_like_alone_also_across_save_restore(tmp_path) -> None:

@@ -47,7 +47,7 @@ amr:
 ray:
   cpus_per_trial: 1
   max_failures: 3
-  checkpoint_every: 10
+  checkpoint_s: 30.0
 # Each population: a name (letters, digits, '-', '_'; it prefixes the member keys) and what
 # differs from the settings above: env, seed, and optionally ga / agent / amr fields.
 populations:
