@@ -3,11 +3,25 @@ each equal to the same population run alone; a driver killed with SIGKILL and re
 
 from __future__ import annotations
 
+import hashlib
+import time
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
 
-from tests._service import SMOKE, TINY, ray_tmpdir, run_amr, sets, table
+from tests._service import (
+    SMOKE,
+    TINY,
+    count_files,
+    ray_tmpdir,
+    reap_session,
+    run_amr,
+    sets,
+    start_amr,
+    table,
+)
 
 pytestmark = pytest.mark.e2e
 
@@ -72,14 +86,21 @@ def alone(tmp_path_factory) -> dict[str, pd.DataFrame]:
     return out
 
 
-def test_study_of_two_populations_equals_them_run_alone(tmp_path, alone) -> None:
+@pytest.fixture(scope="module")
+def clean_study(tmp_path_factory) -> tuple[Path, str]:
+    """The study run uninterrupted: its results dir and console output."""
+    storage = tmp_path_factory.mktemp("study")
     with ray_tmpdir() as tmp:
-        p = run_amr("run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "study",
+        p = run_amr("run", str(SMOKE), "--local", "--storage", str(storage), "--name", "study",
                     *sets([*TINY, STUDY]), tmp=tmp)  # fmt: skip
     assert p.returncode == 0, p.stdout + p.stderr
-    assert "starting study 'study': 2 populations, 16 trials" in p.stdout
-    assert "== r1 generation 2/2" in p.stdout and "== p2 generation 2/2" in p.stdout
-    results = tmp_path / "study" / "results"
+    return storage / "study" / "results", p.stdout
+
+
+def test_study_of_two_populations_equals_them_run_alone(clean_study, alone) -> None:
+    results, stdout = clean_study
+    assert "starting study 'study': 2 populations, 16 trials" in stdout
+    assert "== r1 generation 2/2" in stdout and "== p2 generation 2/2" in stdout
     trials, episodes = table(results, "trials"), table(results, "episodes")
     check_study(trials, episodes)
     for pop in POPULATIONS:
@@ -87,8 +108,7 @@ def test_study_of_two_populations_equals_them_run_alone(tmp_path, alone) -> None
         markers = sorted(p.name for p in (results / "generations" / f"population={pop}").iterdir())
         assert markers == ["generation=0.json", "generation=1.json"]
     # the populations ran side by side: some trial of one overlaps some trial of the other
-    t = trials.sort_values("started_at")
-    r1, p2 = t[t.population == "r1"], t[t.population == "p2"]
+    r1, p2 = trials[trials.population == "r1"], trials[trials.population == "p2"]
     overlap = max(
         min(a.ended_at, b.ended_at) - max(a.started_at, b.started_at)
         for a in r1.itertuples()
@@ -96,6 +116,68 @@ def test_study_of_two_populations_equals_them_run_alone(tmp_path, alone) -> None
     )
     assert overlap > 0
     # the report reads it per population and across
-    rep = run_amr("report", str(results), tmp=tmp_path.as_posix())
+    rep = run_amr("report", str(results), tmp=str(results))
     assert rep.returncode == 0, rep.stderr
     assert "population r1 of study study" in rep.stdout and "across populations" in rep.stdout
+
+
+def _wait_for(cond, driver, log: Path, what: str, timeout_s: float = 300) -> None:
+    """Wait for a state of the run (not for a time): `cond()` true, the driver alive."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert driver.poll() is None, log.read_text()
+        assert time.monotonic() < deadline, f"never reached: {what}\n{log.read_text()}"
+        time.sleep(0.1)
+
+
+def _digests(results: Path) -> dict[str, str]:
+    return {
+        p.relative_to(results).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for t in ("trials", "episodes")
+        for p in (results / t).glob("generation=*/*.parquet")
+    }
+
+
+def test_study_driver_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path, clean_study):
+    """p2.g000-amr-02 is held at episode 3 (a deterministic hold: the trial waits for a file):
+    p2 waits at its generation-0 barrier while r1 runs to its end on the other CPU, and p2's
+    next baseline runs ahead. Once that state is reached (12 trials written, one held), the
+    driver is killed with SIGKILL and the run resumed."""
+    release = tmp_path / "release"
+    hold = (f"faults=[{{population: p2, generation: 0, member: 2, at_episode: 3,"
+            f" hold_until: '{release}'}}]")  # fmt: skip
+    args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "killed",
+            *sets([*TINY, STUDY])]  # fmt: skip
+    results = tmp_path / "killed" / "results"
+    log = tmp_path / "first.log"
+    with ray_tmpdir() as tmp:
+        driver = start_amr(*args, "--set", hold, tmp=tmp, log=log)
+        reached = Path(f"{release}.reached")
+        _wait_for(lambda: reached.exists() and count_files(results, "trials") == 12, driver, log,
+                  "p2.g000-amr-02 held, 12 trials written")  # fmt: skip
+        written = table(results, "trials")
+        assert sorted(written.trial_id) == sorted(
+            [f"r1.g00{g}-{a}" for g in (0, 1) for a in ("amr-00", "amr-01", "amr-02",
+             "baseline-00")]
+            + ["p2.g000-amr-00", "p2.g000-amr-01", "p2.g000-baseline-00", "p2.g001-baseline-00"]
+        )  # fmt: skip
+        before = _digests(results)
+        driver.kill()  # SIGKILL the driver alone, as a crash would
+        driver.wait(timeout=30)
+        reap_session(driver.pid)
+        release.write_text("go")
+        p = run_amr(*args, "--set", hold, "--resume", tmp=tmp)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "resuming study 'killed'" in p.stdout and "12 already in the store" in p.stdout
+    assert "== p2 generation 2/2" in p.stdout and "[5/4" not in p.stdout
+    trials, episodes = table(results, "trials"), table(results, "episodes")
+    check_study(trials, episodes)
+    after = _digests(results)
+    assert {k: after.get(k) for k in before} == before, "files rewritten by the resume"
+    got = trials.set_index("trial_id").sort_index()
+    assert got.loc["p2.g000-amr-02", "resumed_from_episode"] == 3
+    ref = table(clean_study[0], "trials").set_index("trial_id").sort_index()
+    assert list(got.index) == list(ref.index)
+    np.testing.assert_allclose(got.fitness, ref.fitness, rtol=1e-12)
+    assert got.parent_ids.map(list).tolist() == ref.parent_ids.map(list).tolist()
+    assert got.seed.tolist() == ref.seed.tolist()

@@ -122,3 +122,19 @@ def test_study_searcher_runs_each_population_like_alone_also_across_save_restore
             for m in issued[name]
         ]  # fmt: skip
         assert sorted(got, key=lambda m: m["key"]) == sorted(alone, key=lambda m: m["key"])
+
+
+def test_results_callback_writes_each_row_with_its_population_env(tmp_path) -> None:
+    from amr_ray.service.results_callback import ResultsCallback
+
+    exp = from_dict({**experiment(), "storage": str(tmp_path)})
+    cb = ResultsCallback(
+        str(tmp_path / "r"), run_id="run-s", experiment=exp.model_dump(mode="json")
+    )
+    s = EvolutionSearcher(exp, run_id="run-s")
+    seen = {}
+    for _ in range(9):
+        _, cfg = suggest(s)
+        m = cfg["member"]
+        seen[m["population"]] = cb._config(m)["experiment"]["env"]
+    assert seen == {"r1": "Reacher-v5", "p2": "Pendulum-v1"}

@@ -97,8 +97,22 @@ class ResultsCallback(Callback):
         return self._writer
 
     def _config(self, member: Mapping[str, Any]) -> dict[str, Any]:
-        """The writer's view of a trial's config (docs/contracts.md)."""
-        return {"experiment": self.experiment, "run_id": self.run_id, "member": dict(member)}
+        """The writer's view of a trial's config (docs/contracts.md); in a study, with the
+        member's population's experiment (its env)."""
+        experiment = self._population_experiments().get(member.get("population"), self.experiment)
+        return {"experiment": experiment, "run_id": self.run_id, "member": dict(member)}
+
+    def _population_experiments(self) -> dict[Any, dict[str, Any]]:
+        pops = self.__dict__.get("_pops")
+        if pops is None:
+            pops = {}
+            if self.experiment.get("populations"):
+                from amr_ray.config import from_dict, to_dict
+
+                cfgs = from_dict(dict(self.experiment)).population_configs()
+                pops = {name: to_dict(c) for name, c in cfgs.items()}
+            self.__dict__["_pops"] = pops
+        return pops
 
     def _written(self, key: str) -> None:
         if self._ckpts is not None:
