@@ -1,4 +1,4 @@
-"""`amr-ray run | report | dashboard | bench`: argument parsing only.
+"""`amr-ray run | report | dashboard | bench | export | render`: argument parsing only.
 
 Each command's module is imported only when that command runs, so `amr-ray bench` does not
 pay for Ray and `amr-ray run` reports a bad config before Ray is imported.
@@ -16,6 +16,8 @@ COMMANDS = {
     "report": ("amr_ray.views.report", "compare AMR with the baseline; write figures"),
     "dashboard": ("amr_ray.views.dashboard", "serve the dashboard over a results store"),
     "bench": ("amr_ray.bench", "time one trial's learner loop on one core"),
+    "export": ("amr_ray.export.command", "write a trial's actor and AMR network as torch modules"),
+    "render": ("amr_ray.export.render", "render a video of a trial's final policy"),
 }
 
 

@@ -236,3 +236,64 @@ def test_listens_on_loopback_only_by_default(store: Path, server: int) -> None:
         pytest.skip("this machine has no non-loopback IPv4 address")
     with pytest.raises(OSError), socket.create_connection((ip, server), timeout=2):
         pass
+
+
+@pytest.fixture(scope="module")
+def agent_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished run whose trials have real (briefly trained) final actors in agents/."""
+    from _agents import agent_record, trained_run, write_agent
+
+    root = tmp_path_factory.mktemp("agents-store")
+    w = write_run(str(root), name="video-test", generations=1, population=2, baseline=2)
+    run = trained_run()
+    for key, cfg in w.configs.items():
+        m = cfg["member"]
+        rec = agent_record(run, run_id=w.configs[key]["run_id"], arm=m["arm"], member=m["member"])
+        if m["arm"] == "baseline":
+            rec["genome"] = None
+        write_agent(w.results, rec, m["generation"], key)
+    return root
+
+
+def test_dashboard_agent_videos(browser: object, agent_store: Path) -> None:
+    """The Agents tab renders the best agent's video on demand (cached beside the results)
+    and an AMR agent beside its same-seed baseline; Chromium decodes the videos."""
+    from playwright.sync_api import expect
+
+    port = _free_port()
+    videos_dir = agent_store / "video-test" / "videos"
+    with _serve(str(agent_store), port):
+        page, errors, external = _open(browser, port)
+        page.get_by_role("tab", name="Agents").click(timeout=60_000)
+        expect(page.get_by_text("its final policy without exploration noise")).to_be_visible()
+        assert page.locator("video").count() == 0  # nothing rendered before it is asked for
+        page.get_by_role("button", name="Render the best agent's video").click()
+        video = page.locator("video").first
+        expect(video).to_be_visible(timeout=120_000)
+        expect(page.get_by_text("g000-amr-01 (amr", exact=False).first).to_be_visible()
+        expect(page.get_by_text("episode return", exact=False).first).to_be_visible()
+        page.wait_for_function(
+            "() => { const v = document.querySelector('video'); return v && v.readyState >= 1"
+            " && v.duration > 0 && v.videoWidth === 480; }",
+            timeout=30_000,
+        )
+        cached = sorted(p.name for p in videos_dir.glob("*.mp4"))
+        assert cached == ["g000-amr-01-run-test-0001-e1-480x352.mp4"], cached
+        results = agent_store / "video-test" / "results"
+        assert not list(results.rglob("*.mp4"))  # never inside the results tables
+
+        page.get_by_role("button", name="Render side by side").click()
+        expect(page.locator("video")).to_have_count(3, timeout=120_000)
+        expect(page.get_by_text("g000-baseline-01 (baseline", exact=False)).to_be_visible()
+        assert len(list(videos_dir.glob("*.mp4"))) == 2  # the best AMR video is reused
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "dashboard-agents.png"), full_page=True)
+        page.close()
+
+        # a new visitor sees the cached videos without rendering
+        page, errors2, _ = _open(browser, port)
+        page.get_by_role("tab", name="Agents").click(timeout=60_000)
+        expect(page.locator("video")).to_have_count(3, timeout=30_000)
+        page.close()
+    assert errors == [] and errors2 == []
+    assert external == []

@@ -202,3 +202,22 @@ def test_baseline_exports_actor_only(run, tmp_path: Path) -> None:
 def test_bad_agent_records_are_refused(run, change: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         check_agent(dict(agent_record(run), **change))
+
+
+def test_torch_and_video_libraries_are_imported_lazily() -> None:
+    """The learner, the service, the CLI and the dashboard's modules do not import torch
+    or the video libraries; only running export (torch) or writing a video does."""
+    code = """
+import sys
+import amr_ray.cli as c
+for cmd in c.COMMANDS:
+    c.build_parser(cmd)
+import amr_ray.learner.ddpg, amr_ray.service.trial, amr_ray.service.experiment
+import amr_ray.views.report, amr_ray.views.dashboard, amr_ray.export.render, amr_ray.export.source
+import amr_ray.export.command, amr_ray.export.videos
+heavy = ("torch", "imageio", "imageio_ffmpeg", "mujoco", "PIL")
+print(sorted(m for m in heavy if m in sys.modules))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip().splitlines()[-1] == "[]"

@@ -17,6 +17,7 @@ import streamlit as st
 
 from amr_ray.results.query import FileCache, Results, RunInfo, fingerprint, list_runs
 from amr_ray.results.schema import STATUSES
+from amr_ray.views.dashboard_agents import agents_section
 
 REFRESH_S = 5.0
 MAX_CURVE_TRIALS = 120  # learning-curve lines drawn at once
@@ -466,7 +467,7 @@ def run_view(info: RunInfo) -> None:
         return
     # widgets whose range depends on the run get a key per run (state must not leak)
     run_key = hashlib.sha1(info.uri.encode()).hexdigest()[:10]
-    tabs = st.tabs(["Fitness", "Learning curves", "Trials", "Genomes", "Lineage"])
+    tabs = st.tabs(["Fitness", "Learning curves", "Trials", "Genomes", "Lineage", "Agents"])
     with tabs[0]:
         fitness_section(data)
     with tabs[1]:
@@ -477,6 +478,8 @@ def run_view(info: RunInfo) -> None:
         genomes_section(data)
     with tabs[4]:
         lineage_section(data)
+    with tabs[5]:
+        agents_section(info, data, run_key)
 
 
 def main() -> None:

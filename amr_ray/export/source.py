@@ -1,0 +1,117 @@
+"""Where `amr-ray export` and `amr-ray render` find a trial's final agent: the results store.
+
+`--trial best` is the best ok AMR trial (`Results.best_trial`, the dashboard's "best agent"),
+any other value a trial id (`g003-amr-07`). The agent record is the trial's `agents/` row
+(docs/contracts.md); the run's settings (env, seed, episode cap, gamma) come from run.json.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import pyarrow.parquet as pq
+
+from amr_ray.results.query import Results
+from amr_ray.results.store import Store
+
+AGENTS = "agents"
+
+
+class SourceError(ValueError):
+    """One line for the user: no such store, trial or stored actor."""
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    name: str
+    run_id: str | None
+    env_id: str | None
+    seed: int
+    max_episode_steps: int | None
+    gamma: float
+    config: dict[str, Any] = field(default_factory=dict, repr=False)
+
+
+def run_settings(res: Results) -> RunSettings:
+    cfg = dict(res.info.manifest.get("config") or {})
+    agent = cfg.get("agent") or {}
+    return RunSettings(
+        name=res.info.name,
+        run_id=res.info.run_id,
+        env_id=res.info.env_id or cfg.get("env"),
+        seed=int(cfg.get("seed") or 0),
+        max_episode_steps=agent.get("max_episode_steps"),
+        gamma=float(agent.get("gamma", 0.9)),
+        config=cfg,
+    )
+
+
+def open_results(uri: str) -> Results:
+    res = Results.open(uri)
+    if not res.store.exists() or res.empty:
+        res.close()
+        raise SourceError(f"no trial results at {uri}")
+    return res
+
+
+def resolve_trial(res: Results, trial: str) -> dict[str, Any]:
+    """The trials/ row of `trial` ('best' or an id) as a dict."""
+    if trial == "best":
+        row = res.best_trial()
+        if row is None:
+            raise SourceError("no successful AMR trial in this run (--trial best)")
+        return row.to_dict()
+    df = res.trials()
+    hit = df[df.trial_id == trial]
+    if hit.empty:
+        some = ", ".join(df.trial_id.head(3))
+        raise SourceError(f"--trial: no trial {trial!r} in this run (e.g. {some})")
+    return hit.iloc[0].to_dict()
+
+
+def _agent_file(store: Store, trial_id: str) -> str | None:
+    name = f"{trial_id}.parquet"
+    for rel in store.list_files(AGENTS, ".parquet"):
+        if rel.rsplit("/", 1)[-1] == name:
+            return rel
+    return None
+
+
+def load_agent(res: Results, trial_id: str) -> dict[str, Any] | None:
+    """The agent record (agents/ row) of a trial, or None if the run stored none for it."""
+    getter = getattr(res, "agent", None)
+    if callable(getter):  # the query API, once the store's agents/ reader is there
+        rec = getter(trial_id)
+        if rec is None or isinstance(rec, dict):
+            return rec
+        return dict(rec)
+    rel = _agent_file(res.store, trial_id)
+    if rel is None:
+        return None
+    fs_kw = {} if res.store.is_local else {"filesystem": res.store.fs}
+    rows = pq.read_table(res.store.path(rel), **fs_kw).to_pylist()
+    return rows[0] if rows else None
+
+
+def trial_agent(uri: str, trial: str) -> tuple[dict[str, Any], dict[str, Any], RunSettings]:
+    """(trials/ row, agent record, run settings) of `trial` in the store at `uri`."""
+    res = open_results(uri)
+    try:
+        row = resolve_trial(res, trial)
+        tid = str(row["trial_id"])
+        rec = load_agent(res, tid)
+        settings = run_settings(res)
+    finally:
+        res.close()
+    if rec is None:
+        raise SourceError(
+            f"trial {tid} has no stored final actor (agents/ is written by runs of this "
+            "version; older runs and failed trials have none)"
+        )
+    rec = dict(rec)
+    rec.setdefault("trial_id", tid)
+    for k in ("run_id", "generation", "member", "arm", "env_id"):
+        if rec.get(k) is None:
+            rec[k] = row.get(k)
+    return row, rec, settings
