@@ -11,6 +11,7 @@ if ! command -v chromium >/dev/null 2>&1; then
         echo "test.sh: chromium is missing (apt-get install chromium); the browser test will fail" >&2
     fi
 fi
+bash scripts/render-deps.sh  # MuJoCo offscreen rendering (EGL / OSMesa) for the video tests
 ruff check .
 ruff format --check .
 python -m pytest "$@"

@@ -150,3 +150,25 @@ def test_commands_explain_missing_trials(
 def test_commands_on_a_missing_store(tmp_path: Path, capsys) -> None:
     assert cli.main(["render", str(tmp_path / "nope")]) == 2
     assert "no trial results" in capsys.readouterr().err
+
+
+def test_docs_example(run, store: str, tmp_path: Path) -> None:
+    """docs/export.md's code blocks, run as written against a real export, in a fresh
+    process; the actor's return there is the learner's noise-free return."""
+    import re
+    import subprocess
+
+    pytest.importorskip("torch")
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "export.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", doc, flags=re.S)
+    assert len(blocks) == 2
+    assert cli.main(["export", store, "--trial", "best", "--out", str(tmp_path / "exported")]) == 0
+    proc = subprocess.run(
+        [sys.executable, "-c", "\n".join(blocks)], cwd=tmp_path, capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.strip().splitlines()
+    ret = float(lines[0].removeprefix("return "))
+    assert ret == pytest.approx(_noise_free_returns(run, [0], 50)[0], abs=1e-5)
+    assert lines[1].startswith("augmented (32,) mean |r' - r|")
+    assert float(lines[1].rsplit(" ", 1)[1]) > 0
