@@ -1,13 +1,11 @@
 """A briefly trained real learner and its agent record (the `agents/` row), for the export
-and render tests; and that record written into a results store as `agents/` would hold it."""
+and render tests; and its final actor as a trial reports it (the writer stores it)."""
 
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import Any
-
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from amr_ray.config import load_config
 from amr_ray.export.agent import agent_from_learner
@@ -39,28 +37,18 @@ def agent_record(run: AgentRun, **ids: Any) -> dict[str, Any]:
     return agent_from_learner(run, **ids)
 
 
-def write_agent(results: str, rec: dict[str, Any], generation: int, key: str) -> None:
-    """`agents/generation=N/<key>.parquet` with the columns of the contract (docs/contracts.md)."""
-    from pathlib import Path
+def actor_report(run: AgentRun) -> dict[str, Any]:
+    """The `actor` entry of a trial's last report (docs/contracts.md) for this learner."""
+    rec = agent_from_learner(run)
+    keys = ("obs_dim", "act_dim", "actor_hidden", "action_low", "action_high", "actor")
+    return {k: rec[k] for k in keys}
 
-    row = {
-        "run_id": rec.get("run_id"),
-        "trial_id": key,
-        "generation": generation,
-        "member": rec.get("member"),
-        "arm": rec.get("arm"),
-        "env_id": rec["env_id"],
-        "obs_dim": rec["obs_dim"],
-        "act_dim": rec["act_dim"],
-        "actor_hidden": rec["actor_hidden"],
-        "action_low": list(rec["action_low"]),
-        "action_high": list(rec["action_high"]),
-        "actor": list(rec["actor"]),
-        "genome": None if rec.get("genome") is None else list(rec["genome"]),
-        "beta": rec.get("beta"),
-        "reward_shift": None,
-        "schema_version": 1,
-    }
-    path = Path(results) / "agents" / f"generation={generation}" / f"{key}.parquet"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_pylist([row]), path)
+
+def actor_of(run: AgentRun, without: tuple[str, ...] = ()) -> Callable[[dict], dict | None]:
+    """For `_results_data.write_run(actor_of=...)`: every trial reports this learner's actor,
+    except the keys in `without` (no actor stored)."""
+
+    def get(cfg: dict) -> dict | None:
+        return None if cfg["member"]["key"] in without else actor_report(run)
+
+    return get

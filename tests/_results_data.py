@@ -9,7 +9,7 @@ compute the expected numbers by hand.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -155,11 +155,13 @@ def write_run(
     partial_last: int | None = None,
     fail: tuple[str, ...] = (),
     finish: bool = True,
+    actor_of: Callable[[dict[str, Any]], dict[str, Any] | None] | None = None,
 ) -> WrittenRun:
     """Write a run through `ResultsWriter` as the Tune callback would.
 
     `written_generations` < `generations` and `partial_last` (trials of the next generation)
-    leave a run in progress; `fail` keys crash after two episodes.
+    leave a run in progress; `fail` keys crash after two episodes. `actor_of(config)` gives
+    a trial's final actor for its last report (default: none).
     """
     exp = experiment(
         name,
@@ -197,6 +199,8 @@ def write_run(
             crash = key in fail
             last = None
             for rep in reports(cfg, episodes, upto=2 if crash else None):
+                if actor_of is not None and rep["trial_done"]:
+                    rep["actor"] = actor_of(cfg)  # the final actor, as a trial reports it
                 writer.on_result(cfg, rep, rep["trial_id"])
                 last = rep
             if crash:

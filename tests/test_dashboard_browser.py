@@ -241,17 +241,12 @@ def test_listens_on_loopback_only_by_default(store: Path, server: int) -> None:
 @pytest.fixture(scope="module")
 def agent_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A finished run whose trials have real (briefly trained) final actors in agents/."""
-    from _agents import agent_record, trained_run, write_agent
+    from _agents import actor_of, trained_run
 
     root = tmp_path_factory.mktemp("agents-store")
-    w = write_run(str(root), name="video-test", generations=1, population=2, baseline=2)
     run = trained_run()
-    for key, cfg in w.configs.items():
-        m = cfg["member"]
-        rec = agent_record(run, run_id=w.configs[key]["run_id"], arm=m["arm"], member=m["member"])
-        if m["arm"] == "baseline":
-            rec["genome"] = None
-        write_agent(w.results, rec, m["generation"], key)
+    write_run(str(root), name="video-test", generations=1, population=2, baseline=2,
+              actor_of=actor_of(run))  # fmt: skip
     return root
 
 

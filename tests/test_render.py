@@ -12,7 +12,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from _agents import agent_record, trained_run, write_agent
+from _agents import actor_of, agent_record, trained_run
 from _results_data import write_run
 
 from amr_ray import cli
@@ -90,14 +90,10 @@ def test_write_video_refuses_other_formats(tmp_path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def store(run, tmp_path_factory: pytest.TempPathFactory) -> str:
-    """A run's store (trials/ by the real writer) with the trained actor in agents/."""
+    """A run's store written by the real writer, the trials' final actors in agents/."""
     root = tmp_path_factory.mktemp("store")
-    w = write_run(str(root), generations=1, population=2, baseline=1, episodes=3)
-    for key, arm, m in (("g000-amr-01", "amr", 1), ("g000-baseline-00", "baseline", 0)):
-        rec = agent_record(run, run_id="run-test-0001", arm=arm, member=m, generation=0)
-        if arm == "baseline":
-            rec["genome"] = None
-        write_agent(w.results, rec, 0, key)
+    w = write_run(str(root), generations=1, population=2, baseline=1, episodes=3,
+                  actor_of=actor_of(run, without=("g000-amr-00",)))  # fmt: skip
     return w.results  # g000-amr-00 has no stored actor
 
 

@@ -7,8 +7,10 @@ there). Each frame carries the trial, episode, step and running return; the fini
 episodes' returns are also written beside the video (`<FILE>.json`). MP4 (H.264, via
 imageio-ffmpeg's bundled ffmpeg) or GIF, by the file's extension.
 
-Episode seeds are drawn from the experiment seed, >= 2**31 like the evaluation seeds, never a
-training seed. Frames: one after each reset and one after each step.
+Episode k is evaluation episode k: the run's evaluation env seeds (`evaluate.eval_seeds` of
+the experiment seed, >= 2**31, never a training seed) and a = clip(mu(s), low, high) as the
+evaluation runs it, so a rendered return equals the stored final evaluation's return for that
+episode. Frames: one after each reset and one after each step.
 """
 
 from __future__ import annotations
@@ -30,7 +32,6 @@ DEFAULT_WIDTH = 480
 DEFAULT_HEIGHT = 352  # multiples of 16: H.264 macro blocks, no rescaling
 DEFAULT_EPISODES = 1
 FORMATS = (".mp4", ".gif")
-SEED_BASE = 2**31
 BAR = 22  # pixels of the caption bar on top of each frame
 
 
@@ -48,9 +49,10 @@ def configure_gl() -> str:
 
 
 def episode_seeds(experiment_seed: int, n: int) -> list[int]:
-    """n env seeds for rendered episodes: from the experiment seed, all >= 2**31."""
-    ss = np.random.SeedSequence([int(experiment_seed), 0x52454E44])  # "REND"
-    return [SEED_BASE + int(x) % SEED_BASE for x in ss.generate_state(n)]
+    """The env seeds of n rendered episodes: the run's evaluation seeds (all >= 2**31)."""
+    from amr_ray.learner.evaluate import eval_seeds
+
+    return eval_seeds(int(experiment_seed), n)
 
 
 @dataclass
@@ -158,6 +160,7 @@ def policy_frames(
 
     a = check_agent(agent)
     theta, low, high, hidden = a["actor"], a["action_low"], a["action_high"], a["actor_hidden"]
+    zero = np.zeros(low.shape[0])  # no exploration noise: exactly the evaluation's policy
     env = _make_env(env_id, max_episode_steps, width, height - BAR)
     caption = _Caption(width)
     n = len(seeds)
@@ -172,7 +175,7 @@ def policy_frames(
             head = f"{label}  episode {k + 1}/{n}" if label else f"episode {k + 1}/{n}"
             yield caption(env.render(), f"{head}  step 0  return {ret:.2f}")
             while True:
-                act = kernels.act(theta, s, hidden, low, high)
+                act = kernels.explore(theta, s, zero, hidden, low, high)
                 obs, r, terminated, truncated, _ = env.step(act)
                 ret += float(r)
                 steps += 1

@@ -10,12 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-import pyarrow.parquet as pq
-
 from amr_ray.results.query import Results
-from amr_ray.results.store import Store
-
-AGENTS = "agents"
 
 
 class SourceError(ValueError):
@@ -70,28 +65,13 @@ def resolve_trial(res: Results, trial: str) -> dict[str, Any]:
     return hit.iloc[0].to_dict()
 
 
-def _agent_file(store: Store, trial_id: str) -> str | None:
-    name = f"{trial_id}.parquet"
-    for rel in store.list_files(AGENTS, ".parquet"):
-        if rel.rsplit("/", 1)[-1] == name:
-            return rel
-    return None
-
-
 def load_agent(res: Results, trial_id: str) -> dict[str, Any] | None:
-    """The agent record (agents/ row) of a trial, or None if the run stored none for it."""
-    getter = getattr(res, "agent", None)
-    if callable(getter):  # the query API, once the store's agents/ reader is there
-        rec = getter(trial_id)
-        if rec is None or isinstance(rec, dict):
-            return rec
-        return dict(rec)
-    rel = _agent_file(res.store, trial_id)
-    if rel is None:
+    """The agent record (agents/ row) of a trial, or None if it has no stored final actor
+    (no agents/ row, or a row without `actor`: a trial that failed before its last report)."""
+    rec = res.agent(trial_id)
+    if rec is None or rec.get("actor") is None:
         return None
-    fs_kw = {} if res.store.is_local else {"filesystem": res.store.fs}
-    rows = pq.read_table(res.store.path(rel), **fs_kw).to_pylist()
-    return rows[0] if rows else None
+    return dict(rec)
 
 
 def trial_agent(uri: str, trial: str) -> tuple[dict[str, Any], dict[str, Any], RunSettings]:

@@ -63,11 +63,11 @@ def cached(path: Path) -> dict[str, Any] | None:
     return read_sidecar(path)
 
 
-def has_agent(results_uri: str, trial_id: str) -> bool:
-    """Whether the run stored a final actor for `trial_id` (a file listing, no reads)."""
-    name = f"{trial_id}.parquet"
+def stored_agents(results_uri: str) -> set[str]:
+    """Trial ids with an `agents/` file (one listing, no reads; a failed trial's row may
+    still hold no actor, which rendering then reports)."""
     files = Store.open(results_uri).list_files("agents", ".parquet")
-    return any(f.rsplit("/", 1)[-1] == name for f in files)
+    return {f.rsplit("/", 1)[-1].removesuffix(".parquet") for f in files}
 
 
 def ensure_video(

@@ -76,8 +76,9 @@ def agents_section(info: RunInfo, data: dict[str, Any], run_key: str) -> None:
         return
     best = ok.sort_values(["fitness", "generation", "trial_id"], ascending=[False, True, True])
     best = best.iloc[0]
+    stored = videos.stored_agents(uri)
     st.markdown("**Best agent**: its final policy without exploration noise")
-    if not videos.has_agent(uri, str(best.trial_id)):
+    if str(best.trial_id) not in stored:
         st.info(
             f"{best.trial_id} has no stored final actor (`agents/`): this run predates them,"
             " or the trial is still running."
@@ -90,11 +91,11 @@ def agents_section(info: RunInfo, data: dict[str, Any], run_key: str) -> None:
     st.markdown("**AMR agent vs its same-seed baseline**")
     pairs = paired_trials(t)
     if len(pairs):
-        stored = [
-            videos.has_agent(uri, a) and videos.has_agent(uri, b)
+        both = [
+            a in stored and b in stored
             for a, b in zip(pairs.trial_id_amr, pairs.trial_id_base, strict=True)
         ]
-        pairs = pairs[stored]
+        pairs = pairs[both]
     if pairs.empty:
         st.caption("no AMR trial with a same-seed baseline and stored actors yet")
         return
