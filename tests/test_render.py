@@ -168,3 +168,18 @@ def test_docs_example(run, store: str, tmp_path: Path) -> None:
     assert ret == pytest.approx(_noise_free_returns(run, [0], 50)[0], abs=1e-5)
     assert lines[1].startswith("augmented (32,) mean |r' - r|")
     assert float(lines[1].rsplit(" ", 1)[1]) > 0
+
+
+def test_walkers_are_filmed_by_their_tracking_camera() -> None:
+    """gymnasium 1.4 uses a free camera unless one is named, and a HalfCheetah runs out of
+    the picture; render names the model's tracking camera where there is one."""
+    env = render._make_env("HalfCheetah-v5", 5, 64, 64)
+    try:
+        assert env.unwrapped.mujoco_renderer.camera_id != -1
+    finally:
+        env.close()
+    env = render._make_env("Reacher-v5", 5, 64, 64)  # no tracking camera: the default view
+    try:
+        assert env.unwrapped.mujoco_renderer.camera_id == -1
+    finally:
+        env.close()

@@ -117,9 +117,37 @@ def _make_env(env_id: str, limit: int | None, width: int, height: int) -> Any:
     if caps:
         kw["max_episode_steps"] = min(caps)
     try:
-        return gym.make(env_id, width=width, height=height, **kw)
+        env = gym.make(env_id, width=width, height=height, **kw)
     except TypeError:  # not a MuJoCo env: no width/height
         return gym.make(env_id, **kw)
+    if _has_camera(env, "track"):
+        # gymnasium 1.4 renders MuJoCo envs with a free camera unless one is named: the
+        # model's tracking camera keeps a walker (HalfCheetah, Ant, Swimmer) in the picture
+        env.close()
+        env = gym.make(env_id, width=width, height=height, camera_name="track", **kw)
+    return env
+
+
+def _has_camera(env: Any, name: str) -> bool:
+    try:
+        import mujoco
+
+        model = env.unwrapped.model
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name) != -1
+    except (AttributeError, ImportError, TypeError):
+        return False
+
+
+def _plain_scene(env: Any) -> None:
+    """No shadows or reflections: 3-4x faster software rendering (measured on HalfCheetah)."""
+    try:
+        import mujoco
+
+        viewer = env.unwrapped.mujoco_renderer._get_viewer("rgb_array")
+        viewer.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        viewer.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    except (AttributeError, ImportError, TypeError):  # not a MuJoCo env, or another gymnasium
+        pass
 
 
 class _Caption:
@@ -152,6 +180,7 @@ def policy_frames(
     height: int = DEFAULT_HEIGHT,
     label: str = "",
     episodes_out: list[RenderedEpisode] | None = None,
+    shadows: bool = False,
 ) -> Iterator[np.ndarray]:
     """Frames (uint8, (height, width, 3); the caption bar included) of the agent's noise-free
     policy over one episode per seed; each finished episode is appended to `episodes_out`."""
@@ -162,6 +191,8 @@ def policy_frames(
     theta, low, high, hidden = a["actor"], a["action_low"], a["action_high"], a["actor_hidden"]
     zero = np.zeros(low.shape[0])  # no exploration noise: exactly the evaluation's policy
     env = _make_env(env_id, max_episode_steps, width, height - BAR)
+    if not shadows:
+        _plain_scene(env)
     caption = _Caption(width)
     n = len(seeds)
     try:
@@ -245,6 +276,7 @@ def render_agent(
     fps: float | None = None,
     label: str | None = None,
     meta: Mapping[str, Any] | None = None,
+    shadows: bool = False,
 ) -> Rendered:
     """Render the agent's policy over one episode per seed into `out` and `<out>.json`."""
     env_id = env_id or agent.get("env_id")
@@ -260,7 +292,7 @@ def render_agent(
     done: list[RenderedEpisode] = []
     frames = policy_frames(
         agent, env_id, seeds, max_episode_steps=max_episode_steps,
-        width=width, height=height, label=label, episodes_out=done,
+        width=width, height=height, label=label, episodes_out=done, shadows=shadows,
     )  # fmt: skip
     n = write_video(out, frames, fps)
     res = Rendered(
@@ -314,6 +346,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-steps", type=int, help="cap each episode at this many steps (default: the run's)"
     )
+    parser.add_argument(
+        "--shadows", action="store_true", help="shadows and reflections (3-4x slower on CPU)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -343,7 +378,7 @@ def run(args: argparse.Namespace) -> int:
             agent, out, env_id=agent.get("env_id") or settings.env_id,
             seeds=episode_seeds(settings.seed, args.episodes),
             max_episode_steps=min(caps) if caps else None,
-            width=args.width, height=args.height, fps=args.fps,
+            width=args.width, height=args.height, fps=args.fps, shadows=args.shadows,
             meta={"results": args.results, "fitness": row.get("fitness")},
         )  # fmt: skip
     except ValueError as e:
