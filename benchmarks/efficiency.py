@@ -140,12 +140,19 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
             cmd.append("--local")
             env["RAY_TMPDIR"] = d
         t0 = time.time()
-        p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        lines: list[tuple[float, str]] = []  # console lines with their arrival time
+        with subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        ) as proc:
+            assert proc.stdout is not None and proc.stderr is not None
+            for line in proc.stdout:
+                lines.append((time.time(), line.rstrip("\n")))
+            err = proc.stderr.read()
         t1 = time.time()
-        if p.returncode != 0:
-            raise SystemExit(
-                f"run failed ({p.returncode}):\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}"
-            )
+        stdout = "\n".join(text for _, text in lines)
+        if proc.returncode != 0:
+            raise SystemExit(f"run failed ({proc.returncode}):\n{stdout[-3000:]}\n{err[-3000:]}")
+        ready = next((t for t, text in lines if text.startswith("amr-ray: results ->")), t0)
         exp = Path(d) / name
         glob = f"{exp}/results/trials/*/*.parquet"
         rows = duckdb.sql(
@@ -158,7 +165,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         io = json.loads(Path(io_file).read_text()) if Path(io_file).exists() else {}
         state_bytes = _dir_bytes(exp, skip=("results", "checkpoints"))
         results_bytes = _dir_bytes(exp / "results")
-        cpus = args.cpus or (2 if not args.address else _cluster_cpus(p.stdout))
+        cpus = args.cpus or (2 if not args.address else _cluster_cpus(stdout))
     wall = t1 - t0
     parts = breakdown(trials, t0, t1, cpus)
     learner = parts["learner"]
@@ -178,7 +185,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         "driver_write_bytes": io.get("write_bytes"),
         "tune_state_bytes": state_bytes,
         "results_bytes": results_bytes,
-        "console_tail": p.stdout.strip().splitlines()[-1:],
+        "driver_ready_s": ready - t0,
+        "console_tail": stdout.strip().splitlines()[-1:],
     }
 
 
@@ -227,6 +235,11 @@ def main() -> int:
     for k, label in labels.items():
         v = r["cpu_s"][k]
         print(f"  {label:<32} {v:8.1f} CPU-s  {100 * v / total:5.1f}%")
+        if k == "startup":
+            print(
+                f"    of which driver + Ray start-up until 'results ->' "
+                f"{r['driver_ready_s']:.1f} s x {r['cpus']} CPUs"
+            )
     mb = 1e6
     w = r["driver_write_bytes"]
     print(

@@ -85,8 +85,8 @@ def test_smoke_experiment(tmp_path):
     assert (trials.status == "ok").all()
     assert set(episodes.groupby("trial_id").size()) == {20}
     assert (trials.env_id == "Reacher-v5").all() and (trials.episodes == 20).all()
-    # after a generation barrier, trials still run side by side on the 2 CPUs (reused actors
-    # kept warm: amr_ray/service/actor_cache.py)
+    # after a generation barrier, trials still run side by side on the 2 CPUs (the next
+    # generation's baselines go out before the barrier, so Tune keeps its actors busy)
     for g in (1, 2):
         sub = trials[trials.generation == g].sort_values("started_at")
         overlaps = [

@@ -239,13 +239,10 @@ def build_tuner(cfg: ExperimentConfig, run_id: str, recorded: Mapping[str, float
     from ray import tune
 
     from amr_ray.evolution.searcher import EvolutionSearcher
-    from amr_ray.service.actor_cache import keep_actors_warm
     from amr_ray.service.progress import ConsoleProgress
     from amr_ray.service.results_callback import ResultsCallback
     from amr_ray.service.trial import amr_trial
 
-    if cfg.ray.reuse_actors:
-        keep_actors_warm(cfg.trials_per_generation)
     experiment = to_dict(cfg)
     trainable = tune.with_resources(
         tune.with_parameters(amr_trial, experiment=experiment), {"cpu": cfg.ray.cpus_per_trial}
@@ -313,6 +310,9 @@ def run(args: argparse.Namespace) -> int:
     # With the auto loggers off, Tune's ResultGrid finds no result.json per trial and says
     # so for every trial; the results are in the Parquet store instead.
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
+    # Tune's advice on a stop ("Resume experiment with: Tuner.restore(...)") is not ours:
+    # --resume rebuilds from the results store (the console says so).
+    logging.getLogger("ray.tune.tune").setLevel(logging.ERROR)
     stop = _Stop()
     where = _init_ray(cfg, args.local)
     stop.install()  # after ray.init, which installs its own handlers

@@ -22,7 +22,7 @@ from ray.tune import Callback
 
 from amr_ray.results.run_writer import ResultsWriter
 from amr_ray.service.checkpoints import Checkpoints
-from amr_ray.service.trial import PAYLOAD_FIELDS
+from amr_ray.service.trial import PAYLOAD_FIELDS, TUNE_KEEPS
 
 log = logging.getLogger(__name__)
 
@@ -75,12 +75,30 @@ class ResultsCallback(Callback):
         self.status_interval_s = status_interval_s
         self._writer: ResultsWriter | None = None
         self._ckpts: Checkpoints | None = None
+        self._last: dict[str, dict[str, Any]] = {}  # key -> its last report, untrimmed
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_writer"] = None
         state["_ckpts"] = None
+        state["_last"] = {}
         return state
+
+    def _trim(self, key: str, result: dict[str, Any]) -> None:
+        """Keep the full report for the writer; leave Tune the few fields it needs."""
+        self._last[key] = dict(result)
+        ours = set(result) - set(TUNE_KEEPS)
+        for k in ours & (set(self._trial_fields) | {"config", "hostname", "date"}):
+            result.pop(k, None)
+
+    # the trial's own report fields (trial.py), besides the payload
+    _trial_fields = (
+        "return", "augmented_return", "steps", "noise_sigma", "mean_abs_aug", "critic_loss",
+        "actor_loss", "episode_wall_s", "augmented_fitness", "env_steps", "learner_s",
+        "trial_wall_s", "trial_started_at", "learn_started_at", "resumed_from_episode",
+        "checkpoints_written", "reported_at", "peak_rss_mb", "worker_pid", "node_id",
+        "received_at", *PAYLOAD_FIELDS,
+    )  # fmt: skip
 
     @property
     def writer(self) -> ResultsWriter:
@@ -119,10 +137,12 @@ class ResultsCallback(Callback):
                 self._config(member), result, trial.trial_id, num_failures=trial.num_failures
             )
             self._written(str(member["key"]))
-            for k in PAYLOAD_FIELDS:  # keep it out of Tune's trial state
-                result.pop(k, None)
+            self._last.pop(str(member["key"]), None)
+            self._trim("", result)  # the payload never reaches Tune's trial state
+            self._last.pop("", None)
         else:
             self.writer.on_result(self._config(member), result, trial.trial_id)
+            self._trim(str(member["key"]), result)
 
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         member = _member_of(trial)
@@ -145,14 +165,15 @@ class ResultsCallback(Callback):
         member = _member_of(trial)
         if member is None:
             return
+        key = str(member["key"])
         self.writer.finish_trial(
             self._config(member),
-            trial.last_result or {},
+            self._last.pop(key, None) or trial.last_result or {},
             trial.trial_id,
             error=_error_text(trial),
             num_failures=trial.num_failures,
         )
-        self._written(str(member["key"]))
+        self._written(key)
 
     def on_step_end(self, iteration: int, trials: list, **info: Any) -> None:
         running = {}

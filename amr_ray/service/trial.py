@@ -40,6 +40,13 @@ log = logging.getLogger(__name__)
 # Fields of the last report that are for the results writer only (docs/contracts.md); the
 # results callback removes them from the result before Tune keeps it.
 PAYLOAD_FIELDS = ("history", "evaluations", "actor")
+# What Tune's copy of a result keeps of the trial's fields (the searcher and the console read
+# these from trial.last_result); the rest go to the results writer only, so that Tune's
+# per-trial state (it keeps statistics of every numeric field) stays small.
+TUNE_KEEPS = (
+    "key", "generation", "member", "arm", "episode", "status", "trial_done",
+    "fitness", "eval_final", "eval_auc",
+)  # fmt: skip
 
 
 class InjectedFault(RuntimeError):
