@@ -170,3 +170,19 @@ def test_resume_with_a_changed_config_names_the_fields(tmp_path, capsys):
     )
     code = main([*args, "--set", "ga.generations=1"])  # fewer generations: a change too
     assert code == 2 and "ga.generations" in capsys.readouterr().err
+
+
+def test_resume_over_a_damaged_trial_file_names_it(tmp_path, capsys):
+    from amr_ray.config import load_config, to_dict
+
+    smoke = str(ROOT / "tune_configs" / "smoke.yaml")
+    results = tmp_path / "smoke" / "results"
+    (results / "trials" / "generation=0").mkdir(parents=True)
+    cfg = to_dict(load_config(smoke, [f"storage={tmp_path}"]))
+    (results / "run.json").write_text(json.dumps({"run_id": "abc", "config": cfg}))
+    bad = results / "trials" / "generation=0" / "g000-amr-00.parquet"
+    bad.write_bytes(b"PAR1 not really")
+    code = main(["run", smoke, "--storage", str(tmp_path), "--resume"])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(bad) in err and "unreadable" in err

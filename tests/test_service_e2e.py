@@ -199,6 +199,17 @@ def test_deleted_trial_file_is_detected_and_run_again(tmp_path, tiny_clean):
     assert fresh.returncode == 2 and "pass --resume" in fresh.stderr
     assert len(fresh.stderr.strip().splitlines()) == 1
 
+    # more generations for the finished run: the evolution goes on from the store
+    with ray_tmpdir() as tmp:
+        more = run_amr(*args, "--resume", "--set", "ga.generations=3", tmp=tmp)
+    assert more.returncode == 0, more.stdout + more.stderr
+    assert "== generation 3/3" in more.stdout and "[4/4 done" in more.stdout
+    trials3, _ = check_complete(results, 3, 3, 1)
+    before = got.loc[tiny_clean.index]
+    after = trials3.set_index("trial_id").loc[tiny_clean.index]
+    assert (after.tune_trial_id == before.tune_trial_id).all()  # not rewritten
+    assert json.loads((results / "run.json").read_text())["generations"] == 3
+
 
 def test_crashing_trials_are_retried_or_recorded_as_errors(tmp_path, tiny_clean):
     faults = (
@@ -214,6 +225,8 @@ def test_crashing_trials_are_retried_or_recorded_as_errors(tmp_path, tiny_clean)
     t = trials.set_index("trial_id")
     # crashed once at episode 3, resumed from its episode-2 checkpoint: same result as clean
     assert t.loc["g000-amr-01", "status"] == "ok"
+    assert t.loc["g000-amr-01", "num_failures"] == 1
+    assert t.loc["g000-amr-01", "resumed_from_episode"] == 3
     assert t.loc["g000-amr-01", "fitness"] == pytest.approx(
         tiny_clean.loc["g000-amr-01", "fitness"], rel=1e-12
     )

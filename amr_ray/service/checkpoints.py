@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 CHECKPOINT_VERSION = 1
 MAGIC = b"AMRCKPT1\n"
 SUFFIX = ".ckpt"
+FAULTS_SUFFIX = ".faults"
 
 
 def checkpoints_uri(storage: str, name: str) -> str:
@@ -95,7 +96,18 @@ class Checkpoints:
         return dict(payload["state"])
 
     def delete(self, key: str) -> bool:
+        self.store.delete(f"{key}{FAULTS_SUFFIX}")
         return self.store.delete(self.rel(key))
+
+    def count_fault(self, key: str, limit: int) -> bool:
+        """Fault injection (tests): count one more injected fault for `key` if fewer than
+        `limit` were counted, across retries and drivers. True if counted (crash now)."""
+        rel = f"{key}{FAULTS_SUFFIX}"
+        done = int(self.store.read_bytes(rel) or b"0")
+        if done >= limit:
+            return False
+        self.store.overwrite(rel, str(done + 1).encode())
+        return True
 
     def stored_keys(self) -> list[str]:
         return [f.removesuffix(SUFFIX) for f in self.store.list_files("", SUFFIX) if "/" not in f]

@@ -110,7 +110,11 @@ class ConsoleProgress(Callback):
             self._print(self.generation_line(g))
 
     def _eta(self, g: int, n_done: int) -> str:
-        remaining = (self.generations - g - 1) * self.per_generation + self.per_generation - n_done
+        # every trial written so far (also by earlier drivers, and the next generation's
+        # baselines that ran ahead), at this driver's own pace
+        written = sum(len(v) for d in self.done.values() for v in d.values())
+        written += sum(self.failed.values())
+        remaining = max(0, self.generations * self.per_generation - written)
         per_trial = (time.monotonic() - self.t0) / max(self.finished_here, 1)
         return _fmt_s(remaining * per_trial)
 

@@ -65,18 +65,17 @@ def _hold(path: str) -> None:
         time.sleep(0.05)
 
 
-def _should_crash(faults: list[FaultRule], member: dict[str, Any], episode: int) -> bool:
+def _should_crash(
+    faults: list[FaultRule], member: dict[str, Any], episode: int, ckpts: Checkpoints
+) -> bool:
     for rule in faults:
         if not _rule_applies(rule, member, episode):
             continue
         if rule.hold_until:
             _hold(rule.hold_until)
             continue
-        # attempts are counted in the trial's own directory, which survives its retries
-        marker = Path(tune.get_context().get_trial_dir()) / "injected_faults"
-        done = int(marker.read_text()) if marker.exists() else 0
-        if done < rule.times:
-            marker.write_text(str(done + 1))
+        # attempts are counted beside the member's checkpoint, which survives its retries
+        if ckpts.count_fault(str(member["key"]), rule.times):
             return True
     return False
 
@@ -157,7 +156,7 @@ def amr_trial(config: dict[str, Any], experiment: dict[str, Any] | None = None) 
 
     try:
         while not run.done:
-            if exp.faults and _should_crash(exp.faults, member, run.episode):
+            if exp.faults and _should_crash(exp.faults, member, run.episode, ckpts):
                 raise InjectedFault(f"injected fault in {member['key']} at episode {run.episode}")
             rec = run.run_episode()
             learner_s += rec.wall_s
