@@ -20,6 +20,7 @@ from amr_ray.config import from_dict
 from amr_ray.learner.ddpg import AgentRun
 from amr_ray.learner.evaluate import run_policy
 from amr_ray.results.query import Results
+from amr_ray.results.run_writer import ResultsWriter
 from amr_ray.results.schema import (
     AGENT_COLUMNS,
     EVALUATION_COLUMNS,
@@ -28,7 +29,7 @@ from amr_ray.results.schema import (
     results_uri,
     trial_file,
 )
-from amr_ray.results.writer import ResultsWriter, write_trial
+from amr_ray.results.writer import write_trial
 
 
 def _exp(tmp_path: Path, **over: object) -> dict:
