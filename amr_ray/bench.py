@@ -69,6 +69,12 @@ def bench(env_id: str, steps: int, seed: int = 0) -> dict[str, float | int | str
     }
 
 
+def strict_json(out: dict[str, float | int | str]) -> dict[str, float | int | str | None]:
+    """Non-finite figures (no learning step within --steps: no steady state, no warm-up
+    end) become null, so that `--json` is JSON (which has no NaN)."""
+    return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in out.items()}
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", default="HalfCheetah-v5", help="gymnasium env id")
     p.add_argument("--steps", type=int, default=20_000, help="environment steps to run")
@@ -87,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     out = bench(args.env, args.steps, args.seed)
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(strict_json(out), allow_nan=False))
     else:
         for k, v in out.items():
             print(f"{k:>12}: {v:.3f}" if isinstance(v, float) else f"{k:>12}: {v}")

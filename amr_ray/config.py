@@ -6,6 +6,7 @@ anything starts; `ConfigError` carries one line that names the offending field.
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 from typing import Any, Literal
@@ -52,6 +53,13 @@ class GAConfig(_Section):
             raise ValueError("elites: must be <= parents (elites are the best parents)")
         if self.baseline_per_generation > self.population:
             raise ValueError("baseline_per_generation: must be <= population (paired seeds)")
+        if self.elites and self.baseline_per_generation:
+            # baseline j is the paired control of AMR member j, and members 0..elites-1 are
+            # the elites: the pairing would compare the selected best genomes only
+            raise ValueError(
+                "elites: must be 0 when baseline_per_generation > 0 (baselines pair with "
+                "members 0..B-1, which would be the elites)"
+            )
         return self
 
 
@@ -69,6 +77,15 @@ class AgentConfig(_Section):
     learning_starts: int = Field(1000, ge=1)
     noise_start: float = Field(3.0, ge=0.0)
     noise_end: float = Field(0.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _replay_fits(self) -> AgentConfig:
+        # replay never holds more than buffer_size: learning would never start
+        if self.learning_starts > self.buffer_size:
+            raise ValueError("learning_starts: must be <= buffer_size (replay would never fill)")
+        if self.batch_size > self.buffer_size:
+            raise ValueError("batch_size: must be <= buffer_size")
+        return self
 
 
 class AMRConfig(_Section):
@@ -118,11 +135,53 @@ class ExperimentConfig(_Section):
 
         if v not in gym.registry:
             raise ValueError(f"unknown gymnasium env id {v!r}")
+        problem = _env_problem(v)
+        if problem:
+            raise ValueError(problem)
+        return v
+
+    @field_validator("storage")
+    @classmethod
+    def _some_storage(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError("must be a path or URI, not empty")
+        return v
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, v: str) -> str:
+        # a directory below storage: never '.', '..' or hidden (readers skip '.x' and '_x')
+        if v.startswith((".", "_")):
+            raise ValueError("must not start with '.' or '_' (a plain directory name)")
         return v
 
     @property
     def trials_per_generation(self) -> int:
         return self.ga.population + self.ga.baseline_per_generation
+
+
+@functools.lru_cache(maxsize=32)
+def _env_problem(env_id: str) -> str | None:
+    """Why DDPG cannot run on `env_id` (None if it can): made once per process, cheaply."""
+    import gymnasium as gym
+    import numpy as np
+
+    try:
+        env = gym.make(env_id, disable_env_checker=True)
+    except Exception as e:  # missing extras (box2d, mujoco), bad kwargs, ...
+        first = (str(e).strip().splitlines() or [""])[0]
+        return f"cannot be created ({type(e).__name__}: {first})"[:300]
+    try:
+        act, obs = env.action_space, env.observation_space
+    finally:
+        env.close()
+    if not isinstance(act, gym.spaces.Box):
+        return f"has a {type(act).__name__} action space; DDPG needs a Box"
+    if not (np.isfinite(act.low).all() and np.isfinite(act.high).all()):
+        return "has an unbounded action space; DDPG needs finite bounds"
+    if not isinstance(obs, gym.spaces.Box):
+        return f"has a {type(obs).__name__} observation space; AMR needs a Box"
+    return None
 
 
 def _one_line(err: ValidationError) -> str:
@@ -145,6 +204,27 @@ def _one_line(err: ValidationError) -> str:
         else f" (got {got!r})"
     )
     return f"config error: {loc or '<root>'}: {msg}{shown}"
+
+
+class _DuplicateKey(yaml.YAMLError):
+    pass
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """safe_load that refuses a key given twice in one mapping (YAML would keep the last)."""
+
+    def construct_mapping(self, node: yaml.Node, deep: bool = False) -> dict[Any, Any]:
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                if key in seen:
+                    raise _DuplicateKey(
+                        f"duplicate key {key!r} at line {line} (first at line {seen[key]})"
+                    )
+                seen[key] = line
+        return super().construct_mapping(node, deep=deep)
 
 
 def parse_value(text: str) -> Any:
@@ -200,16 +280,36 @@ def load_config(path: str | Path | None, overrides: list[str] | None = None) -> 
         except OSError as e:
             raise ConfigError(f"config error: {p}: cannot read ({e.strerror})") from None
         try:
-            data = yaml.safe_load(text)
+            data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader
+        except _DuplicateKey as e:
+            raise ConfigError(f"config error: {p}: {e}") from None
         except yaml.YAMLError as e:
             mark = getattr(e, "problem_mark", None)
             where = f" at line {mark.line + 1}" if mark is not None else ""
             raise ConfigError(f"config error: {p}: not valid YAML{where}") from None
         if data is None:
-            data = {}
+            # not the defaults (the paper's 900-trial Reacher run) by accident
+            raise ConfigError(
+                f"config error: {p}: the file is empty; write the settings to change "
+                "(e.g. `name: reacher`), or `{}` for all the defaults"
+            )
         if not isinstance(data, dict):
             raise ConfigError(f"config error: {p}: top level must be a mapping")
     return from_dict(apply_overrides(data, overrides or []))
+
+
+def load_run_config(
+    path: str | Path | None,
+    overrides: list[str] | None = None,
+    *,
+    name: str | None = None,
+    storage: str | None = None,
+) -> ExperimentConfig:
+    """`load_config` plus `--name` / `--storage`, taken literally (never parsed as YAML:
+    `--name 2024` is the string '2024', `--storage '/x/a #b'` keeps its '#')."""
+    cfg = load_config(path, overrides)
+    literal = {k: v for k, v in (("name", name), ("storage", storage)) if v is not None}
+    return from_dict({**to_dict(cfg), **literal}) if literal else cfg
 
 
 def to_dict(cfg: ExperimentConfig) -> dict[str, Any]:

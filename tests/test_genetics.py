@@ -227,7 +227,7 @@ def test_no_valid_parent_gives_fresh_genomes() -> None:
 
 
 def test_elites_are_copied_unchanged() -> None:
-    ga = ga_config(elites=2)
+    ga = ga_config(elites=2, baseline_per_generation=0)
     values = [float(v) for v in [5, 1, 9, 3, 7, 0, 2, 8, 4, 6]]
     gen0, gen1 = _children_of(ga, values)
     assert gen1[0].genome == gen0[2].genome and gen1[0].parent_ids == (gen0[2].key,)
@@ -237,7 +237,7 @@ def test_elites_are_copied_unchanged() -> None:
 
 
 def test_elites_capped_by_valid_parents() -> None:
-    ga = ga_config(elites=3)
+    ga = ga_config(elites=3, baseline_per_generation=0)
     values = [-math.inf] * 10
     values[4] = 1.0
     gen0, gen1 = _children_of(ga, values)

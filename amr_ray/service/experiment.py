@@ -22,8 +22,9 @@ import time
 import uuid
 from typing import Any
 
-from amr_ray.config import ConfigError, ExperimentConfig, load_config, to_dict
+from amr_ray.config import ConfigError, ExperimentConfig, load_run_config, to_dict
 from amr_ray.results.schema import results_uri
+from amr_ray.service import preflight
 
 # Tune's own per-trial CSV/JSON/TensorBoard loggers are not used: results go to Parquet.
 _TUNE_ENV = {
@@ -52,12 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def resolve_config(args: argparse.Namespace) -> ExperimentConfig:
-    overrides = list(args.overrides)
-    if args.storage:
-        overrides.append(f"storage={args.storage}")
-    if args.name:
-        overrides.append(f"name={args.name}")
-    cfg = load_config(args.config, overrides)
+    # --name and --storage literally (not through YAML: '2024' stays a string, '#' stays)
+    cfg = load_run_config(args.config, args.overrides, name=args.name, storage=args.storage)
     if "://" not in cfg.storage:
         # Tune needs an absolute local path; the driver's cwd is not the workers'.
         cfg = cfg.model_copy(update={"storage": os.path.abspath(cfg.storage)})
@@ -166,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         cfg = resolve_config(args)
+        preflight.check_storage(cfg)
         check_fresh(cfg, args.resume)
     except ConfigError as e:
         print(e, file=sys.stderr)
@@ -178,6 +176,7 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
     where = _init_ray(cfg, args.local)
     try:
+        preflight.exit_if_cluster_refuses(cfg)
         tuner, resumed = build_tuner(cfg, args.resume)
         total = cfg.ga.generations * cfg.trials_per_generation
         print(

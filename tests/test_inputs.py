@@ -1,0 +1,308 @@
+"""Bad inputs to `amr-ray run` are refused before Ray starts: exit 2, one line naming the
+field or path, nothing written (issue 10). None of these tests starts Ray."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from amr_ray.cli import main
+from amr_ray.config import ConfigError, load_config, load_run_config
+from amr_ray.service import preflight
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = str(ROOT / "tune_configs" / "smoke.yaml")
+
+
+def _tree(path: Path) -> list[str]:
+    """Everything below `path` (hidden files included), to show that nothing was written."""
+    if not path.exists():
+        return []
+    return sorted(str(p.relative_to(path)) for p in path.rglob("*"))
+
+
+def refused(capsys, argv: list[str], *, storage: Path) -> str:
+    """Run `amr-ray run ...` in process; assert exit 2, one line, no Ray, nothing written."""
+    import ray
+
+    before = _tree(storage)
+    code = main(["run", *argv, "--storage", str(storage)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("config error: "), err
+    assert "Traceback" not in err
+    assert not ray.is_initialized()
+    assert _tree(storage) == before
+    return err
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["agent.learning_starts=20000"], "agent.learning_starts: must be <= buffer_size"),
+        (["agent.buffer_size=100", "agent.learning_starts=50", "agent.batch_size=101"],
+         "agent.batch_size: must be <= buffer_size"),
+        (["env=CartPole-v1"], "env: has a Discrete action space; DDPG needs a Box"),
+        (["env=FrozenLake-v1"], "env: has a Discrete action space"),
+        (["ga.elites=1"], "ga.elites: must be 0 when baseline_per_generation > 0"),
+        (["name=.."], "name: must not start with '.'"),
+        (["name=_x"], "name: must not start with '.' or '_'"),
+        (["name=../up"], "name: String should match pattern"),
+    ],
+)  # fmt: skip
+def test_inconsistent_values_name_the_field(tmp_path, capsys, overrides, message):
+    args = [SMOKE]
+    for o in overrides:
+        args += ["--set", o]
+    err = refused(capsys, args, storage=tmp_path / "store")
+    assert message in err
+
+
+def test_empty_storage_is_refused():
+    with pytest.raises(ConfigError, match="config error: storage: must be a path or URI"):
+        load_run_config(SMOKE, storage="")
+
+
+def test_elites_without_baselines_are_fine():
+    c = load_config(None, ["ga.elites=2", "ga.baseline_per_generation=0"])
+    assert c.ga.elites == 2 and c.ga.baseline_per_generation == 0
+
+
+def test_a_box_env_passes_and_the_check_is_cached():
+    from amr_ray.config import _env_problem
+
+    assert load_config(None, ["env=Pendulum-v1"]).env == "Pendulum-v1"
+    assert _env_problem("Pendulum-v1") is None
+    assert _env_problem.cache_info().hits >= 0
+
+
+def test_empty_config_file_is_refused_not_the_paper_run(tmp_path, capsys):
+    for i, text in enumerate(["", "\n", "# nothing here\n"]):
+        f = tmp_path / f"empty{i}.yaml"
+        f.write_text(text)
+        err = refused(capsys, [str(f)], storage=tmp_path / "store")
+        assert f"{f}: the file is empty" in err
+    # `{}` says "all the defaults" on purpose
+    f = tmp_path / "defaults.yaml"
+    f.write_text("{}\n")
+    assert load_config(f).ga.generations == 75
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("name: a\nseed: 1\nname: b\n", "duplicate key 'name' at line 3 (first at line 1)"),
+        ("ga:\n  population: 4\n  parents: 2\n  population: 6\n",
+         "duplicate key 'population' at line 4 (first at line 2)"),
+        ("ga: {population: 4, population: 5}\n",
+         "duplicate key 'population' at line 1 (first at line 1)"),
+    ],
+)  # fmt: skip
+def test_duplicate_yaml_keys_are_refused_with_key_and_line(tmp_path, capsys, text, message):
+    f = tmp_path / "dup.yaml"
+    f.write_text(text)
+    err = refused(capsys, [str(f)], storage=tmp_path / "store")
+    assert err == f"config error: {f}: {message}"
+
+
+def test_same_key_in_different_sections_is_not_a_duplicate(tmp_path):
+    f = tmp_path / "ok.yaml"
+    f.write_text("ga:\n  generations: 2\nagent:\n  episodes: 3\nray:\n  max_failures: 1\n")
+    c = load_config(f)
+    assert (c.ga.generations, c.agent.episodes) == (2, 3)
+
+
+# -- --name and --storage, literally ----------------------------------------------------------
+def _resolve(*argv: str):
+    from amr_ray.service.experiment import add_arguments, resolve_config
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return resolve_config(p.parse_args([SMOKE, *argv]))
+
+
+@pytest.mark.parametrize("name", ["2024", "yes", "1e3", "null", "0x10", "no"])
+def test_name_is_taken_literally(name):
+    assert _resolve("--name", name).name == name
+
+
+def test_storage_is_taken_literally(tmp_path):
+    odd = tmp_path / "with #hash" / "and: colon"
+    assert _resolve("--storage", str(odd)).storage == str(odd)
+    assert _resolve("--storage", "s3://bucket/a#b?x=1").storage == "s3://bucket/a#b?x=1"
+
+
+@pytest.mark.parametrize("name", ["..", ".", "../escape", "a/b", "/abs", ".hidden"])
+def test_name_cannot_leave_the_storage_dir(tmp_path, capsys, name):
+    storage = tmp_path / "inner" / "store"
+    storage.mkdir(parents=True)
+    err = refused(capsys, [SMOKE, "--name", name], storage=storage)
+    assert err.startswith("config error: name: ")
+    assert _tree(tmp_path) == ["inner", "inner/store"]
+
+
+# -- storage ----------------------------------------------------------------------------------
+def test_storage_that_is_a_file(tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    err = refused(capsys, [SMOKE], storage=f)
+    assert err == f"config error: storage: {f} is a file, not a directory"
+    # below a file
+    err = refused(capsys, [SMOKE], storage=f / "sub" / "dir")
+    assert err == f"config error: storage: {f} is a file, not a directory"
+    # the experiment dir (<storage>/<name>) a file
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "smoke").write_text("x")
+    err = refused(capsys, [SMOKE], storage=tmp_path / "s")
+    assert err == f"config error: storage: {tmp_path / 's' / 'smoke'} is a file, not a directory"
+
+
+@contextlib.contextmanager
+def _unwritable(path: Path):
+    """`path` made unwritable: immutable (chattr +i) as root, else mode 0o555."""
+    if os.geteuid() == 0:
+        if shutil.which("chattr") is None:
+            pytest.skip("root without chattr: cannot make a directory unwritable")
+        p = subprocess.run(["chattr", "+i", str(path)], capture_output=True)
+        if p.returncode != 0:
+            pytest.skip(f"chattr +i unsupported here: {p.stderr.decode().strip()}")
+        try:
+            yield
+        finally:
+            subprocess.run(["chattr", "-i", str(path)], check=True)
+    else:
+        path.chmod(0o555)
+        try:
+            yield
+        finally:
+            path.chmod(0o755)
+
+
+def test_storage_not_writable(tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    with _unwritable(locked):
+        err = refused(capsys, [SMOKE], storage=locked)
+        assert err.startswith(f"config error: storage: cannot write to {locked} (")
+        # a storage root still to be created below it
+        err = refused(capsys, [SMOKE], storage=locked / "new" / "root")
+        assert err.startswith(f"config error: storage: cannot write to {locked} (")
+
+
+def test_storage_on_resume_checks_the_experiment_dir(tmp_path):
+    cfg = load_run_config(SMOKE, storage=str(tmp_path))
+    exp = tmp_path / "smoke"
+    exp.mkdir()
+    preflight.check_storage(cfg)  # writable: passes, leaves nothing
+    assert _tree(tmp_path) == ["smoke"]
+    with _unwritable(exp), pytest.raises(ConfigError, match=f"cannot write to {exp}"):
+        preflight.check_storage(cfg)
+
+
+def _closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_s3_endpoint_is_one_line_before_ray(tmp_path):
+    """A real process against a closed port on loopback: exit 2, one line, fast."""
+    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "AWS_PROFILE")}
+    env.update(
+        AWS_ENDPOINT_URL=f"http://127.0.0.1:{_closed_port()}",
+        AWS_ACCESS_KEY_ID="testing",
+        AWS_SECRET_ACCESS_KEY="testing",
+        AWS_DEFAULT_REGION="us-east-1",
+        AWS_EC2_METADATA_DISABLED="true",
+        RAY_TMPDIR=str(tmp_path / "ray"),
+    )
+    p = subprocess.run(
+        [sys.executable, "-m", "amr_ray", "run", SMOKE, "--storage", "s3://nobucket/prefix"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2, p.stderr
+    assert len(lines) == 1, p.stderr
+    assert lines[0].startswith("config error: storage: s3://nobucket/prefix: "), lines[0]
+    assert not (tmp_path / "ray").exists()  # Ray never started
+
+
+def test_s3_timeout_is_bounded(monkeypatch):
+    """A black-holed endpoint: the check gives up after STORAGE_TIMEOUT_S (here made 0.2 s
+    with a probe that never answers)."""
+    import threading
+
+    from amr_ray.results import store
+
+    never = threading.Event()
+    monkeypatch.setattr(preflight, "STORAGE_TIMEOUT_S", 0.2)
+    monkeypatch.setattr(store.Store, "open", classmethod(lambda cls, uri: never.wait()))
+    cfg = load_run_config(SMOKE, storage="s3://bucket/p")
+    try:
+        with pytest.raises(ConfigError, match=r"storage: s3://bucket/p: no answer within 0 s"):
+            preflight.check_storage(cfg)
+    finally:
+        never.set()
+
+
+# -- cluster ----------------------------------------------------------------------------------
+def test_cpus_per_trial_above_the_largest_node():
+    cfg = load_config(None, ["ray.cpus_per_trial=3"])
+    with pytest.raises(ConfigError) as e:
+        preflight.check_cluster(cfg, cpus=[2.0, 2.0])
+    assert str(e.value) == (
+        "config error: ray.cpus_per_trial: 3 CPUs per trial, but the largest node has 2 (nodes: 2)"
+    )
+    preflight.check_cluster(cfg, cpus=[2.0, 4.0])
+    preflight.check_cluster(load_config(None, ["ray.cpus_per_trial=0.5"]), cpus=[1.0])
+
+
+def test_cluster_hook_exits_2_with_one_line(capsys):
+    cfg = load_config(None, ["ray.cpus_per_trial=64"])
+    orig = preflight.node_cpus
+    preflight.node_cpus = lambda: [2.0]
+    try:
+        with pytest.raises(SystemExit) as e:
+            preflight.exit_if_cluster_refuses(cfg)
+    finally:
+        preflight.node_cpus = orig
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "config error: ray.cpus_per_trial: 64 CPUs per trial, but the largest node has 2 (nodes: 1)"
+    ]
+
+
+# -- bench --json -----------------------------------------------------------------------------
+def test_bench_json_is_strict_when_learning_never_starts():
+    """--steps <= learning_starts: no steady state and no warm-up end: null, not NaN."""
+    p = subprocess.run(
+        [sys.executable, "-m", "amr_ray", "bench", "--env", "Pendulum-v1", "--steps", "200",
+         "--json"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout, parse_constant=lambda c: pytest.fail(f"not JSON: {c}"))
+    assert out["steps_per_s"] is None and out["warmup_s"] is None
+    assert out["updates"] == 0 and out["steps"] == 200
+
+
+def test_strict_json_maps_every_non_finite():
+    from amr_ray.bench import strict_json
+
+    got = strict_json({"a": float("nan"), "b": float("inf"), "c": -float("inf"), "d": 1.5, "e": 3})
+    assert got == {"a": None, "b": None, "c": None, "d": 1.5, "e": 3}
+    json.dumps(got, allow_nan=False)
