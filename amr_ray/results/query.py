@@ -33,6 +33,7 @@ import duckdb
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from amr_ray.results.schema import (
@@ -123,6 +124,12 @@ def _run_info(store: Store) -> RunInfo:
     )
 
 
+def _integrity_run_id(store: Store) -> tuple[str | None, Any]:
+    from amr_ray.results.integrity import run_id_of
+
+    return run_id_of(store) if store.exists() else (None, None)
+
+
 def store_exists(root: str) -> bool:
     return Store.open(root).exists()
 
@@ -162,16 +169,24 @@ def _conform(table: pa.Table, schema: pa.Schema) -> pa.Table:
     return table
 
 
-def _read_files(store: Store, files: Sequence[str], schema: pa.Schema) -> pa.Table:
+def _read_files(
+    store: Store, files: Sequence[str], schema: pa.Schema, *, filename: bool = False
+) -> pa.Table:
+    """The files' rows, conformed to `schema`; with `filename`, a `filename` column holding
+    each row's file as given in `files`."""
     if store.is_local:
         con = duckdb.connect()
         try:
             got = con.sql(
-                "SELECT * FROM read_parquet(?, hive_partitioning = true, union_by_name = true)",
+                "SELECT * FROM read_parquet(?, hive_partitioning = true, union_by_name = true,"
+                " filename = true)",
                 params=[[store.path(f) for f in files]],
             ).to_arrow_table()
         finally:
             con.close()
+        # back to paths relative to the root (store.path(f) is root + "/" + f)
+        rels = pc.utf8_slice_codeunits(got.column("filename"), len(store.path("")) + 1)
+        got = got.set_column(got.column_names.index("filename"), "filename", rels)
     else:
         parts = []
         for rel in files:
@@ -179,37 +194,96 @@ def _read_files(store: Store, files: Sequence[str], schema: pa.Schema) -> pa.Tab
             if "generation" not in t.column_names:
                 gen = generation_of(rel)
                 t = t.append_column("generation", pa.array([gen] * t.num_rows, pa.int64()))
-            parts.append(t)
+            parts.append(t.append_column("filename", pa.array([rel] * t.num_rows, pa.string())))
         got = pa.concat_tables(parts, promote_options="permissive")
-    return _conform(got, schema)
+    got = _conform(got, schema)
+    return got if filename else got.drop_columns(["filename"])
+
+
+def read_checked(
+    store: Store, table: str, files: Sequence[str], schema: pa.Schema, run_id: str | None
+) -> tuple[pa.Table, dict[str, str]]:
+    """The rows of the usable files among `files`, and {file: reason} for the others
+    (damaged, foreign or stray: `amr_ray.results.integrity`). Never raises on a bad file."""
+    from amr_ray.results import integrity
+
+    bad: dict[str, str] = {}
+    good = []
+    for rel in files:
+        why = integrity.check_footer(store, table, rel, schema)
+        if why:
+            bad[rel] = why
+        else:
+            good.append(rel)
+    if not good:
+        return schema.empty_table(), bad
+    try:
+        got = _read_files(store, good, schema, filename=True)
+    except Exception:  # a page damaged behind a good footer: find the file(s) one by one
+        ok = []
+        for rel in good:
+            try:
+                _read_files(store, [rel], schema)
+                ok.append(rel)
+            except Exception as e:
+                bad[rel] = f"unreadable Parquet data ({integrity._first_line(e)})"
+        if not ok:
+            return schema.empty_table(), bad
+        got = _read_files(store, ok, schema, filename=True)
+    rows_bad = integrity.check_rows(got, table, run_id, {f: f for f in good})
+    if rows_bad:
+        bad.update(rows_bad)
+        drop = pa.array(sorted(rows_bad), pa.string())
+        got = got.filter(pc.invert(pc.is_in(got.column("filename"), value_set=drop)))
+    return got.drop_columns(["filename"]), bad
 
 
 class FileCache:
     """Tables already read, by file: result files are immutable, so a long-lived reader
-    (the dashboard) reads only the files that appeared since its last look."""
+    (the dashboard) reads only the files that appeared since its last look. Damaged files
+    are remembered too (and reported again, not re-read)."""
 
     _MAX_CHUNKS = 16
 
     def __init__(self) -> None:
         self._chunks: dict[tuple[str, str], list[tuple[frozenset[str], pa.Table]]] = {}
+        self._bad: dict[tuple[str, str], dict[str, str]] = {}
         self._lock = threading.Lock()
 
-    def load(self, store: Store, table: str, schema: pa.Schema) -> pa.Table:
-        files = store.list_files(table, ".parquet")
-        if not files:
-            return schema.empty_table()
+    def load(
+        self,
+        store: Store,
+        table: str,
+        schema: pa.Schema,
+        run_id: str | None = None,
+        damaged: dict[str, str] | None = None,
+    ) -> pa.Table:
+        files = store.list_files(table)
         key = (store.uri, table)
         with self._lock:
+            bad = {f: why for f, why in self._bad.get(key, {}).items() if f in set(files)}
+            files = [f for f in files if f not in bad]
+            if not files:
+                self._bad[key] = bad
+                if damaged is not None:
+                    damaged.update(bad)
+                return schema.empty_table()
             chunks = self._chunks.get(key, [])
             have = frozenset().union(*(paths for paths, _ in chunks))
             if not have <= set(files):  # files vanished (store replaced): start over
                 chunks, have = [], frozenset()
             new = [f for f in files if f not in have]
             if new:
-                chunks = [*chunks, (frozenset(new), _read_files(store, new, schema))]
+                got, new_bad = read_checked(store, table, new, schema, run_id)
+                bad.update(new_bad)
+                new = [f for f in new if f not in new_bad]
+                chunks = [*chunks, (frozenset(new), got)]
             if len(chunks) > self._MAX_CHUNKS:
                 chunks = [(have | frozenset(new), _concat([t for _, t in chunks], schema))]
             self._chunks[key] = chunks
+            self._bad[key] = bad
+            if damaged is not None:
+                damaged.update(bad)
             return _concat([t for _, t in chunks], schema)
 
 
@@ -220,12 +294,21 @@ def _concat(tables: list[pa.Table], schema: pa.Schema) -> pa.Table:
 
 
 def _load_table(
-    store: Store, table: str, schema: pa.Schema, cache: FileCache | None = None
+    store: Store,
+    table: str,
+    schema: pa.Schema,
+    cache: FileCache | None = None,
+    *,
+    run_id: str | None = None,
+    damaged: dict[str, str] | None = None,
 ) -> pa.Table:
+    """A table's usable rows; damaged, foreign and stray files are skipped (into `damaged`)."""
     if cache is not None:
-        return cache.load(store, table, schema)
-    files = store.list_files(table, ".parquet")
-    return _read_files(store, files, schema) if files else schema.empty_table()
+        return cache.load(store, table, schema, run_id, damaged)
+    got, bad = read_checked(store, table, store.list_files(table), schema, run_id)
+    if damaged is not None:
+        damaged.update(bad)
+    return got
 
 
 def fingerprint(uri: str) -> tuple[Any, ...]:
@@ -354,8 +437,17 @@ class Results:
     def __init__(self, uri: str, cache: FileCache | None = None) -> None:
         self.store = Store.open(uri)
         self.info = _run_info(self.store) if self.store.exists() else RunInfo(uri, uri)
-        self._trials = _load_table(self.store, TRIALS, TRIALS_SCHEMA, cache)
-        self._episodes = _load_table(self.store, EPISODES, EPISODES_SCHEMA, cache)
+        # files skipped as damaged, foreign or stray, with why (`damaged_lines()`)
+        self.damaged: dict[str, str] = {}
+        run_id, bad_manifest = _integrity_run_id(self.store)
+        if bad_manifest is not None:
+            self.damaged[bad_manifest.path] = bad_manifest.reason
+        self._trials = _load_table(
+            self.store, TRIALS, TRIALS_SCHEMA, cache, run_id=run_id, damaged=self.damaged
+        )
+        self._episodes = _load_table(
+            self.store, EPISODES, EPISODES_SCHEMA, cache, run_id=run_id, damaged=self.damaged
+        )
         self._status = _read_json(self.store, STATUS) or {}
         self._markers = sorted(
             g
@@ -379,6 +471,12 @@ class Results:
     @classmethod
     def open(cls, uri: str, cache: FileCache | None = None) -> Results:
         return cls(uri, cache)
+
+    def damaged_lines(self) -> list[str]:
+        """One line per skipped file: its full path and why."""
+        from amr_ray.results.integrity import Damaged
+
+        return [Damaged(p, why).line(self.store.uri) for p, why in sorted(self.damaged.items())]
 
     def close(self) -> None:
         self._con.close()

@@ -54,6 +54,7 @@ def _load_run(uri: str, fp: tuple[Any, ...]) -> dict[str, Any]:  # fp: part of t
         imp = res.improvement()
         paired = res.paired()
         return {
+            "damaged": res.damaged_lines(),
             "empty": res.empty,
             "summary": res.generation_summary(),
             "trials": res.trials(),
@@ -460,6 +461,8 @@ def lineage_section(data: dict[str, Any]) -> None:
 
 def run_view(info: RunInfo) -> None:
     data = load_run(info.uri)
+    for line in data.get("damaged", []):
+        st.warning(f"Skipped (damaged, foreign or stray): `{line}`")
     progress_section(info, data)
     if data["empty"]:
         st.info("This run has no trial results yet.")

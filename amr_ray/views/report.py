@@ -350,9 +350,13 @@ def run_report(
     for info, fig_dir in zip(runs, _figure_dirs(runs, out or "."), strict=True):
         res = Results.open(info.uri)
         try:
+            # damaged, foreign or stray files: named, left out, the rest reported
+            for line in res.damaged_lines():
+                print(f"amr-ray report: warning: skipped {line}", file=stderr)
             if res.empty:
                 continue
             rep = build_run_report(res, n_boot=n_boot, seed=seed)
+            rep["skipped_files"] = res.damaged_lines()
             if out is not None:
                 rep["figures"] = write_figures(res, fig_dir)
             reports.append(rep)
