@@ -23,6 +23,7 @@ import uuid
 from typing import Any
 
 from amr_ray.config import ConfigError, ExperimentConfig, load_run_config, to_dict
+from amr_ray.results import integrity
 from amr_ray.results.schema import results_uri
 from amr_ray.service import preflight
 
@@ -165,6 +166,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = resolve_config(args)
         preflight.check_storage(cfg)
         check_fresh(cfg, args.resume)
+        if args.resume:  # damaged/foreign trial files: named, moved to _damaged/, re-run
+            integrity.resume_hook(results_path(cfg))
     except ConfigError as e:
         print(e, file=sys.stderr)
         return 2
