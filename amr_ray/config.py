@@ -40,6 +40,11 @@ class GAConfig(_Section):
     mutation_scale: float = Field(0.1, ge=0.0)
     baseline_per_generation: int = Field(2, ge=0)
     init_range: float = Field(1.0, gt=0.0)
+    # What the GA selects on: "score" = the paper's cumulative raw learning return (SPEC §3);
+    # "eval_final" = the mean return of the trial's last noise-free evaluation;
+    # "eval_auc" = the mean over all its evaluation points (area under the evaluation curve).
+    # The evaluation measures need agent.eval_every > 0.
+    fitness: Literal["score", "eval_final", "eval_auc"] = "score"
 
     @model_validator(mode="after")
     def _counts(self) -> GAConfig:
@@ -77,6 +82,12 @@ class AgentConfig(_Section):
     learning_starts: int = Field(1000, ge=1)
     noise_start: float = Field(3.0, ge=0.0)
     noise_end: float = Field(0.0, ge=0.0)
+    # Noise-free evaluation of the current actor (sigma 0, no replay writes, no updates) on
+    # env seeds shared by every member and arm of the run: after every `eval_every` learning
+    # episodes and after the last one; 0 = no evaluation.
+    eval_every: int = Field(20, ge=0)
+    # Episodes per evaluation point (the same env seeds at every point).
+    eval_episodes: int = Field(5, ge=1)
 
     @model_validator(mode="after")
     def _replay_fits(self) -> AgentConfig:
@@ -99,10 +110,14 @@ class RayConfig(_Section):
     num_cpus: int | None = Field(None, gt=0)
     cpus_per_trial: float = Field(1.0, gt=0.0)
     max_failures: int = Field(2, ge=0)
-    checkpoint_every: int = Field(10, gt=0)
-    # Every report is a round trip between the trial and the driver: with Reacher's 50-step
-    # episodes, reporting each one costs about as much as the learning (see README).
-    report_every: int = Field(1, gt=0)
+    # Seconds of a trial's work at risk: a trial checkpoints (its own file, see
+    # service/checkpoints.py) once this much time has passed since its last checkpoint;
+    # 0 = after every episode (tests).
+    checkpoint_s: float = Field(30.0, ge=0.0)
+    # Seconds between a running trial's progress reports (the console's and dashboard's live
+    # view); every report is a round trip to the driver, so not every episode. The last
+    # report of a trial is always sent. 0 = every episode.
+    report_s: float = Field(3.0, ge=0.0)
     reuse_actors: bool = True
 
 
@@ -115,6 +130,10 @@ class FaultRule(_Section):
     at_episode: int = Field(1, ge=0)
     # crash on the first `times` attempts (retries included); a large number: every attempt
     times: int = Field(1, ge=1)
+    # A deterministic hold instead of a crash: at `at_episode` the trial writes the file
+    # `<hold_until>.reached` and waits until the file `hold_until` exists (tests that kill at
+    # an exact point). Every attempt holds; `times` is ignored.
+    hold_until: str | None = None
 
 
 class ExperimentConfig(_Section):
@@ -154,6 +173,15 @@ class ExperimentConfig(_Section):
         if v.startswith((".", "_")):
             raise ValueError("must not start with '.' or '_' (a plain directory name)")
         return v
+
+    @model_validator(mode="after")
+    def _fitness_needs_evaluation(self) -> ExperimentConfig:
+        if self.ga.fitness != "score" and self.agent.eval_every == 0:
+            raise ValueError(
+                f"ga.fitness: {self.ga.fitness!r} needs noise-free evaluations"
+                " (agent.eval_every > 0)"
+            )
+        return self
 
     @property
     def trials_per_generation(self) -> int:

@@ -26,7 +26,7 @@ from _results_data import RUN_ID, write_run
 
 from amr_ray.results import integrity
 from amr_ray.results.query import FileCache, Results
-from amr_ray.results.writer import read_trial_statuses
+from amr_ray.results.writer import read_trial_values
 from amr_ray.views import report
 
 GENS, POP, BASE, EPS = 3, 4, 2, 5
@@ -265,7 +265,7 @@ def test_scan_and_quarantine_for_resume(results, capsys):
     assert (results / "_damaged" / TRIAL).exists() and not (results / TRIAL).exists()
     # the text file is nobody's trial: left where it is (and still named by the readers)
     assert (results / "episodes/generation=1/notes.txt").exists()
-    statuses = read_trial_statuses(str(results))
+    statuses = read_trial_values(str(results))
     assert "g001-amr-02" not in statuses and len(statuses) == GENS * (POP + BASE) - 1
     assert [d.path for d in integrity.scan(str(results))] == ["episodes/generation=1/notes.txt"]
     res = Results.open(str(results))

@@ -23,13 +23,15 @@ from _results_data import RUN_ID, reports, trial_config, write_run
 from amr_ray.evolution.genetics import member_key
 from amr_ray.results import store as store_mod
 from amr_ray.results.query import FileCache, Results, list_runs
+from amr_ray.results.run_writer import ResultsWriter
 from amr_ray.results.schema import (
     EPISODE_COLUMNS,
     TRIAL_COLUMNS,
     results_uri,
     trial_file,
 )
-from amr_ray.results.writer import ResultsCallback, ResultsWriter, write_trial
+from amr_ray.results.writer import write_trial
+from amr_ray.service.results_callback import ResultsCallback
 
 
 def _files(root: str) -> list[str]:
@@ -107,7 +109,10 @@ def test_atomic_naming(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
 
     monkeypatch.setattr(store_mod.os, "link", spy)
     run = write_run(str(tmp_path), generations=1, population=2, baseline=1, episodes=2)
-    assert len(seen) == 3 * 2 + 2  # 3 trials x (episodes, trials) + run.json + marker
+    # 3 trials x (episodes, evaluations, agents, trials) + run.json + marker
+    assert len(seen) == 3 * 4 + 2
+    assert [os.path.basename(d) for _, d in seen[1:5]] == ["g000-amr-00.parquet"] * 4
+    assert "/trials/" in seen[4][1]  # the trials row is the commit: written last
     assert not [f for f in _files(run.results) if ".tmp-" in f]
 
     # a writer killed mid-write leaves a hidden temp file: readers ignore it
@@ -258,7 +263,8 @@ def test_tune_callback_adapter(tmp_path: Path) -> None:
     bad = t.loc["g000-amr-01"]
     assert bad.status == "error" and bad.error.startswith("2 (occurred at y)")
     assert bad.error.endswith("ray::f\nValueError: boom") and bad.num_failures == 3
-    assert res.episodes(trial_ids=["g000-amr-01"]).episode.tolist() == [0, 1]
+    # the retry continues from its checkpoint and reports again from there
+    assert res.episodes(trial_ids=["g000-amr-01"]).episode.tolist() == [1]
     status = json.loads((Path(results) / "status.json").read_text())
     assert status["state"] == "stopped" and status["done"] == 1 and status["failed"] == 1
     assert status["running"] == 0 and member_key(0, "amr", 1) == "g000-amr-01"

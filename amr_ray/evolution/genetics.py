@@ -91,6 +91,21 @@ def as_fitness(value: Any) -> float:
     return f if math.isfinite(f) else -math.inf
 
 
+# ga.fitness -> the field of a trial's result (last report or trials/ row) it selects on
+FITNESS_FIELDS: dict[str, str] = {
+    "score": "fitness",  # the paper's: sum of raw returns over the learning episodes
+    "eval_final": "eval_final",  # mean return of the last noise-free evaluation
+    "eval_auc": "eval_auc",  # mean over the evaluation points of their mean return
+}
+
+
+def fitness_of(result: Mapping[str, Any] | None, measure: str) -> float:
+    """The GA fitness of a trial's result under the measure `ga.fitness`; -inf if unusable."""
+    if measure not in FITNESS_FIELDS:
+        raise ValueError(f"unknown fitness measure {measure!r}: one of {list(FITNESS_FIELDS)}")
+    return as_fitness((result or {}).get(FITNESS_FIELDS[measure]))
+
+
 # --- pure operators ----------------------------------------------------------------------
 
 
@@ -110,14 +125,23 @@ def select_parents(fitness: npt.ArrayLike, k: int) -> npt.NDArray[np.intp]:
     return order[np.isfinite(f[order])][:k]
 
 
-def crossover_weights(fitness: npt.ArrayLike, eps: float = EPS) -> FloatArray:
-    """w_i = f_i - min_j f_j + eps: positive for negative fitness, uniform when all equal."""
+def crossover_weights(
+    fitness: npt.ArrayLike, eps: float = EPS, floor: float | None = None
+) -> FloatArray:
+    """w_i = f_i - min_j f_j + eps: positive for negative fitness, uniform when all equal.
+
+    `floor` is the min_j f_j: by SPEC §3 the min over ALL valid AMR agents of the generation
+    (so the weakest parent still has a real chance); default the min of `fitness` itself.
+    """
     f = np.asarray(fitness, dtype=np.float64)
     if f.size == 0 or not np.all(np.isfinite(f)):
         raise ValueError("crossover_weights: needs finite fitness values")
     if eps <= 0:
         raise ValueError("crossover_weights: eps must be > 0")
-    return f - f.min() + eps
+    low = f.min() if floor is None else float(floor)
+    if not (math.isfinite(low) and low <= f.min()):
+        raise ValueError("crossover_weights: floor must be finite and <= every fitness")
+    return f - low + eps
 
 
 def draw_two_parents(weights: FloatArray, rng: np.random.Generator) -> tuple[int, int]:
@@ -204,6 +228,13 @@ def _members(ga: GAConfig, generation: int, seeds: list[int], amr: list[_Child])
     return out
 
 
+def baseline_members(ga: GAConfig, seed: int, generation: int) -> list[Member]:
+    """The baselines of a generation, which depend on no fitness: only on the generation's
+    trial seeds, the first draws of its generator. Equal to those `next_generation` makes."""
+    seeds = trial_seeds(ga.population, generation_rng(seed, generation))
+    return [m for m in _members(ga, generation, seeds, []) if m.arm == "baseline"]
+
+
 def initial_generation(ga: GAConfig, seed: int) -> list[Member]:
     """Generation 0: P genomes uniform in [-init_range, init_range], then B baselines."""
     rng = generation_rng(seed, 0)
@@ -237,7 +268,9 @@ def next_generation(
 
     n_elites = min(ga.elites, len(parents))
     children: list[_Child] = [(genomes[i], (parents[i].key,), 0) for i in range(n_elites)]
-    weights = crossover_weights(f[chosen]) if len(parents) >= 2 else None
+    # SPEC §3 (changed 2026-12-14): the min is over all valid AMR agents, not the K parents
+    floor = float(f[np.isfinite(f)].min()) if len(parents) >= 2 else None
+    weights = crossover_weights(f[chosen], floor=floor) if len(parents) >= 2 else None
     for _ in range(ga.population - n_elites):
         if weights is not None:
             a, b = draw_two_parents(weights, rng)
@@ -292,14 +325,28 @@ class Evolution:
     def generation_complete(self) -> bool:
         return not self.finished and all(m.key in self.fitness for m in self.members)
 
+    def ahead(self) -> list[Member]:
+        """Members of the next generation that can run now: its baselines, which depend on no
+        fitness. Their fitness may be recorded before this generation completes (it is kept
+        in `fitness` until the generation they belong to)."""
+        nxt = self.generation + 1
+        if self.finished or nxt >= self.ga.generations:
+            return []
+        cached = self.__dict__.get("_ahead")
+        if cached is None or cached[0] != nxt:
+            cached = (nxt, baseline_members(self.ga, self.seed, nxt))
+            self.__dict__["_ahead"] = cached
+        return list(cached[1])
+
     def member(self, key: str) -> Member | None:
-        """The current generation's member with this key, or None."""
-        return next((m for m in self.members if m.key == key), None)
+        """The member with this key of the current generation or of `ahead()`, or None."""
+        found = next((m for m in self.members if m.key == key), None)
+        return found or next((m for m in self.ahead() if m.key == key), None)
 
     def record(self, key: str, fitness: Any) -> bool:
         """Record a member's fitness once; a second report is ignored (returns False)."""
         if self.member(key) is None:
-            raise KeyError(f"{key} is not a member of generation {self.generation}")
+            raise KeyError(f"{key} is not a member of generation {self.generation} (or ahead)")
         if key in self.fitness:
             return False
         self.fitness[key] = as_fitness(fitness)
@@ -309,10 +356,13 @@ class Evolution:
         """Close the complete generation and breed the next (none after the last)."""
         if not self.generation_complete:
             raise RuntimeError(f"generation {self.generation} is not complete")
-        self.summaries.append(_summary(self.generation, self.members, self.fitness))
-        previous, fitness = self.members, self.fitness
+        current = {m.key for m in self.members}
+        fitness = {k: v for k, v in self.fitness.items() if k in current}
+        carried = {k: v for k, v in self.fitness.items() if k not in current}  # ahead
+        self.summaries.append(_summary(self.generation, self.members, fitness))
+        previous = self.members
         self.generation += 1
-        self.fitness = {}
+        self.fitness = carried
         self.members = (
             []
             if self.finished
