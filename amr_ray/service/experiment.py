@@ -34,8 +34,10 @@ import uuid
 from collections.abc import Mapping
 from typing import Any
 
-from amr_ray.config import ConfigError, ExperimentConfig, from_dict, load_config, to_dict
+from amr_ray.config import ConfigError, ExperimentConfig, from_dict, load_run_config, to_dict
+from amr_ray.results import integrity
 from amr_ray.results.schema import RUN_MANIFEST, TRIALS, results_uri
+from amr_ray.service import preflight
 from amr_ray.service.checkpoints import checkpoints_uri
 
 # Tune's own per-trial CSV/JSON/TensorBoard loggers are not used: results go to Parquet.
@@ -66,12 +68,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def resolve_config(args: argparse.Namespace) -> ExperimentConfig:
-    overrides = list(args.overrides)
-    if args.storage:
-        overrides.append(f"storage={args.storage}")
-    if args.name:
-        overrides.append(f"name={args.name}")
-    cfg = load_config(args.config, overrides)
+    # --name and --storage literally (not through YAML: '2024' stays a string, '#' stays)
+    cfg = load_run_config(args.config, args.overrides, name=args.name, storage=args.storage)
     if "://" not in cfg.storage:
         # Tune needs an absolute local path; the driver's cwd is not the workers'.
         cfg = cfg.model_copy(update={"storage": os.path.abspath(cfg.storage)})
@@ -296,7 +294,10 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         cfg = resolve_config(args)
+        preflight.check_storage(cfg)
         manifest = check_store(cfg, args.resume)
+        if manifest is not None:  # damaged/foreign trial files: named, moved aside, re-run
+            integrity.resume_hook(results_path(cfg))
         recorded = recorded_fitness(cfg) if manifest is not None else {}
     except ConfigError as e:
         print(e, file=sys.stderr)
@@ -317,6 +318,7 @@ def run(args: argparse.Namespace) -> int:
     where = _init_ray(cfg, args.local)
     stop.install()  # after ray.init, which installs its own handlers
     try:
+        preflight.exit_if_cluster_refuses(cfg)
         run_id = _write_manifest(cfg, manifest)
         _drop_stale_checkpoints(cfg, recorded)
         tuner = build_tuner(cfg, run_id, recorded)
