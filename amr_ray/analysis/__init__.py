@@ -1,0 +1,1 @@
+"""Pure statistics and evaluation planning: no Ray, no file I/O."""
