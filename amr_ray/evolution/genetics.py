@@ -34,7 +34,9 @@ GENOME_SIZE = 25  # W1 (4x4, row = hidden unit), b1 (4), W2 (4), b2 (1)
 EPS = 1e-8  # the eps of the crossover weights w_i = f_i - min_j f_j + eps
 SEED_BOUND = 2**31  # trial seeds are ints in [0, 2**31)
 
-Arm = Literal["amr", "baseline"]
+# 'random' (a random genome drawn like generation 0) and 'shift' (plain DDPG with a constant
+# reward shift) are the controls of an `amr-ray evaluate` run (analysis/evaluation.py).
+Arm = Literal["amr", "baseline", "random", "shift"]
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -54,6 +56,10 @@ class Member:
     seed: int
     parent_ids: tuple[str, ...]
     mutated_genes: int
+    population: str | None = None  # None: the run's only population (the experiment name)
+    source_run_id: str | None = None  # evaluate runs: the run and trial the genome came from
+    source_trial_id: str | None = None
+    reward_shift: float = 0.0  # the 'shift' arm: r' = r + reward_shift
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -65,6 +71,10 @@ class Member:
             "seed": self.seed,
             "parent_ids": list(self.parent_ids),
             "mutated_genes": self.mutated_genes,
+            "population": self.population,
+            "source_run_id": self.source_run_id,
+            "source_trial_id": self.source_trial_id,
+            "reward_shift": self.reward_shift,
         }
 
     @classmethod
@@ -79,6 +89,12 @@ class Member:
             seed=int(d["seed"]),
             parent_ids=tuple(str(p) for p in d["parent_ids"]),
             mutated_genes=int(d["mutated_genes"]),
+            population=None if d.get("population") is None else str(d["population"]),
+            source_run_id=None if d.get("source_run_id") is None else str(d["source_run_id"]),
+            source_trial_id=(
+                None if d.get("source_trial_id") is None else str(d["source_trial_id"])
+            ),
+            reward_shift=float(d.get("reward_shift") or 0.0),
         )
 
 
