@@ -212,3 +212,145 @@ def write_run(
     if finish:
         writer.finish()
     return out
+
+
+# -- an `amr-ray evaluate` run ----------------------------------------------------------------
+EVAL_RUN_ID = "run-eval-0001"
+HELDOUT_SEEDS = (11, 22, 33, 44, 55, 66)
+HELDOUT_GENOMES = ("g002-amr-03", "g002-amr-02")  # source trial ids, best first
+HELDOUT_FAILED = ("g000-shift-10", "g000-shift-11")  # genome 1's shift on seeds 4 and 5
+MEASURE_COLUMNS = ("fitness", "eval_final", "eval_auc")
+
+
+def heldout_value(arm: str, rank: int | None, s: int, column: str) -> float:
+    """A trial's measure in the synthetic evaluate run: seed effect + arm effect + wobble."""
+    base = {"fitness": -1300.0, "eval_final": -8.0, "eval_auc": -12.0}[column] + 7.0 * s
+    scale = 1.0 if column == "fitness" else 0.1
+    wobble = scale * ((s * 7 + 3 * (rank or 0) + (2 if arm == "random" else 0)) % 5 - 2)
+    effect = {"amr": 12.0 - 4.0 * (rank or 0), "shift": 2.0, "random": -3.0, "baseline": 0.0}
+    return base + scale * effect[arm] + (0.0 if arm == "baseline" else wobble)
+
+
+def heldout_members(seeds: tuple[int, ...] = HELDOUT_SEEDS) -> list[dict[str, Any]]:
+    n = len(seeds)
+    out = []
+    for arm in ("amr", "baseline", "random", "shift"):
+        ranks = range(len(HELDOUT_GENOMES)) if arm in ("amr", "shift") else [None]
+        for rank in ranks:
+            for s, seed in enumerate(seeds):
+                j = s if rank is None else rank * n + s
+                out.append(
+                    {
+                        "key": member_key(0, arm, j),
+                        "member": j,
+                        "arm": arm,
+                        "rank": rank,
+                        "s": s,
+                        "seed": seed,
+                        "source_trial_id": None if rank is None else HELDOUT_GENOMES[rank],
+                        "reward_shift": 0.05 * (rank + 1) if arm == "shift" else None,
+                    }
+                )
+    return out
+
+
+def write_heldout_run(
+    storage: str,
+    *,
+    name: str = "reacher-eval",
+    env: str = "Reacher-v5",
+    source_name: str = "reacher-test",
+    source_run_id: str = RUN_ID,
+    seeds: tuple[int, ...] = HELDOUT_SEEDS,
+    failed: tuple[str, ...] = HELDOUT_FAILED,
+) -> str:
+    """An evaluate run's store as the contract has it (trials/ with eval_final, eval_auc,
+    population, source_run_id, source_trial_id, reward_shift; evaluations/), files written
+    directly: the writer of those columns is the eval helper's."""
+    import io
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from amr_ray.results.schema import TRIALS_SCHEMA
+    from amr_ray.results.store import Store
+    from amr_ray.results.writer import write_manifest
+
+    results = results_uri(storage, name)
+    store = Store.open(results)
+    members = heldout_members(seeds)
+    exp = experiment(name, env, generations=1, population=len(members) - len(seeds),
+                     baseline=len(seeds), episodes=5, storage=storage)  # fmt: skip
+    exp["evaluate"] = {
+        "source": {"name": source_name, "run_id": source_run_id, "results": "src/results"},
+        "spec": {
+            "source_run_id": source_run_id,
+            "generation": 2,
+            "measure": "score",
+            "top": len(HELDOUT_GENOMES),
+            "seed": 1,
+            "seeds": list(seeds),
+            "genomes": [
+                {"rank": k, "trial_id": t, "member": 3 - k, "value": -1100.0 - k,
+                 "genome": [0.1 * k] * 25, "reward_shift": 0.05 * (k + 1)}
+                for k, t in enumerate(HELDOUT_GENOMES)
+            ],
+        },
+    }  # fmt: skip
+    write_manifest(store, EVAL_RUN_ID, exp)
+    extra = [
+        pa.field("eval_final", pa.float64()),
+        pa.field("eval_auc", pa.float64()),
+        pa.field("population", pa.string()),
+        pa.field("source_run_id", pa.string()),
+        pa.field("source_trial_id", pa.string()),
+        pa.field("reward_shift", pa.float64()),
+    ]
+    schema = pa.schema([*TRIALS_SCHEMA, *extra])
+    eval_schema = pa.schema(
+        [("run_id", pa.string()), ("trial_id", pa.string()), ("generation", pa.int64()),
+         ("member", pa.int64()), ("arm", pa.string()), ("eval_index", pa.int64()),
+         ("after_episode", pa.int64()), ("eval_episode", pa.int64()),
+         ("env_seed", pa.int64()), ("return", pa.float64()), ("steps", pa.int64()),
+         ("schema_version", pa.int64())]
+    )  # fmt: skip
+
+    def parquet(rows: list[dict[str, Any]], sch: pa.Schema) -> bytes:
+        buf = io.BytesIO()
+        pq.write_table(pa.Table.from_pylist(rows, schema=sch), buf)
+        return buf.getvalue()
+
+    for m in members:
+        bad = m["key"] in failed
+        vals = {c: heldout_value(m["arm"], m["rank"], m["s"], c) for c in MEASURE_COLUMNS}
+        row = {f.name: None for f in schema}
+        row.update(
+            run_id=EVAL_RUN_ID, trial_id=m["key"], generation=0, member=m["member"],
+            arm=m["arm"], env_id=env, seed=m["seed"],
+            genome=[0.0] * 25 if m["arm"] in ("amr", "random") else None, parent_ids=[],
+            mutated_genes=0, fitness=None if bad else vals["fitness"],
+            augmented_fitness=None if bad else vals["fitness"], episodes=5, env_steps=250,
+            status="error" if bad else "ok", error="RuntimeError: injected" if bad else None,
+            eval_final=None if bad else vals["eval_final"],
+            eval_auc=None if bad else vals["eval_auc"], population=name,
+            source_run_id=source_run_id, source_trial_id=m["source_trial_id"],
+            reward_shift=m["reward_shift"], schema_version=1,
+        )  # fmt: skip
+        store.write_once(f"trials/generation=0/{m['key']}.parquet", parquet([row], schema))
+        if bad:
+            continue
+        # three evaluation points (after 0, 2, 4 learning episodes) of two episodes each,
+        # whose point means average to eval_auc and end at eval_final
+        final, auc = vals["eval_final"], vals["eval_auc"]
+        points = [auc - (final - auc) / 2, auc - (final - auc) / 2, final]
+        ev_rows = [
+            {"run_id": EVAL_RUN_ID, "trial_id": m["key"], "generation": 0,
+             "member": m["member"], "arm": m["arm"], "eval_index": i, "after_episode": 2 * i,
+             "eval_episode": e, "env_seed": 2**31 + e, "return": p + (0.5 if e else -0.5),
+             "steps": 50, "schema_version": 1}
+            for i, p in enumerate(points) for e in range(2)
+        ]  # fmt: skip
+        store.write_once(
+            f"evaluations/generation=0/{m['key']}.parquet", parquet(ev_rows, eval_schema)
+        )
+    return results

@@ -16,8 +16,20 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from _results_data import episode_return, write_run
+from _results_data import (
+    HELDOUT_FAILED,
+    HELDOUT_GENOMES,
+    HELDOUT_SEEDS,
+    RUN_ID,
+    episode_return,
+    heldout_value,
+    write_heldout_run,
+    write_run,
+)
+from scipy.stats import t as scipy_t
+from statsmodels.stats.multitest import multipletests
 
+from amr_ray.evolution.genetics import member_key
 from amr_ray.views import report
 
 GENS, POP, BASE, EPS = 3, 4, 2, 5
@@ -151,3 +163,105 @@ def test_empty_and_missing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert _json_report(str(tmp_path / "empty"))["runs"] == []
     assert report.main([str(tmp_path / "missing")]) == 2
     assert "no results at" in capsys.readouterr().err
+
+
+# -- held-out evaluation and per-measure statistics -------------------------------------------
+@pytest.fixture(scope="module")
+def heldout_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("heldout")
+    write_run(str(root), generations=GENS, population=POP, baseline=BASE, episodes=EPS)
+    write_heldout_run(str(root))
+    return root
+
+
+def _hand_pairs(arm: str, rank: int | None, against: str, column: str) -> tuple:
+    """(x, y) over the seeds where both trials are ok, from the generating function."""
+    n = len(HELDOUT_SEEDS)
+    xs, ys = [], []
+    for s in range(n):
+        keys = [
+            member_key(0, a, s if r is None else r * n + s)
+            for a, r in ((arm, rank if arm in ("amr", "shift") else None),
+                         (against, rank if against in ("amr", "shift") else None))
+        ]  # fmt: skip
+        if any(k in HELDOUT_FAILED for k in keys):
+            continue
+        xs.append(heldout_value(arm, rank if arm in ("amr", "shift") else None, s, column))
+        ys.append(heldout_value(against, rank if against in ("amr", "shift") else None, s, column))
+    return np.array(xs), np.array(ys)
+
+
+def test_heldout_section_against_hand_computation(heldout_store: Path) -> None:
+    runs = {r["name"]: r for r in _json_report(str(heldout_store))["runs"]}
+    h = runs["reacher-eval"]["heldout"]
+    assert runs["reacher-eval"]["in_run"] is None
+    assert h["genomes"] == list(HELDOUT_GENOMES)
+    assert h["source"]["run_id"] == RUN_ID and h["spec"]["generation"] == 2
+    comps = h["comparisons"]
+    # 2 genomes x 3 measures x 4 contrasts + 3 measures x random - baseline
+    assert len(comps) == 2 * 3 * 4 + 3
+    columns = {"score": "fitness", "eval_final": "eval_final", "eval_auc": "eval_auc"}
+    p_t = []
+    for c in comps:
+        lab = c["labels"]
+        x, y = _hand_pairs(lab["arm"], lab["genome_rank"], lab["against"], columns[c["measure"]])
+        assert c["n"] == len(x)
+        assert c["mean_diff"] == pytest.approx((x - y).mean())
+        assert c["pct"] == pytest.approx((x - y).mean() / abs(y.mean()) * 100)
+        wins = sum(a > b for a in x for b in y) + 0.5 * sum(a == b for a in x for b in y)
+        assert c["prob_improvement"] == pytest.approx(wins / (len(x) * len(y)))
+        d = x - y
+        if np.ptp(d) > 1e-9 * max(1.0, np.abs(d).max()):
+            t = d.mean() / (d.std(ddof=1) / math.sqrt(d.size))
+            assert c["p_t"] == pytest.approx(2 * scipy_t.sf(abs(t), d.size - 1))
+        else:
+            assert c["p_t"] is None
+        p_t.append(c["p_t"])
+        if len(x) < 5:
+            assert c["too_small"] and c["ci_low"] is None
+        else:
+            assert c["ci_low"] <= c["mean_diff"] <= c["ci_high"]
+    # genome 1's shift lost two seeds: n = 4 < 5, "n too small"
+    small = [c for c in comps if c["labels"]["arm"] == "shift" and c["labels"]["genome_rank"] == 1]
+    assert small and all(c["n"] == 4 and c["too_small"] for c in small)
+    # Holm over the whole table (the p that exist), checked against statsmodels
+    have = [i for i, p in enumerate(p_t) if p is not None]
+    _, expected, _, _ = multipletests([p_t[i] for i in have], method="holm")
+    assert [comps[i]["p_holm"] for i in have] == pytest.approx(list(expected))
+
+    # the source run gets the held-out AMR - baseline lines, before its in-run figures
+    src = runs["reacher-test"]
+    assert [e["name"] for e in src["heldout_runs"]] == ["reacher-eval"]
+    linked = src["heldout_runs"][0]["comparisons"]
+    assert len(linked) == 6 and all(c["labels"]["arm"] == "amr" for c in linked)
+    assert src["in_run"]["note"].startswith("selection-biased")
+    assert {c["labels"]["scope"] for c in src["in_run"]["comparisons"]} == {
+        "all generations",
+        f"generation {GENS - 1}",
+    }
+    last = [c for c in src["in_run"]["comparisons"] if c["labels"]["scope"] != "all generations"]
+    assert last[0]["n"] == BASE and last[0]["too_small"]  # 2 pairs: no CI
+
+
+def test_heldout_text_and_markdown(heldout_store: Path) -> None:
+    buf = io.StringIO()
+    assert report.run_report(str(heldout_store), None, "text", stdout=buf) == 0
+    text = buf.getvalue()
+    src_block = text[text.index("\nrun reacher-test (") :]
+    first = src_block.index("held-out evaluation of this run: run reacher-eval")
+    assert first < src_block.index("in-run figures (selection-biased)") < src_block.index(" gen ")
+    assert "best generation 2 (selection-biased" in src_block
+    assert "per measure, in-run (selection-biased" in src_block
+    eval_block = text[text.index("run reacher-eval (") : text.index("\nrun reacher-test (")]
+    assert "source run reacher-test (run_id run-test-0001), generation 2, top 2" in eval_block
+    assert "genome #1 g002-amr-02" in eval_block and "[n too small]" in eval_block
+    assert "random genome - baseline" in eval_block and " gen " not in eval_block
+    assert "n too small for a CI" in src_block  # the old last-generation line, n = 2
+
+    buf = io.StringIO()
+    assert report.run_report(str(heldout_store), None, "markdown", stdout=buf) == 0
+    md = buf.getvalue()
+    assert "**Held-out evaluation** (fresh seeds, not selection-biased)" in md
+    assert "**Held-out evaluation of this run**: run `reacher-eval`" in md
+    assert "| learning score | #0 g002-amr-03 | AMR - baseline | 6 |" in md
+    assert "| n too small |" in md

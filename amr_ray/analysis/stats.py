@@ -81,6 +81,11 @@ def _finite_pairs(a: ArrayLike, b: ArrayLike) -> tuple[FloatArray, FloatArray]:
     return x[ok], y[ok]
 
 
+def _no_spread(d: FloatArray) -> bool:
+    """All values equal up to rounding (relative 1e-9): tests and BCa are undefined there."""
+    return d.size == 0 or float(np.ptp(d)) <= 1e-9 * max(1.0, float(np.abs(d).max()))
+
+
 def _none_if_nan(x: Any) -> float | None:
     v = float(x)
     return v if math.isfinite(v) else None
@@ -92,7 +97,7 @@ def paired_t_pvalue(amr: ArrayLike, baseline: ArrayLike) -> float | None:
     pairs or differences without spread (the t statistic is then undefined)."""
     x, y = _finite_pairs(amr, baseline)
     d = x - y
-    if d.size < 2 or np.ptp(d) == 0.0:
+    if d.size < 2 or _no_spread(d):
         return None
     return _none_if_nan(sps.ttest_rel(x, y).pvalue)
 
@@ -117,13 +122,13 @@ def bca_ci(
 ) -> tuple[float, float]:
     """BCa bootstrap CI of `statistic` (default the mean) via `scipy.stats.bootstrap`.
 
-    Values without spread have the degenerate interval [v, v] (BCa's acceleration is 0/0
-    there). Needs at least 2 values.
+    Values without spread (up to rounding) have the degenerate interval [v, v] (BCa's
+    acceleration is 0/0 there). Needs at least 2 values.
     """
     x = np.asarray(values, dtype=np.float64).ravel()
     if x.size < 2:
         raise ValueError("bca_ci: needs at least 2 values")
-    if np.ptp(x) == 0.0:
+    if _no_spread(x):
         v = float(statistic(x))
         return v, v
     res = sps.bootstrap(

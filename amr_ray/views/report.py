@@ -87,6 +87,7 @@ def build_run_report(res: Results, *, n_boot: int = 10_000, seed: int = 0) -> di
         },
         "paper": paper_reference(info.env_id or _first_env(res)),
         "figures": [],
+        **statistics_sections(res, seed=seed),
     }
 
 
@@ -94,6 +95,65 @@ def _first_env(res: Results) -> str | None:
     """The env id from the rows, for a store without run.json."""
     envs = res.trials().env_id.dropna()
     return None if envs.empty else str(envs.iloc[0])
+
+
+# -- statistics per measure (analysis/stats.py, analysis/compare.py) ------------------------
+def statistics_sections(res: Results, *, seed: int = 0) -> dict[str, Any]:
+    """`in_run` (GA runs: selection-biased) and `heldout` (`amr-ray evaluate` runs), and
+    `heldout_runs` (filled by `link_heldout`: evaluations of this run found beside it)."""
+    from amr_ray.analysis import compare
+
+    trials = res.trials()
+    manifest = res.info.manifest
+    measures = compare.available_measures(trials)
+    out: dict[str, Any] = {"measures": measures, "in_run": None, "heldout": None}
+    out["heldout_runs"] = []
+    if compare.is_heldout(trials, manifest):
+        evaluate = (manifest.get("config") or {}).get("evaluate") or {}
+        comps = compare.heldout_comparisons(trials, seed=seed)
+        out["heldout"] = {
+            "source": evaluate.get("source") or {},
+            "spec": evaluate.get("spec") or {},
+            "genomes": compare.genome_ids(trials),
+            "family": "Holm over every comparison of this table (t-test p; Wilcoxon likewise)",
+            "comparisons": [_clean_dict(c.to_dict()) for c in comps],
+        }
+    else:
+        comps = compare.in_run_comparisons(trials, seed=seed)
+        out["in_run"] = {
+            "note": compare.SELECTION_BIAS_NOTE,
+            "family": "Holm over every comparison of this table (t-test p; Wilcoxon likewise)",
+            "comparisons": [_clean_dict(c.to_dict()) for c in comps],
+        }
+    return out
+
+
+def _clean_dict(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: (_clean_dict(v) if isinstance(v, dict) else _clean(v)) for k, v in d.items()}
+
+
+def link_heldout(reports: Sequence[dict[str, Any]]) -> None:
+    """Give each GA run's report the held-out evaluations of it (by source run id)."""
+    by_run = {r["run_id"]: r for r in reports if r.get("run_id") and r.get("heldout") is None}
+    for r in reports:
+        h = r.get("heldout")
+        src = (h or {}).get("source") or {}
+        target = by_run.get(src.get("run_id"))
+        if h is None or target is None:
+            continue
+        target["heldout_runs"].append(
+            {
+                "name": r["name"],
+                "results": r["results"],
+                "env_id": r["env_id"],
+                "spec": h["spec"],
+                "comparisons": [
+                    c
+                    for c in h["comparisons"]
+                    if c["labels"].get("arm") == "amr" and c["labels"].get("against") == "baseline"
+                ],
+            }
+        )
 
 
 # -- figures ---------------------------------------------------------------------------------
@@ -210,6 +270,8 @@ def _improvement_lines(r: dict[str, Any]) -> list[str]:
             out.append(f"{which} generation: n/a")
             continue
         partial = "" if i["complete"] else " (partial)"
+        if which == "best":
+            partial += " (selection-biased: a max over noisy generation means)"
         out.append(
             f"{which} generation {i['generation']}{partial}: {_pct(i['pct_vs_pooled'])} vs pooled"
             f" baseline, {_pct(i['pct_vs_generation'])} vs same-generation baseline"
@@ -220,10 +282,17 @@ def _improvement_lines(r: dict[str, Any]) -> list[str]:
 def _paired_line(p: dict[str, Any] | None, what: str) -> str:
     if p is None:
         return f"paired ({what}): no same-seed pairs"
+    from amr_ray.analysis.stats import MIN_N
+
     ci = round(p["ci"] * 100)
+    interval = (
+        "[n too small for a CI]"
+        if p["n"] < MIN_N
+        else f"[{ci}% CI {p['ci_low']:+.2f}, {p['ci_high']:+.2f}]"
+    )
     return (
         f"paired ({what}, same seed, AMR j vs baseline j): n={p['n']}, mean diff "
-        f"{p['mean_diff']:+.2f} [{ci}% CI {p['ci_low']:+.2f}, {p['ci_high']:+.2f}], "
+        f"{p['mean_diff']:+.2f} {interval}, "
         f"{_pct(p['pct'])}, AMR better in {p['wins']}/{p['n']}"
     )
 
@@ -245,6 +314,125 @@ def _header(r: dict[str, Any]) -> list[str]:
     ]
 
 
+def _p(x: Any) -> str:
+    if x is None:
+        return "n/a"
+    return "<0.001" if x < 0.001 else f"{x:.3f}"
+
+
+def _measure_label(m: str) -> str:
+    from amr_ray.analysis.compare import MEASURE_LABELS
+
+    return MEASURE_LABELS.get(m, m)
+
+
+def _what(c: dict[str, Any]) -> str:
+    lab = c["labels"]
+    if "scope" in lab:
+        return str(lab["scope"])
+    if lab.get("genome") is None:
+        return "all seeds"
+    return f"#{lab['genome_rank']} {lab['genome']}"
+
+
+def _contrast(c: dict[str, Any]) -> str:
+    from amr_ray.analysis.compare import ARM_LABELS
+
+    lab = c["labels"]
+    return lab.get("contrast") or f"{ARM_LABELS[lab['arm']]} - {ARM_LABELS[lab['against']]}"
+
+
+def _diff_ci(c: dict[str, Any]) -> str:
+    if c["mean_diff"] is None:
+        return "n/a"
+    if c["too_small"]:
+        return f"{c['mean_diff']:+.2f} [n too small]"
+    return f"{c['mean_diff']:+.2f} [{c['ci_low']:+.2f}, {c['ci_high']:+.2f}]"
+
+
+def _prob(c: dict[str, Any]) -> str:
+    if c["prob_improvement"] is None:
+        return "n/a"
+    if c["prob_ci_low"] is None:
+        return f"{c['prob_improvement']:.2f}"
+    return f"{c['prob_improvement']:.2f} [{c['prob_ci_low']:.2f}, {c['prob_ci_high']:.2f}]"
+
+
+_STAT_HEAD = (
+    f"{'measure':<16} {'what':<22} {'contrast':<26} {'n':>4} {'mean diff [95% CI]':>30}"
+    f" {'vs |Y|':>8} {'p Holm':>7} {'pW Holm':>7}  P(X>Y) [95% CI]"
+)
+
+
+def _stat_row(c: dict[str, Any]) -> str:
+    return (
+        f"{_measure_label(c['measure']):<16} {_what(c):<22} {_contrast(c):<26} {c['n']:>4}"
+        f" {_diff_ci(c):>30} {_pct(c['pct']):>8} {_p(c['p_holm']):>7}"
+        f" {_p(c['p_wilcoxon_holm']):>7}  {_prob(c)}"
+    )
+
+
+_STAT_LEGEND = (
+    "X - Y on the same trial seeds: mean difference, BCa bootstrap 95% CI (none below "
+    "{min_n} pairs: 'n too small'), % of |mean Y|, p of the paired t-test and of the Wilcoxon "
+    "signed-rank test (pW), both Holm-corrected over this table, P(X > Y) with a stratified "
+    "bootstrap CI"
+)
+
+
+def _spec_line(spec: dict[str, Any], source: dict[str, Any] | None) -> str:
+    """What was re-run; `source` None: the source is the run being reported."""
+    src = "" if source is None else (source.get("name") or source.get("results") or "?")
+    rid = None if source is None else (source.get("run_id") or spec.get("source_run_id"))
+    return (
+        (f"source run {src} (run_id {rid}), " if source is not None else "")
+        + f"generation {spec.get('generation')}, top {spec.get('top')} by"
+        f" {spec.get('measure')}, {len(spec.get('seeds') or [])} fresh seeds"
+        f" (evaluate seed {spec.get('seed')})"
+    )
+
+
+def _genome_lines(spec: dict[str, Any]) -> list[str]:
+    return [
+        f"genome #{g['rank']} {g['trial_id']}: source {spec.get('measure')} {g['value']:.2f},"
+        f" reward shift {g['reward_shift']:+.4f} per step"
+        for g in spec.get("genomes") or []
+    ]
+
+
+def _min_n(comps: Sequence[dict[str, Any]]) -> int:
+    return int(comps[0]["min_n"]) if comps else 5
+
+
+def statistics_text(r: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """(lines that come first: held-out evaluations; lines of the in-run section)."""
+    first: list[str] = []
+    h = r.get("heldout")
+    if h is not None:
+        comps = h["comparisons"]
+        first.append("held-out evaluation (fresh seeds, not selection-biased): ")
+        first[-1] += _spec_line(h["spec"], h["source"])
+        first += ["  " + x for x in _genome_lines(h["spec"])]
+        first += ["  " + _STAT_HEAD] + ["  " + _stat_row(c) for c in comps]
+        first.append("  " + _STAT_LEGEND.format(min_n=_min_n(comps)))
+    for e in r.get("heldout_runs") or []:
+        comps = e["comparisons"]
+        first.append(
+            f"held-out evaluation of this run: run {e['name']} on {e['env_id']}"
+            f" (fresh seeds, not selection-biased), {_spec_line(e['spec'], None)}"
+        )
+        first += ["  " + _STAT_HEAD] + ["  " + _stat_row(c) for c in comps]
+        first.append(f"  (Holm over the whole table of run {e['name']})")
+    in_run: list[str] = []
+    i = r.get("in_run")
+    if i is not None and i["comparisons"]:
+        comps = i["comparisons"]
+        in_run.append(f"per measure, in-run ({i['note']}):")
+        in_run += ["  " + _STAT_HEAD] + ["  " + _stat_row(c) for c in comps]
+        in_run.append("  " + _STAT_LEGEND.format(min_n=_min_n(comps)))
+    return first, in_run
+
+
 def render_text(reports: Sequence[dict[str, Any]]) -> str:
     lines: list[str] = []
     for env, runs in _by_env(reports):
@@ -252,6 +440,14 @@ def render_text(reports: Sequence[dict[str, Any]]) -> str:
         for r in runs:
             lines.append(f"run {r['name']} (run_id {r['run_id']}): {r['results']}")
             lines += ["  " + x for x in _header(r)]
+            first, in_run = statistics_text(r)
+            lines += ["  " + x for x in first]
+            if r.get("heldout") is not None:  # an evaluate run: no GA generations to show
+                lines += ["  " + _paper_line(r)] + [f"  figure: {f}" for f in r["figures"]]
+                lines.append("")
+                continue
+            if first:
+                lines.append("  in-run figures (selection-biased):")
             lines.append(
                 f"  {'gen':>4} {'AMR n':>5} {'AMR mean +/- std':>22} {'AMR best':>10}"
                 f" {'base n':>6} {'baseline mean +/- std':>24} {'vs pooled':>9}"
@@ -270,6 +466,7 @@ def render_text(reports: Sequence[dict[str, Any]]) -> str:
             lines += ["  improvement: " + x for x in _improvement_lines(r)]
             lines.append("  " + _paired_line(r["paired"]["all"], "all generations"))
             lines.append("  " + _paired_line(r["paired"]["last"], _last_paired(r)))
+            lines += ["  " + x for x in in_run]
             lines.append("  " + _paper_line(r))
             for f in r["figures"]:
                 lines.append(f"  figure: {f}")
@@ -284,10 +481,16 @@ def render_markdown(reports: Sequence[dict[str, Any]]) -> str:
         for r in runs:
             lines += [f"### Run `{r['name']}`", "", f"Results: `{r['results']}`", ""]
             lines += [f"- {x}" for x in _header(r)]
+            lines += statistics_markdown(r, first=True)
+            if r.get("heldout") is not None:  # an evaluate run: no GA generations to show
+                lines += [f"- {_paper_line(r)}", ""]
+                lines += [f"![{os.path.basename(f)}]({f})" for f in r["figures"]] + [""]
+                continue
             lines += [f"- improvement: {x}" for x in _improvement_lines(r)]
             lines.append(f"- {_paired_line(r['paired']['all'], 'all generations')}")
             lines.append(f"- {_paired_line(r['paired']['last'], _last_paired(r))}")
             lines += [f"- {_paper_line(r)}", ""]
+            lines += statistics_markdown(r, first=False)
             lines += [
                 "| gen | complete | AMR n | AMR mean | AMR std | AMR best | baseline n |"
                 " baseline mean | baseline std | vs pooled baseline |",
@@ -306,6 +509,59 @@ def render_markdown(reports: Sequence[dict[str, Any]]) -> str:
                 lines.append(f"![{os.path.basename(f)}]({f})")
             lines.append("")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _md_table(comps: Sequence[dict[str, Any]]) -> list[str]:
+    out = [
+        "| measure | what | contrast | n | mean diff | 95% CI | vs \\|Y\\| | p (Holm) |"
+        " p Wilcoxon (Holm) | P(X>Y) |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for c in comps:
+        ci = (
+            "n too small"
+            if c["too_small"]
+            else (
+                f"[{c['ci_low']:+.2f}, {c['ci_high']:+.2f}]" if c["ci_low"] is not None else "n/a"
+            )
+        )
+        diff = "n/a" if c["mean_diff"] is None else f"{c['mean_diff']:+.2f}"
+        out.append(
+            f"| {_measure_label(c['measure'])} | {_what(c)} | {_contrast(c)} | {c['n']} |"
+            f" {diff} | {ci} | {_pct(c['pct'])} | {_p(c['p_holm'])} |"
+            f" {_p(c['p_wilcoxon_holm'])} | {_prob(c)} |"
+        )
+    return out
+
+
+def statistics_markdown(r: dict[str, Any], *, first: bool) -> list[str]:
+    """Held-out tables (first=True, they come first) or the in-run table (first=False)."""
+    lines: list[str] = []
+    if first:
+        h = r.get("heldout")
+        if h is not None:
+            lines += ["", "**Held-out evaluation** (fresh seeds, not selection-biased): "]
+            lines[-1] += _spec_line(h["spec"], h["source"])
+            lines += [""] + [f"- {x}" for x in _genome_lines(h["spec"])] + [""]
+            lines += _md_table(h["comparisons"])
+            lines += ["", _STAT_LEGEND.format(min_n=_min_n(h["comparisons"])) + ".", ""]
+        for e in r.get("heldout_runs") or []:
+            lines += [
+                "",
+                f"**Held-out evaluation of this run**: run `{e['name']}` on {e['env_id']}"
+                f" (fresh seeds, not selection-biased), {_spec_line(e['spec'], None)}",
+                "",
+            ]
+            lines += [*_md_table(e["comparisons"]), ""]
+        if lines and r.get("in_run"):
+            lines += ["In-run figures (selection-biased) follow.", ""]
+        return lines
+    i = r.get("in_run")
+    if i is not None and i["comparisons"]:
+        lines += [f"Per measure, in-run ({i['note']}):", ""]
+        lines += _md_table(i["comparisons"])
+        lines += ["", _STAT_LEGEND.format(min_n=_min_n(i["comparisons"])) + ".", ""]
+    return lines
 
 
 def _by_env(reports: Sequence[dict[str, Any]]) -> list[tuple[str, list[dict[str, Any]]]]:
@@ -358,6 +614,7 @@ def run_report(
             reports.append(rep)
         finally:
             res.close()
+    link_heldout(reports)
     if fmt == "json":
         stdout.write(json.dumps({"results": results, "runs": reports}, indent=2, allow_nan=False))
         stdout.write("\n")
