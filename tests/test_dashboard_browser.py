@@ -18,7 +18,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from _results_data import reports, trial_config, write_run
+from _results_data import reports, trial_config, write_heldout_run, write_run
 
 from amr_ray.results.writer import write_trial
 from amr_ray.views import dashboard
@@ -94,6 +94,7 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
         finish=False,
     )
     write_run(str(root), name="ant-test", env="Ant-v5", generations=2, population=2, baseline=1)
+    write_heldout_run(str(root))  # an `amr-ray evaluate` of reacher-test
     return root
 
 
@@ -173,6 +174,67 @@ def test_dashboard_renders_and_filters(browser: object, server: int, store: Path
     expect(page.get_by_text("15 / 18")).to_be_visible(timeout=20_000)
     assert errors == []
     assert external == []  # no CDN, no telemetry
+    page.close()
+
+
+def _svg_texts(locator: object) -> set[str]:
+    return set(locator.locator("svg text").evaluate_all("ts => ts.map(t => t.textContent)"))
+
+
+def test_dashboard_evaluation_view(browser: object, server: int) -> None:
+    from playwright.sync_api import expect
+
+    page, errors, external = _open(browser, server)
+    page.wait_for_selector(".vega-embed canvas, .vega-embed svg", timeout=60_000)
+    runs = page.get_by_role("combobox", name="run / environment")
+    runs.click()
+    page.get_by_role("option", name="reacher-eval (Reacher-v5)").click()
+    expect(page.get_by_text("Generation 1 of 1 (g000)", exact=False)).to_be_visible(timeout=30_000)
+    page.get_by_role("tab", name="Evaluation").click()
+    expect(page.get_by_text("Held-out evaluation", exact=False).first).to_be_visible()
+    expect(page.get_by_text("top 2 by score, 6 fresh seeds", exact=False)).to_be_visible()
+    # (a rerun keeps the previous run's elements until it is done: wait for them to go)
+    paired = page.get_by_text("Paired differences with 95% CIs (learning score", exact=False)
+    expect(paired).to_have_count(1, timeout=30_000)
+    expect(paired).to_be_visible()
+    panel = page.get_by_role("tabpanel", name="Evaluation")
+    charts = panel.locator(".vega-embed")
+    expect(charts.nth(1)).to_be_visible(timeout=30_000)  # differences, then curves
+    page.wait_for_timeout(1500)
+    diff_labels = _svg_texts(charts.nth(0))
+    assert {
+        "AMR - baseline",
+        "shift - baseline",
+        "AMR - shift",
+        "AMR - random genome",
+    } <= diff_labels, sorted(diff_labels)
+    assert {"#0 g002-amr-03", "#1 g002-amr-02"} <= diff_labels, diff_labels
+    assert "paired difference X - Y (95% CI)" in diff_labels
+    curve_labels = _svg_texts(charts.nth(1))
+    assert "learning episodes before the evaluation" in curve_labels, curve_labels
+    assert {"AMR g002-amr-03", "baseline", "random genome", "shift g002-amr-02"} <= curve_labels
+    # genome 1's shift control lost two seeds: n = 4, no CI
+    expect(panel.get_by_text("n too small").first).to_be_visible()
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "dashboard-evaluation.png"), full_page=True)
+    panel.get_by_text("final evaluation", exact=True).click()
+    expect(
+        page.get_by_text("Paired differences with 95% CIs (final evaluation", exact=False)
+    ).to_be_visible()
+
+    # the source run's Evaluation view: in-run, labelled selection-biased, pointing at it
+    runs.click()
+    page.get_by_role("option", name="reacher-test (Reacher-v5)").click()
+    expect(page.get_by_text("Generation 3 of 3 (g002)", exact=False)).to_be_visible(timeout=30_000)
+    page.get_by_role("tab", name="Evaluation").click()
+    in_run = page.get_by_text("In-run comparisons — selection-biased", exact=False)
+    expect(in_run).to_have_count(1, timeout=30_000)
+    expect(in_run).to_be_visible()
+    expect(
+        page.get_by_text("Held-out evaluation of this run: reacher-eval", exact=False)
+    ).to_be_visible()
+    assert errors == []
+    assert external == []
     page.close()
 
 

@@ -66,9 +66,65 @@ def _load_run(uri: str, fp: tuple[Any, ...]) -> dict[str, Any]:  # fp: part of t
             "pooled": res.baseline_pooled(),
             "improvement": {k: (v.to_dict() if v else None) for k, v in imp.items()},
             "paired": paired.to_dict() if paired else None,
+            **_evaluation_data(res),
         }
     finally:
         res.close()
+
+
+def _evaluation_data(res: Results) -> dict[str, Any]:
+    """What the Evaluation view shows: paired statistics per measure (held-out or in-run)
+    and the evaluation curves."""
+    from amr_ray.analysis import compare
+    from amr_ray.results import heldout
+
+    trials = res.trials()
+    is_heldout = not trials.empty and compare.is_heldout(trials, res.info.manifest)
+    if trials.empty:
+        comps = []
+    elif is_heldout:
+        comps = compare.heldout_comparisons(trials, n_resamples=4_999)
+    else:
+        comps = compare.in_run_comparisons(trials, n_resamples=4_999)
+    evaluate = (res.info.manifest.get("config") or {}).get("evaluate") or {}
+    return {
+        "heldout": is_heldout,
+        "evaluate": evaluate,
+        "comparisons": comparison_frame([c.to_dict() for c in comps]),
+        "eval_curves": heldout.evaluation_curves(res, file_cache()),
+    }
+
+
+def comparison_frame(comps: list[dict[str, Any]]) -> pd.DataFrame:
+    """One row per paired comparison, flat (labels as columns)."""
+    from amr_ray.analysis.compare import ARM_LABELS, MEASURE_LABELS
+
+    rows = []
+    for c in comps:
+        lab = c["labels"]
+        genome = lab.get("genome")
+        rank = lab.get("genome_rank")
+        rows.append(
+            {
+                "measure": MEASURE_LABELS.get(c["measure"], c["measure"]),
+                "genome": lab.get("scope")
+                or ("all seeds" if genome is None else f"#{rank} {genome}"),
+                "contrast": lab.get("contrast")
+                or f"{ARM_LABELS[lab['arm']]} - {ARM_LABELS[lab['against']]}",
+                "n": c["n"],
+                "mean diff": c["mean_diff"],
+                "ci low": c["ci_low"],
+                "ci high": c["ci_high"],
+                "% vs |Y|": c["pct"],
+                "p (Holm)": c["p_holm"],
+                "p Wilcoxon (Holm)": c["p_wilcoxon_holm"],
+                "P(X>Y)": c["prob_improvement"],
+                "note": c["note"] or "",
+            }
+        )
+    cols = ["measure", "genome", "contrast", "n", "mean diff", "ci low", "ci high", "% vs |Y|",
+            "p (Holm)", "p Wilcoxon (Holm)", "P(X>Y)", "note"]  # fmt: skip
+    return pd.DataFrame(rows, columns=cols)
 
 
 # -- helpers ----------------------------------------------------------------------------------
@@ -304,7 +360,8 @@ def trials_section(data: dict[str, Any], run_key: str) -> None:
         st.info("No trials written yet.")
         return
     c = st.columns([1, 2, 2])
-    arm = c[0].radio("arm", ["all", "amr", "baseline"], horizontal=True, key="arm_filter")
+    arms = ["amr", "baseline", *sorted(set(t.arm.dropna()) - {"amr", "baseline"})]
+    arm = c[0].radio("arm", ["all", *arms], horizontal=True, key="arm_filter")
     statuses = list(STATUSES) + sorted(set(t.status.dropna()) - set(STATUSES))
     chosen = c[1].multiselect("status", statuses, default=statuses, key=f"status-{run_key}")
     glo, ghi = int(t.generation.min()), int(t.generation.max())
@@ -332,6 +389,10 @@ def trials_section(data: dict[str, Any], run_key: str) -> None:
         "wall_s",
         "node_id",
         "error",
+        "eval_final",
+        "eval_auc",
+        "source_trial_id",
+        "reward_shift",
     ]
     view = view[[c for c in cols if c in view.columns]].copy()
     view["error"] = view.error.map(
@@ -458,6 +519,106 @@ def lineage_section(data: dict[str, Any]) -> None:
     )
 
 
+def _diff_chart(df: pd.DataFrame) -> alt.TopLevelMixin:
+    """Mean paired difference (point) and its 95% CI (rule) per contrast, by genome."""
+    base = alt.Chart(df).encode(
+        y=alt.Y("contrast:N", title=None, sort=None, axis=alt.Axis(labelLimit=400)),
+        yOffset=alt.YOffset("genome:N"),
+        color=alt.Color("genome:N", title="genome"),
+    )
+    tooltip = ["genome", "contrast", "n", alt.Tooltip("mean diff:Q", format="+.2f"),
+               alt.Tooltip("ci low:Q", format="+.2f"), alt.Tooltip("ci high:Q", format="+.2f"),
+               alt.Tooltip("p (Holm):Q", format=".3f"), alt.Tooltip("P(X>Y):Q", format=".2f"),
+               "note"]  # fmt: skip
+    rules = base.mark_rule(strokeWidth=2).encode(
+        x=alt.X("ci low:Q", title="paired difference X - Y (95% CI)"), x2="ci high:Q"
+    )
+    points = base.mark_point(filled=True, size=70).encode(x="mean diff:Q", tooltip=tooltip)
+    zero = alt.Chart(pd.DataFrame({"x": [0.0]})).mark_rule(color="black").encode(x="x:Q")
+    height = max(160, 34 * df.contrast.nunique() * max(1, df.genome.nunique()) // 2)
+    return (zero + rules + points).properties(height=height)
+
+
+def evaluation_section(info: RunInfo, data: dict[str, Any], runs: list[RunInfo]) -> None:
+    from amr_ray.results.heldout import heldout_runs_of
+
+    comps = data["comparisons"]
+    if data["heldout"]:
+        spec = data["evaluate"].get("spec") or {}
+        source = data["evaluate"].get("source") or {}
+        st.markdown(
+            f"**Held-out evaluation** of run `{source.get('name', '?')}` (run_id "
+            f"`{source.get('run_id') or spec.get('source_run_id')}`): generation "
+            f"{spec.get('generation')}, top {spec.get('top')} by {spec.get('measure')}, "
+            f"{len(spec.get('seeds') or [])} fresh seeds — not selection-biased"
+        )
+    else:
+        st.markdown(
+            "**In-run comparisons** — selection-biased: the GA selected these genomes on the "
+            "same noisy runs. A held-out re-run: `amr-ray evaluate RESULTS`."
+        )
+        for other in heldout_runs_of(runs, info.run_id):
+            st.info(f"Held-out evaluation of this run: **{other.name}** (pick it in the sidebar)")
+    if comps.empty:
+        st.info("No paired comparisons yet.")
+    else:
+        measures = list(dict.fromkeys(comps.measure))
+        measure = st.radio("measure", measures, horizontal=True, key=f"eval_measure-{info.uri}")
+        sub = comps[comps.measure == measure]
+        st.markdown(
+            f"**Paired differences with 95% CIs** ({measure}; BCa bootstrap, none below "
+            "5 pairs: 'n too small')"
+        )
+        with_ci = sub.dropna(subset=["ci low", "ci high"])
+        if with_ci.empty:
+            st.caption("n too small for confidence intervals")
+        else:
+            show_chart(_diff_chart(with_ci))
+        show_table(
+            sub,
+            column_config={
+                c: st.column_config.NumberColumn(format="%.3f")
+                for c in ("mean diff", "ci low", "ci high", "% vs |Y|", "p (Holm)",
+                          "p Wilcoxon (Holm)", "P(X>Y)")
+            },
+        )  # fmt: skip
+        st.caption(
+            "X - Y on the same trial seeds; p: paired t-test and Wilcoxon signed-rank, "
+            "Holm-corrected over all comparisons of this run; P(X>Y): rliable's probability "
+            "of improvement"
+        )
+    curves = data["eval_curves"]
+    st.markdown("**Evaluation curves** — noise-free evaluation return by learning episode")
+    if curves.empty:
+        st.info("No evaluations written (agent.eval_every = 0, or no trial finished yet).")
+        return
+    from amr_ray.analysis.compare import ARM_LABELS
+
+    cv = curves.copy()
+    if not data["heldout"]:
+        cv = cv[cv.generation == cv.generation.max()]
+    cv["series"] = [
+        ARM_LABELS.get(a, a) + ("" if g is None or pd.isna(g) else f" {g}")
+        for a, g in zip(cv.arm, cv.genome, strict=True)
+    ]
+    cv["lo"] = cv["mean"] - cv.se.fillna(0.0)
+    cv["hi"] = cv["mean"] + cv.se.fillna(0.0)
+    base = alt.Chart(cv).encode(
+        x=alt.X("after_episode:Q", title="learning episodes before the evaluation"),
+        color=alt.Color("series:N", title=None),
+    )
+    band = base.mark_area(opacity=0.15).encode(
+        y=alt.Y("lo:Q", title="mean evaluation return", scale=alt.Scale(zero=False)), y2="hi:Q"
+    )
+    line = base.mark_line(point=True).encode(
+        y="mean:Q",
+        tooltip=["series", "after_episode", alt.Tooltip("mean:Q", format=".2f"), "n"],
+    )
+    show_chart((band + line).properties(height=320))
+    if not data["heldout"]:
+        st.caption(f"generation {int(cv.generation.max())}, mean ± s.e. over trials")
+
+
 def run_view(info: RunInfo) -> None:
     data = load_run(info.uri)
     progress_section(info, data)
@@ -466,7 +627,7 @@ def run_view(info: RunInfo) -> None:
         return
     # widgets whose range depends on the run get a key per run (state must not leak)
     run_key = hashlib.sha1(info.uri.encode()).hexdigest()[:10]
-    tabs = st.tabs(["Fitness", "Learning curves", "Trials", "Genomes", "Lineage"])
+    tabs = st.tabs(["Fitness", "Learning curves", "Trials", "Genomes", "Lineage", "Evaluation"])
     with tabs[0]:
         fitness_section(data)
     with tabs[1]:
@@ -477,6 +638,8 @@ def run_view(info: RunInfo) -> None:
         genomes_section(data)
     with tabs[4]:
         lineage_section(data)
+    with tabs[5]:
+        evaluation_section(info, data, load_runs(results_root()))
 
 
 def main() -> None:

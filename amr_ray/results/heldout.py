@@ -1,0 +1,101 @@
+"""Reads for the held-out evaluation views (report and dashboard): read only.
+
+- `evaluation_points(res)`: the rows of `evaluations/` (one per evaluation episode), read
+  through query.py's loaders;
+- `evaluation_curves(res)`: per arm (and source genome) and evaluation point, the mean over
+  trials of each trial's point mean, with its standard error;
+- `heldout_runs_of(runs, run_id)`: the `amr-ray evaluate` runs, among `runs`, of a source run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from amr_ray.results.query import FileCache, Results, RunInfo, _load_table
+
+try:  # the eval helper's schema names evaluations/ (TEAM.md contract)
+    from amr_ray.results.schema import EVALUATIONS, EVALUATIONS_SCHEMA  # type: ignore[attr-defined]
+except ImportError:  # until it lands: the contract's columns
+    EVALUATIONS = "evaluations"
+    EVALUATIONS_SCHEMA = pa.schema(
+        [
+            ("run_id", pa.string()),
+            ("trial_id", pa.string()),
+            ("generation", pa.int64()),
+            ("member", pa.int64()),
+            ("arm", pa.string()),
+            ("eval_index", pa.int64()),
+            ("after_episode", pa.int64()),
+            ("eval_episode", pa.int64()),
+            ("env_seed", pa.int64()),
+            ("return", pa.float64()),
+            ("steps", pa.int64()),
+            ("schema_version", pa.int64()),
+        ]
+    )
+
+CURVE_COLUMNS = ["generation", "arm", "genome", "after_episode", "mean", "se", "n"]
+
+
+def evaluation_points(res: Results, cache: FileCache | None = None) -> pd.DataFrame:
+    """evaluations/ rows (empty frame with the contract's columns when there are none)."""
+    table = _load_table(res.store, EVALUATIONS, EVALUATIONS_SCHEMA, cache)
+    return table.to_pandas()
+
+
+def evaluation_curves(res: Results, cache: FileCache | None = None) -> pd.DataFrame:
+    """Mean evaluation return per (generation, arm, genome, after_episode) over ok trials.
+
+    A trial's point value is the mean over its evaluation episodes at that point; `genome`
+    is the source trial id in an evaluate run (None elsewhere); `se` is the standard error
+    over trials (None for one trial).
+    """
+    pts = evaluation_points(res, cache)
+    if pts.empty:
+        return pd.DataFrame(columns=CURVE_COLUMNS)
+    trials = res.trials(statuses=["ok"])
+    keep = ["trial_id"] + (["source_trial_id"] if "source_trial_id" in trials.columns else [])
+    per_trial = (
+        pts.groupby(["trial_id", "generation", "arm", "eval_index"], as_index=False)
+        .agg(after_episode=("after_episode", "max"), value=("return", "mean"))
+        .merge(trials[keep], on="trial_id")
+    )
+    if "source_trial_id" not in per_trial.columns:
+        per_trial["source_trial_id"] = None
+    per_trial["genome"] = per_trial.source_trial_id.where(
+        per_trial.arm.isin(["amr", "shift"]) & per_trial.source_trial_id.notna(), None
+    )
+    rows: list[dict[str, Any]] = []
+    keys = ["generation", "arm", "genome", "eval_index"]
+    for k, g in per_trial.groupby(keys, dropna=False, sort=True):
+        v = g.value.to_numpy(float)
+        rows.append(
+            {
+                "generation": int(k[0]),
+                "arm": k[1],
+                "genome": None if pd.isna(k[2]) else str(k[2]),
+                "after_episode": int(g.after_episode.max()),
+                "mean": float(v.mean()),
+                "se": float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else None,
+                "n": int(v.size),
+            }
+        )
+    return pd.DataFrame(rows, columns=CURVE_COLUMNS)
+
+
+def source_of(info: RunInfo) -> dict[str, Any] | None:
+    """The `source` block of an evaluate run's manifest (name, run_id, results), or None."""
+    evaluate = (info.manifest.get("config") or {}).get("evaluate")
+    return (evaluate.get("source") or {}) if isinstance(evaluate, dict) else None
+
+
+def heldout_runs_of(runs: Sequence[RunInfo], run_id: str | None) -> list[RunInfo]:
+    """The evaluate runs among `runs` whose source is the run `run_id`."""
+    if not run_id:
+        return []
+    return [r for r in runs if (source_of(r) or {}).get("run_id") == run_id]
