@@ -264,24 +264,16 @@ def write_heldout_run(
     seeds: tuple[int, ...] = HELDOUT_SEEDS,
     failed: tuple[str, ...] = HELDOUT_FAILED,
 ) -> str:
-    """An evaluate run's store as the contract has it (trials/ with eval_final, eval_auc,
-    population, source_run_id, source_trial_id, reward_shift; evaluations/), files written
-    directly: the writer of those columns is the eval helper's."""
-    import io
-
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from amr_ray.results.schema import TRIALS_SCHEMA
-    from amr_ray.results.store import Store
-    from amr_ray.results.writer import write_manifest
+    """An evaluate run's store, written by the real writer: every trial's measures are
+    `heldout_value` (five episodes; three evaluation points of two episodes whose means
+    average to eval_auc and end at eval_final); `failed` keys crashed."""
+    from amr_ray.results.writer import write_manifest, write_trial
 
     results = results_uri(storage, name)
-    store = Store.open(results)
     members = heldout_members(seeds)
     exp = experiment(name, env, generations=1, population=len(members) - len(seeds),
                      baseline=len(seeds), episodes=5, storage=storage)  # fmt: skip
-    exp["evaluate"] = {
+    evaluate = {
         "source": {"name": source_name, "run_id": source_run_id, "results": "src/results"},
         "spec": {
             "source_run_id": source_run_id,
@@ -297,60 +289,38 @@ def write_heldout_run(
             ],
         },
     }  # fmt: skip
-    write_manifest(store, EVAL_RUN_ID, exp)
-    extra = [
-        pa.field("eval_final", pa.float64()),
-        pa.field("eval_auc", pa.float64()),
-        pa.field("population", pa.string()),
-        pa.field("source_run_id", pa.string()),
-        pa.field("source_trial_id", pa.string()),
-        pa.field("reward_shift", pa.float64()),
-    ]
-    schema = pa.schema([*TRIALS_SCHEMA, *extra])
-    eval_schema = pa.schema(
-        [("run_id", pa.string()), ("trial_id", pa.string()), ("generation", pa.int64()),
-         ("member", pa.int64()), ("arm", pa.string()), ("eval_index", pa.int64()),
-         ("after_episode", pa.int64()), ("eval_episode", pa.int64()),
-         ("env_seed", pa.int64()), ("return", pa.float64()), ("steps", pa.int64()),
-         ("schema_version", pa.int64())]
-    )  # fmt: skip
-
-    def parquet(rows: list[dict[str, Any]], sch: pa.Schema) -> bytes:
-        buf = io.BytesIO()
-        pq.write_table(pa.Table.from_pylist(rows, schema=sch), buf)
-        return buf.getvalue()
-
+    write_manifest(results, EVAL_RUN_ID, {**exp, "evaluate": evaluate})
     for m in members:
-        bad = m["key"] in failed
+        config = {
+            "experiment": exp,
+            "run_id": EVAL_RUN_ID,
+            "member": {
+                "key": m["key"], "generation": 0, "member": m["member"], "arm": m["arm"],
+                "genome": [0.0] * 25 if m["arm"] in ("amr", "random") else None,
+                "seed": m["seed"], "parent_ids": [], "mutated_genes": 0, "population": name,
+                "source_run_id": source_run_id, "source_trial_id": m["source_trial_id"],
+                "reward_shift": m["reward_shift"] or 0.0,
+            },
+        }  # fmt: skip
         vals = {c: heldout_value(m["arm"], m["rank"], m["s"], c) for c in MEASURE_COLUMNS}
-        row = {f.name: None for f in schema}
-        row.update(
-            run_id=EVAL_RUN_ID, trial_id=m["key"], generation=0, member=m["member"],
-            arm=m["arm"], env_id=env, seed=m["seed"],
-            genome=[0.0] * 25 if m["arm"] in ("amr", "random") else None, parent_ids=[],
-            mutated_genes=0, fitness=None if bad else vals["fitness"],
-            augmented_fitness=None if bad else vals["fitness"], episodes=5, env_steps=250,
-            status="error" if bad else "ok", error="RuntimeError: injected" if bad else None,
-            eval_final=None if bad else vals["eval_final"],
-            eval_auc=None if bad else vals["eval_auc"], population=name,
-            source_run_id=source_run_id, source_trial_id=m["source_trial_id"],
-            reward_shift=m["reward_shift"], schema_version=1,
-        )  # fmt: skip
-        store.write_once(f"trials/generation=0/{m['key']}.parquet", parquet([row], schema))
-        if bad:
-            continue
-        # three evaluation points (after 0, 2, 4 learning episodes) of two episodes each,
-        # whose point means average to eval_auc and end at eval_final
+        history = [
+            {"episode": e, "return": vals["fitness"] / 5, "augmented_return": vals["fitness"] / 5,
+             "steps": 50, "noise_sigma": 0.0, "mean_abs_aug": 0.0, "critic_loss": 1.0,
+             "actor_loss": -1.0, "wall_s": 0.01}
+            for e in range(5)
+        ]  # fmt: skip
         final, auc = vals["eval_final"], vals["eval_auc"]
         points = [auc - (final - auc) / 2, auc - (final - auc) / 2, final]
-        ev_rows = [
-            {"run_id": EVAL_RUN_ID, "trial_id": m["key"], "generation": 0,
-             "member": m["member"], "arm": m["arm"], "eval_index": i, "after_episode": 2 * i,
-             "eval_episode": e, "env_seed": 2**31 + e, "return": p + (0.5 if e else -0.5),
-             "steps": 50, "schema_version": 1}
+        evaluations = [
+            {"eval_index": i, "after_episode": 2 * i, "eval_episode": e, "env_seed": 2**31 + e,
+             "return": p + (0.5 if e else -0.5), "steps": 50}
             for i, p in enumerate(points) for e in range(2)
         ]  # fmt: skip
-        store.write_once(
-            f"evaluations/generation=0/{m['key']}.parquet", parquet(ev_rows, eval_schema)
-        )
+        last = {"status": "ok", "env_steps": 250, "trial_done": True, "history": history,
+                "evaluations": evaluations}  # fmt: skip
+        if m["key"] in failed:
+            write_trial(results, config, last, episodes=history[:2],
+                        error="RuntimeError: injected crash", num_failures=3)  # fmt: skip
+        else:
+            write_trial(results, config, last)
     return results

@@ -25,12 +25,9 @@ import numpy as np
 import pandas as pd
 
 from amr_ray.analysis.stats import MIN_N, PairedComparison, paired_comparison, with_holm
+from amr_ray.evolution.genetics import FITNESS_FIELDS
 
-MEASURE_COLUMNS: dict[str, str] = {
-    "score": "fitness",
-    "eval_final": "eval_final",
-    "eval_auc": "eval_auc",
-}
+MEASURE_COLUMNS: dict[str, str] = FITNESS_FIELDS  # ga.fitness name -> trials/ column
 MEASURE_LABELS: dict[str, str] = {
     "score": "learning score",
     "eval_final": "final evaluation",

@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from amr_ray.evolution.genetics import (
+    FITNESS_FIELDS,
     GENOME_SIZE,
     SEED_BOUND,
     Member,
@@ -38,8 +39,7 @@ from amr_ray.evolution.genetics import (
     random_genome,
 )
 
-# ga.fitness name -> trials/ column
-MEASURES: dict[str, str] = {"score": "fitness", "eval_final": "eval_final", "eval_auc": "eval_auc"}
+MEASURES = FITNESS_FIELDS  # ga.fitness name -> trials/ column
 EVAL_ARMS = ("amr", "baseline", "random", "shift")
 STATE_VERSION = 1
 

@@ -1,7 +1,5 @@
 """Reads for the held-out evaluation views (report and dashboard): read only.
 
-- `evaluation_points(res)`: the rows of `evaluations/` (one per evaluation episode), read
-  through query.py's loaders;
 - `evaluation_curves(res)`: per arm (and source genome) and evaluation point, the mean over
   trials of each trial's point mean, with its standard error;
 - `heldout_runs_of(runs, run_id)`: the `amr-ray evaluate` runs, among `runs`, of a source run.
@@ -14,48 +12,20 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 
-from amr_ray.results.query import FileCache, Results, RunInfo, _load_table
-
-try:  # the eval helper's schema names evaluations/ (TEAM.md contract)
-    from amr_ray.results.schema import EVALUATIONS, EVALUATIONS_SCHEMA  # type: ignore[attr-defined]
-except ImportError:  # until it lands: the contract's columns
-    EVALUATIONS = "evaluations"
-    EVALUATIONS_SCHEMA = pa.schema(
-        [
-            ("run_id", pa.string()),
-            ("trial_id", pa.string()),
-            ("generation", pa.int64()),
-            ("member", pa.int64()),
-            ("arm", pa.string()),
-            ("eval_index", pa.int64()),
-            ("after_episode", pa.int64()),
-            ("eval_episode", pa.int64()),
-            ("env_seed", pa.int64()),
-            ("return", pa.float64()),
-            ("steps", pa.int64()),
-            ("schema_version", pa.int64()),
-        ]
-    )
+from amr_ray.results.query import Results, RunInfo
 
 CURVE_COLUMNS = ["generation", "arm", "genome", "after_episode", "mean", "se", "n"]
 
 
-def evaluation_points(res: Results, cache: FileCache | None = None) -> pd.DataFrame:
-    """evaluations/ rows (empty frame with the contract's columns when there are none)."""
-    table = _load_table(res.store, EVALUATIONS, EVALUATIONS_SCHEMA, cache)
-    return table.to_pandas()
-
-
-def evaluation_curves(res: Results, cache: FileCache | None = None) -> pd.DataFrame:
+def evaluation_curves(res: Results) -> pd.DataFrame:
     """Mean evaluation return per (generation, arm, genome, after_episode) over ok trials.
 
     A trial's point value is the mean over its evaluation episodes at that point; `genome`
     is the source trial id in an evaluate run (None elsewhere); `se` is the standard error
     over trials (None for one trial).
     """
-    pts = evaluation_points(res, cache)
+    pts = res.evaluations()
     if pts.empty:
         return pd.DataFrame(columns=CURVE_COLUMNS)
     trials = res.trials(statuses=["ok"])

@@ -31,7 +31,7 @@ GENERATIONS: Final = "generations"
 RUN_MANIFEST: Final = "run.json"
 STATUS: Final = "status.json"
 
-ARMS: Final = ("amr", "baseline")
+ARMS: Final = ("amr", "baseline", "random", "shift")  # the last two: `amr-ray evaluate`
 STATUSES: Final = ("ok", "error", "nan")
 GENOME_LENGTH: Final = 25
 
@@ -168,7 +168,7 @@ EPISODE_RECORD_FIELDS: Final = (
     "wall_s",
 )
 
-_KEY_RE: Final = re.compile(r"^g(\d{3,})-(amr|baseline)-(\d{2,})$")
+_KEY_RE: Final = re.compile(r"^g(\d{3,})-(amr|baseline|random|shift)-(\d{2,})$")
 _GEN_RE: Final = re.compile(r"(?:^|/)generation=(\d+)(?:/|\.json$|$)")
 
 

@@ -91,7 +91,7 @@ def _evaluation_data(res: Results) -> dict[str, Any]:
         "heldout": is_heldout,
         "evaluate": evaluate,
         "comparisons": comparison_frame([c.to_dict() for c in comps]),
-        "eval_curves": heldout.evaluation_curves(res, file_cache()),
+        "eval_curves": heldout.evaluation_curves(res),
     }
 
 
