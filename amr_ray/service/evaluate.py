@@ -1,0 +1,303 @@
+"""`amr-ray evaluate RESULTS`: a held-out re-run of a run's best genomes, on Tune.
+
+    amr-ray evaluate RESULTS [--generation N] [--top K] [--seeds N] [--measure M] [--env ENV]
+                             [--seed S] [--storage URI] [--name NAME] [--resume] [--local]
+                             [--set key.path=value ...]
+
+The top-K genomes of one generation of the source run (default: its last complete one) by a
+measure (`score`, `eval_final`, `eval_auc`; default the source's `ga.fitness`) are re-run on
+N trial seeds the source never used, each seed also with a baseline, a random genome (drawn
+like generation 0) and, per genome, a constant reward shift equal to the mean beta*A that
+genome produced in its source trial (`analysis/evaluation.py` has the plan). `--env` runs
+them on another environment (transfer).
+
+It is an ordinary amr-ray experiment, made by the same machinery as `amr-ray run`: one agent
+per trial on one CPU, every trial in the results store exactly once, resumable (`--resume`,
+also after the driver was killed), and it runs under `ray job submit`. Its config is the
+source run's (same agent and AMR settings) with: name `<source name>-eval` and storage the
+source's storage root by default (so `amr-ray report <storage>` shows both), seed `--seed`
+(default the source's seed + 1: fresh evaluation env seeds too), env `--env`, and the GA
+section sized to the plan (one generation). `--set` changes anything else (agent.*, ray.*).
+The plan itself (genomes, seeds, controls) is recorded in the run's manifest
+(`run.json`: config.evaluate), from which `--resume` rebuilds it: the store is the truth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from amr_ray.config import ConfigError, ExperimentConfig, apply_overrides, from_dict, to_dict
+from amr_ray.results.schema import RUN_MANIFEST, TRIALS, results_uri
+
+EVALUATE_KEY = "evaluate"  # run.json: config.evaluate = {source, spec}
+DEFAULT_TOP, DEFAULT_SEEDS = 3, 20
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("results", metavar="RESULTS", help="the source run's results dir")
+    p.add_argument("--generation", type=int, default=None, help="default: the last complete")
+    p.add_argument("--top", type=int, default=None, help="genomes to re-run (default 3)")
+    p.add_argument("--seeds", type=int, default=None, help="fresh trial seeds (default 20)")
+    p.add_argument(
+        "--measure",
+        choices=("score", "eval_final", "eval_auc"),
+        default=None,
+        help="what 'top' means (default: the source run's ga.fitness)",
+    )
+    p.add_argument("--env", default=None, help="another environment (transfer)")
+    p.add_argument("--seed", type=int, default=None, help="default: the source's seed + 1")
+    p.add_argument("--storage", help="default: the source run's storage root")
+    p.add_argument("--name", help="default: <source name>-eval")
+    p.add_argument("--resume", action="store_true", help="continue this evaluation")
+    p.add_argument("--local", action="store_true", help="embedded Ray with num_cpus=2")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a config value of the evaluate run (repeatable)",
+    )
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Everything an evaluate run needs, resolved before Ray starts."""
+
+    cfg: ExperimentConfig  # the evaluate run's experiment (what the trials get)
+    spec: Any  # analysis.evaluation.EvaluationSpec
+    source: dict[str, Any]  # name, run_id, results, env_id of the source run
+    manifest: dict[str, Any] | None  # the evaluate run's run.json when resuming
+
+    @property
+    def experiment(self) -> dict[str, Any]:
+        """The experiment the trials get (a plain ExperimentConfig dict)."""
+        return to_dict(self.cfg)
+
+    @property
+    def manifest_config(self) -> dict[str, Any]:
+        """run.json's config: the experiment plus the plan (config.evaluate)."""
+        return {**self.experiment, EVALUATE_KEY: self.record()}
+
+    def record(self) -> dict[str, Any]:
+        return {"source": dict(self.source), "spec": self.spec.to_dict()}
+
+
+def _storage_root(results: str, name: str) -> str | None:
+    """`<storage>` of a results dir `<storage>/<name>/results` (a URI's query kept)."""
+    base, sep, query = results.partition("?")
+    tail = f"/{name}/results"
+    trimmed = base.rstrip("/")
+    if trimmed.endswith(tail):
+        return trimmed[: -len(tail)] + sep + query
+    return None
+
+
+def _source(results: str) -> tuple[Any, dict[str, Any], Any, list[int]]:
+    """(RunInfo, its manifest config, trials DataFrame, complete generations)."""
+    from amr_ray.results.query import Results, list_runs
+
+    runs = list_runs(results)
+    if not runs:
+        raise ConfigError(f"config error: RESULTS: no results at {results}")
+    if len(runs) > 1:
+        raise ConfigError(
+            f"config error: RESULTS: {results} holds {len(runs)} runs; pass one run's results"
+            " dir (<storage>/<name>/results)"
+        )
+    info = runs[0]
+    res = Results.open(info.uri)
+    try:
+        trials = res.trials()
+        summary = res.generation_summary()
+    finally:
+        res.close()
+    config = info.manifest.get("config")
+    if not isinstance(config, dict):
+        raise ConfigError(f"config error: RESULTS: {info.uri} has no run manifest (run.json)")
+    if config.get(EVALUATE_KEY):
+        raise ConfigError(
+            f"config error: RESULTS: {info.uri} is itself an evaluate run; pass the GA run"
+        )
+    complete = [int(g) for g, c in zip(summary.generation, summary.complete, strict=True) if c]
+    return info, config, trials, complete
+
+
+def _sized(data: dict[str, Any], spec: Any) -> dict[str, Any]:
+    """The GA section of an evaluate run: one generation of exactly the plan's trials."""
+    n = len(spec.seeds)
+    ga = dict(data.get("ga") or {})
+    ga.update(
+        generations=1,
+        population=spec.trials - n,
+        baseline_per_generation=n,
+        parents=2,
+        elites=0,
+    )
+    return {**data, "ga": ga}
+
+
+def _absolute(storage: str) -> str:
+    return storage if "://" in storage else os.path.abspath(storage)
+
+
+def plan_new(args: argparse.Namespace) -> Evaluation:
+    """A new evaluation of the run at `args.results` (ConfigError: one line)."""
+    from amr_ray.analysis.evaluation import PlanError, plan_spec
+
+    info, src_config, trials, complete = _source(args.results)
+    try:
+        src = from_dict(dict(src_config))
+    except ConfigError as e:
+        raise ConfigError(f"config error: RESULTS: the source run's config: {e}") from None
+    data = to_dict(src)
+    data["name"] = args.name or f"{src.name}-eval"
+    data["storage"] = args.storage or _storage_root(info.uri, info.name) or src.storage
+    data["seed"] = src.seed + 1 if args.seed is None else int(args.seed)
+    if args.env:
+        data["env"] = args.env
+    data["faults"] = []  # the source's test faults are not the evaluation's
+    data = apply_overrides(data, list(args.overrides))
+    cfg = from_dict(data)  # validates --env, --seed, --set before anything else
+    measure = args.measure or str(src.ga.fitness)
+    try:
+        spec = plan_spec(
+            trials,
+            generation=args.generation,
+            complete=complete,
+            top=DEFAULT_TOP if args.top is None else args.top,
+            seeds=DEFAULT_SEEDS if args.seeds is None else args.seeds,
+            measure=measure,
+            seed=cfg.seed,
+            init_range=src.ga.init_range,
+            source_run_id=info.run_id,
+            population=cfg.name,
+        )
+    except PlanError as e:
+        raise ConfigError(f"config error: {e}") from None
+    cfg = from_dict(_sized(to_dict(cfg), spec))
+    cfg = cfg.model_copy(update={"storage": _absolute(cfg.storage)})
+    source = {"name": info.name, "run_id": info.run_id, "results": info.uri, "env_id": src.env}
+    return Evaluation(cfg=cfg, spec=spec, source=source, manifest=None)
+
+
+# options that define the plan: on --resume they must be absent or equal to the recorded ones
+_PLAN_OPTIONS = ("generation", "top", "seeds", "measure")
+
+
+def plan_resume(args: argparse.Namespace, manifest: Mapping[str, Any]) -> Evaluation:
+    """The recorded evaluation of `manifest` (run.json of the evaluate run)."""
+    from amr_ray.analysis.evaluation import EvaluationSpec
+
+    config = dict(manifest.get("config") or {})
+    record = config.pop(EVALUATE_KEY, None)
+    if not isinstance(record, dict) or "spec" not in record:
+        raise ConfigError("config error: --resume: this run is not an evaluate run")
+    spec = EvaluationSpec.from_dict(record["spec"])
+    recorded = {
+        "generation": spec.generation,
+        "top": spec.top,
+        "seeds": len(spec.seeds),
+        "measure": spec.measure,
+    }
+    changed = [
+        f"--{k}"
+        for k in _PLAN_OPTIONS
+        if getattr(args, k) is not None and getattr(args, k) != recorded[k]
+    ]
+    if args.env and args.env != config.get("env"):
+        changed.append("--env")
+    if args.seed is not None and args.seed != config.get("seed"):
+        changed.append("--seed")
+    if changed:
+        raise ConfigError(
+            f"config error: --resume: {', '.join(changed)} differ from the recorded evaluation"
+        )
+    # what may change on resume: how, not what, is computed
+    allowed = [o for o in args.overrides if o.split("=", 1)[0].split(".")[0] in _RESUME_FREE]
+    if len(allowed) != len(args.overrides):
+        raise ConfigError("config error: --resume: only ray.* and faults may be --set")
+    cfg = from_dict(apply_overrides(config, allowed))
+    if args.storage:
+        cfg = cfg.model_copy(update={"storage": _absolute(args.storage)})
+    return Evaluation(
+        cfg=cfg, spec=spec, source=dict(record.get("source") or {}), manifest=dict(manifest)
+    )
+
+
+_RESUME_FREE = ("ray", "faults")
+
+
+def _read_manifest(results: str) -> dict[str, Any] | None:
+    import json
+
+    from amr_ray.results.store import Store
+
+    data = Store.open(results).read_bytes(RUN_MANIFEST)
+    if data is None:
+        return None
+    try:
+        manifest = json.loads(data)
+    except ValueError:
+        manifest = None
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("run_id"), str):
+        raise ConfigError(f"results error: {results}/{RUN_MANIFEST}: damaged run manifest")
+    return manifest
+
+
+def resolve(args: argparse.Namespace) -> Evaluation:
+    """The evaluation to run: new (refusing to overwrite) or the recorded one (--resume)."""
+    from amr_ray.results.store import Store
+
+    if args.resume:
+        # the evaluate run is found by --name/--storage, or by the defaults from the source
+        name, storage = args.name, args.storage
+        if name is None or storage is None:
+            from amr_ray.results.query import list_runs
+
+            runs = list_runs(args.results)
+            if len(runs) == 1:
+                name = name or f"{runs[0].name}-eval"
+                storage = storage or _storage_root(runs[0].uri, runs[0].name)
+        if name is None or storage is None:
+            raise ConfigError("config error: --resume: pass --name and --storage of the run")
+        results = results_uri(_absolute(storage), name)
+        manifest = _read_manifest(results)
+        if manifest is None:
+            raise ConfigError(f"config error: --resume: no evaluate run {name!r} at {results}")
+        ev = plan_resume(args, manifest)
+        return ev if ev.cfg.storage == _absolute(storage) else _with_storage(ev, storage)
+    ev = plan_new(args)
+    results = results_uri(ev.cfg.storage, ev.cfg.name)
+    store = Store.open(results)
+    if store.exists(RUN_MANIFEST) or store.list_files(TRIALS, ".parquet"):
+        raise ConfigError(
+            f"config error: name: {results} holds the results of experiment {ev.cfg.name!r}; "
+            "pass --resume to continue it or choose another --name"
+        )
+    return ev
+
+
+def _with_storage(ev: Evaluation, storage: str) -> Evaluation:
+    cfg = ev.cfg.model_copy(update={"storage": _absolute(storage)})
+    return Evaluation(cfg=cfg, spec=ev.spec, source=ev.source, manifest=ev.manifest)
+
+
+def describe(ev: Evaluation) -> Sequence[str]:
+    s = ev.spec
+    return [
+        f"amr-ray: {'resuming' if ev.manifest else 'starting'} evaluation {ev.cfg.name!r} of run"
+        f" {ev.source.get('name')!r} (run_id {s.source_run_id}) on {ev.cfg.env}: generation"
+        f" {s.generation}, top {len(s.genomes)} by {s.measure}, {len(s.seeds)} fresh seeds"
+        f" x (AMR + shift per genome, baseline, random) = {s.trials} trials of"
+        f" {ev.cfg.agent.episodes} episodes",
+        *(
+            f"amr-ray:   genome #{g.rank} {g.trial_id} ({s.measure} {g.value:.2f},"
+            f" reward shift {g.reward_shift:+.4f}/step)"
+            for g in s.genomes
+        ),
+    ]
