@@ -1,4 +1,4 @@
-"""`amr-ray run | report | dashboard | bench`: argument parsing only.
+"""`amr-ray run | evaluate | report | dashboard | bench`: argument parsing only.
 
 Each command's module is imported only when that command runs, so `amr-ray bench` does not
 pay for Ray and `amr-ray run` reports a bad config before Ray is imported.
@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 COMMANDS = {
     "run": ("amr_ray.service.experiment", "run a GA experiment on Ray Tune"),
+    "evaluate": ("amr_ray.service.evaluate", "re-run a run's best genomes on fresh seeds"),
     "report": ("amr_ray.views.report", "compare AMR with the baseline; write figures"),
     "dashboard": ("amr_ray.views.dashboard", "serve the dashboard over a results store"),
     "bench": ("amr_ray.bench", "time one trial's learner loop on one core"),

@@ -301,3 +301,73 @@ def describe(ev: Evaluation) -> Sequence[str]:
             for g in s.genomes
         ),
     ]
+
+
+def _write_manifest(ev: Evaluation) -> str:
+    """run.json of a new evaluate run (with the plan); the recorded run id on resume."""
+    import uuid
+
+    from amr_ray.results.writer import write_manifest
+
+    if ev.manifest is not None:
+        return str(ev.manifest["run_id"])
+    run_id = uuid.uuid4().hex[:12]
+    write_manifest(results_uri(ev.cfg.storage, ev.cfg.name), run_id, ev.manifest_config)
+    return run_id
+
+
+def run(args: argparse.Namespace) -> int:
+    """The evaluate run on Tune, through `amr-ray run`'s machinery (service/experiment.py)."""
+    import logging
+    import sys
+    import time
+
+    from amr_ray.service import experiment as svc
+
+    t0 = time.monotonic()
+    try:
+        ev = resolve(args)
+        recorded = svc.recorded_fitness(ev.cfg) if ev.manifest is not None else {}
+    except ConfigError as e:
+        print(e, file=sys.stderr)
+        return 2
+    except ValueError as e:  # a damaged trial file
+        print(f"results error: {e}", file=sys.stderr)
+        return 2
+    for k, v in svc._TUNE_ENV.items():
+        os.environ.setdefault(k, v)
+    logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
+    stop = svc._Stop()
+    where = svc._init_ray(ev.cfg, args.local)
+    stop.install()
+    try:
+        from amr_ray.analysis.evaluation import EvaluationPlan
+        from amr_ray.evolution.searcher import PlanSearcher
+
+        run_id = _write_manifest(ev)
+        svc._drop_stale_checkpoints(ev.cfg, recorded)
+        searcher = PlanSearcher(
+            EvaluationPlan(ev.spec), run_id, recorded=recorded, measure=str(ev.cfg.ga.fitness)
+        )
+        tuner = svc.build_tuner(ev.cfg, run_id, recorded, searcher=searcher)
+        for line in describe(ev):
+            print(line, flush=True)
+        print(
+            f"amr-ray: on {where}"
+            + (f"; {len(recorded)} already in the store" if ev.manifest else ""),
+            flush=True,
+        )
+        print(f"amr-ray: results -> {svc.results_path(ev.cfg)}", flush=True)
+        grid = tuner.fit()
+    finally:
+        import ray
+
+        ray.shutdown()
+    code = svc._finish(ev.cfg, grid, time.monotonic() - t0)
+    return 143 if stop.terminated and code else code
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="amr-ray evaluate", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))

@@ -234,8 +234,12 @@ def _write_manifest(cfg: ExperimentConfig, manifest: Mapping[str, Any] | None) -
     return str(manifest["run_id"])
 
 
-def build_tuner(cfg: ExperimentConfig, run_id: str, recorded: Mapping[str, float]) -> Any:
-    """A fresh Tuner whose searcher continues from the store's `recorded` fitness."""
+def build_tuner(
+    cfg: ExperimentConfig, run_id: str, recorded: Mapping[str, float], searcher: Any = None
+) -> Any:
+    """A fresh Tuner whose searcher continues from the store's `recorded` fitness.
+
+    `searcher`: another plan's PlanSearcher (`amr-ray evaluate`); default the GA's."""
     from ray import tune
 
     from amr_ray.evolution.searcher import EvolutionSearcher
@@ -250,7 +254,8 @@ def build_tuner(cfg: ExperimentConfig, run_id: str, recorded: Mapping[str, float
     trainable = tune.with_resources(
         tune.with_parameters(amr_trial, experiment=experiment), {"cpu": cfg.ray.cpus_per_trial}
     )
-    searcher = EvolutionSearcher(cfg, run_id=run_id, recorded=recorded)
+    if searcher is None:
+        searcher = EvolutionSearcher(cfg, run_id=run_id, recorded=recorded)
     callbacks = [
         ResultsCallback(
             results_path(cfg),
