@@ -9,7 +9,7 @@ compute the expected numbers by hand.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -158,11 +158,13 @@ def write_run(
     partial_last: int | None = None,
     fail: tuple[str, ...] = (),
     finish: bool = True,
+    actor_of: Callable[[dict[str, Any]], dict[str, Any] | None] | None = None,
 ) -> WrittenRun:
     """Write a run through `ResultsWriter` as the Tune callback would.
 
     `written_generations` < `generations` and `partial_last` (trials of the next generation)
-    leave a run in progress; `fail` keys crash after two episodes.
+    leave a run in progress; `fail` keys crash after two episodes. `actor_of(config)` gives
+    a trial's final actor for its last report (default: none).
     """
     exp = experiment(
         name,
@@ -200,6 +202,8 @@ def write_run(
             crash = key in fail
             last = None
             for rep in reports(cfg, episodes, upto=2 if crash else None):
+                if actor_of is not None and rep["trial_done"]:
+                    rep["actor"] = actor_of(cfg)  # the final actor, as a trial reports it
                 writer.on_result(cfg, rep, rep["trial_id"])
                 last = rep
             if crash:
@@ -287,3 +291,115 @@ def write_study(
     if finish:
         writer.finish()
     return out
+
+
+# -- an `amr-ray evaluate` run ----------------------------------------------------------------
+EVAL_RUN_ID = "run-eval-0001"
+HELDOUT_SEEDS = (11, 22, 33, 44, 55, 66)
+HELDOUT_GENOMES = ("g002-amr-03", "g002-amr-02")  # source trial ids, best first
+HELDOUT_FAILED = ("g000-shift-10", "g000-shift-11")  # genome 1's shift on seeds 4 and 5
+MEASURE_COLUMNS = ("fitness", "eval_final", "eval_auc")
+
+
+def heldout_value(arm: str, rank: int | None, s: int, column: str) -> float:
+    """A trial's measure in the synthetic evaluate run: seed effect + arm effect + wobble."""
+    base = {"fitness": -1300.0, "eval_final": -8.0, "eval_auc": -12.0}[column] + 7.0 * s
+    scale = 1.0 if column == "fitness" else 0.1
+    wobble = scale * ((s * 7 + 3 * (rank or 0) + (2 if arm == "random" else 0)) % 5 - 2)
+    effect = {"amr": 12.0 - 4.0 * (rank or 0), "shift": 2.0, "random": -3.0, "baseline": 0.0}
+    return base + scale * effect[arm] + (0.0 if arm == "baseline" else wobble)
+
+
+def heldout_members(seeds: tuple[int, ...] = HELDOUT_SEEDS) -> list[dict[str, Any]]:
+    n = len(seeds)
+    out = []
+    for arm in ("amr", "baseline", "random", "shift"):
+        ranks = range(len(HELDOUT_GENOMES)) if arm in ("amr", "shift") else [None]
+        for rank in ranks:
+            for s, seed in enumerate(seeds):
+                j = s if rank is None else rank * n + s
+                out.append(
+                    {
+                        "key": member_key(0, arm, j),
+                        "member": j,
+                        "arm": arm,
+                        "rank": rank,
+                        "s": s,
+                        "seed": seed,
+                        "source_trial_id": None if rank is None else HELDOUT_GENOMES[rank],
+                        "reward_shift": 0.05 * (rank + 1) if arm == "shift" else None,
+                    }
+                )
+    return out
+
+
+def write_heldout_run(
+    storage: str,
+    *,
+    name: str = "reacher-eval",
+    env: str = "Reacher-v5",
+    source_name: str = "reacher-test",
+    source_run_id: str = RUN_ID,
+    seeds: tuple[int, ...] = HELDOUT_SEEDS,
+    failed: tuple[str, ...] = HELDOUT_FAILED,
+) -> str:
+    """An evaluate run's store, written by the real writer: every trial's measures are
+    `heldout_value` (five episodes; three evaluation points of two episodes whose means
+    average to eval_auc and end at eval_final); `failed` keys crashed."""
+    from amr_ray.results.writer import write_manifest, write_trial
+
+    results = results_uri(storage, name)
+    members = heldout_members(seeds)
+    exp = experiment(name, env, generations=1, population=len(members) - len(seeds),
+                     baseline=len(seeds), episodes=5, storage=storage)  # fmt: skip
+    evaluate = {
+        "source": {"name": source_name, "run_id": source_run_id, "results": "src/results"},
+        "spec": {
+            "source_run_id": source_run_id,
+            "generation": 2,
+            "measure": "score",
+            "top": len(HELDOUT_GENOMES),
+            "seed": 1,
+            "seeds": list(seeds),
+            "genomes": [
+                {"rank": k, "trial_id": t, "member": 3 - k, "value": -1100.0 - k,
+                 "genome": [0.1 * k] * 25, "reward_shift": 0.05 * (k + 1)}
+                for k, t in enumerate(HELDOUT_GENOMES)
+            ],
+        },
+    }  # fmt: skip
+    write_manifest(results, EVAL_RUN_ID, {**exp, "evaluate": evaluate})
+    for m in members:
+        config = {
+            "experiment": exp,
+            "run_id": EVAL_RUN_ID,
+            "member": {
+                "key": m["key"], "generation": 0, "member": m["member"], "arm": m["arm"],
+                "genome": [0.0] * 25 if m["arm"] in ("amr", "random") else None,
+                "seed": m["seed"], "parent_ids": [], "mutated_genes": 0, "population": name,
+                "source_run_id": source_run_id, "source_trial_id": m["source_trial_id"],
+                "reward_shift": m["reward_shift"] or 0.0,
+            },
+        }  # fmt: skip
+        vals = {c: heldout_value(m["arm"], m["rank"], m["s"], c) for c in MEASURE_COLUMNS}
+        history = [
+            {"episode": e, "return": vals["fitness"] / 5, "augmented_return": vals["fitness"] / 5,
+             "steps": 50, "noise_sigma": 0.0, "mean_abs_aug": 0.0, "critic_loss": 1.0,
+             "actor_loss": -1.0, "wall_s": 0.01}
+            for e in range(5)
+        ]  # fmt: skip
+        final, auc = vals["eval_final"], vals["eval_auc"]
+        points = [auc - (final - auc) / 2, auc - (final - auc) / 2, final]
+        evaluations = [
+            {"eval_index": i, "after_episode": 2 * i, "eval_episode": e, "env_seed": 2**31 + e,
+             "return": p + (0.5 if e else -0.5), "steps": 50}
+            for i, p in enumerate(points) for e in range(2)
+        ]  # fmt: skip
+        last = {"status": "ok", "env_steps": 250, "trial_done": True, "history": history,
+                "evaluations": evaluations}  # fmt: skip
+        if m["key"] in failed:
+            write_trial(results, config, last, episodes=history[:2],
+                        error="RuntimeError: injected crash", num_failures=3)  # fmt: skip
+        else:
+            write_trial(results, config, last)
+    return results
