@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import pyarrow.parquet as pq
 import pytest
 
 from amr_ray.cli import main
@@ -198,17 +199,20 @@ def test_bad_evaluation_fields_name_the_field(overrides, message):
     assert "\n" not in line and line.startswith("config error: ") and message in line
 
 
-def test_resume_over_a_damaged_trial_file_names_it(tmp_path, capsys):
+@pytest.mark.e2e
+def test_resume_over_a_damaged_trial_file_names_it_and_reruns_it(tmp_path, capsys):
     from amr_ray.config import load_config, to_dict
 
     smoke = str(ROOT / "tune_configs" / "smoke.yaml")
     results = tmp_path / "smoke" / "results"
     (results / "trials" / "generation=0").mkdir(parents=True)
-    cfg = to_dict(load_config(smoke, [f"storage={tmp_path}"]))
+    cfg = to_dict(load_config(smoke, [f"storage={tmp_path}", "ga.generations=1"]))
     (results / "run.json").write_text(json.dumps({"run_id": "abc", "config": cfg}))
     bad = results / "trials" / "generation=0" / "g000-amr-00.parquet"
     bad.write_bytes(b"PAR1 not really")
-    code = main(["run", smoke, "--storage", str(tmp_path), "--resume"])
-    assert code == 2
+    code = main(["run", smoke, "--storage", str(tmp_path), "--resume", "--set", "ga.generations=1"])
+    assert code == 0
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and str(bad) in err and "unreadable" in err
+    assert len(err.splitlines()) == 1 and str(bad) in err and "moved to _damaged/" in err
+    assert (results / "_damaged").exists()
+    assert pq.read_table(bad).num_rows == 1  # re-run and written afresh

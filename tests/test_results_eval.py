@@ -14,7 +14,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from _results_data import experiment, reports, trial_config
+from _results_data import RUN_ID, experiment, reports, trial_config
 
 from amr_ray.config import from_dict
 from amr_ray.learner.ddpg import AgentRun
@@ -129,7 +129,7 @@ def test_round_trip_from_a_real_learner(tmp_path: Path) -> None:
 def test_writer_commits_trials_last_and_handles_failures(tmp_path: Path) -> None:
     exp = _exp(tmp_path)
     uri = results_uri(str(tmp_path), "evals")
-    w = ResultsWriter(uri, run_id="r1", experiment=exp, status_interval_s=0.0)
+    w = ResultsWriter(uri, run_id=RUN_ID, experiment=exp, status_interval_s=0.0)
     w.setup()
     ok = trial_config(exp, 0, "amr", 1, genome=[0.1] * 25, parent_ids=[])
     run = _learned(exp, ok)

@@ -90,7 +90,7 @@ def test_contract_config_barrier_and_finish() -> None:
         assert cfg["run_id"] == "run-1"
         assert set(cfg["member"]) == {
             "key", "generation", "member", "arm", "genome", "seed", "parent_ids",
-            "mutated_genes",
+            "mutated_genes", "population", "source_run_id", "source_trial_id", "reward_shift",
         }  # fmt: skip
         assert len(cfg["member"]["genome"]) == 25
         json.dumps(cfg, allow_nan=False)
