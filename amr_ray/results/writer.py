@@ -372,6 +372,16 @@ def write_manifest(results: Store | str, run_id: str, experiment: Mapping[str, A
     return bool(_retry(lambda: store.write_once(RUN_MANIFEST, _json_bytes(manifest))))
 
 
+def study_populations(experiment: Mapping[str, Any]) -> dict[str, tuple[int, int]]:
+    """A study's populations: name -> (generations, trials per generation); {} without."""
+    if not experiment.get("populations"):
+        return {}
+    from amr_ray.config import from_dict
+
+    pops = from_dict(dict(experiment)).population_configs()
+    return {n: (c.ga.generations, c.trials_per_generation) for n, c in pops.items()}
+
+
 def _trials_per_generation(experiment: Mapping[str, Any]) -> int:
     ga = experiment.get("ga") or {}
     return int(ga.get("population", 10)) + int(ga.get("baseline_per_generation", 2))
@@ -416,13 +426,17 @@ def read_trial_values(results: Store | str, field: str = "fitness") -> dict[str,
 
 
 def write_generation_marker(
-    results: Store | str, generation: int, trials_per_generation: int
+    results: Store | str, generation: int, trials_per_generation: int, population: str | None = None
 ) -> bool:
-    """generations/generation=N.json once all P+B trials of N are written. True if new."""
+    """generations/generation=N.json once all P+B trials of N are written. True if new.
+
+    In a study, `population`'s marker, once that population's P+B trials of N are written."""
     store = _as_store(results)
-    if store.exists(generation_marker(generation)):
+    if store.exists(generation_marker(generation, population)):
         return False
     files = store.list_files(partition_dir(TRIALS, generation), ".parquet")
+    if population is not None:
+        files = [f for f in files if f.rsplit("/", 1)[-1].startswith(f"{population}.")]
     if len(files) < trials_per_generation:
         return False
     rows = []
@@ -446,8 +460,11 @@ def write_generation_marker(
         "completed_at": done_at,
         "schema_version": SCHEMA_VERSION,
     }
+    if population is not None:
+        marker["population"] = population
     data = _json_bytes(marker)
-    return bool(_retry(lambda: store.write_once(generation_marker(generation), data)))
+    final = generation_marker(generation, population)
+    return bool(_retry(lambda: store.write_once(final, data)))
 
 
 def write_status(results: Store | str, status: Mapping[str, Any]) -> None:

@@ -258,14 +258,17 @@ def build_tuner(
             experiment=experiment,
             checkpoints=checkpoints_uri(cfg.storage, cfg.name),
         ),
-        ConsoleProgress(cfg.ga.generations, cfg.trials_per_generation, results=results_path(cfg)),
+        _progress(cfg)
+        or ConsoleProgress(
+            cfg.ga.generations, cfg.trials_per_generation, results=results_path(cfg)
+        ),
     ]
     return tune.Tuner(
         trainable,
         tune_config=tune.TuneConfig(
             search_alg=searcher,
             num_samples=-1,  # the searcher says when the GA is over (Searcher.FINISHED)
-            max_concurrent_trials=cfg.trials_per_generation,
+            max_concurrent_trials=cfg.study_trials_per_generation,  # all of a study's
             reuse_actors=cfg.ray.reuse_actors,
             trial_name_creator=trial_name,
             trial_dirname_creator=trial_name,
@@ -328,14 +331,17 @@ def run(args: argparse.Namespace) -> int:
         _drop_stale_checkpoints(cfg, recorded)
         tuner = build_tuner(cfg, run_id, recorded)
         total = cfg.ga.generations * cfg.trials_per_generation
-        print(
-            f"amr-ray: {'resuming' if manifest else 'starting'} {cfg.name!r} on {cfg.env}: "
-            f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
-            f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
-            f"{cfg.agent.episodes} episodes, on {where}"
-            + (f"; {len(recorded)} already in the store" if manifest else ""),
-            flush=True,
-        )
+        if cfg.is_study:
+            _print_study(cfg, manifest is not None, where, len(recorded))
+        else:
+            print(
+                f"amr-ray: {'resuming' if manifest else 'starting'} {cfg.name!r} on {cfg.env}: "
+                f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
+                f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
+                f"{cfg.agent.episodes} episodes, on {where}"
+                + (f"; {len(recorded)} already in the store" if manifest else ""),
+                flush=True,
+            )
         print(f"amr-ray: results -> {results_path(cfg)}", flush=True)
         grid = tuner.fit()
     finally:
@@ -346,8 +352,75 @@ def run(args: argparse.Namespace) -> int:
     return 143 if stop.terminated and code else code
 
 
+# -- studies ---------------------------------------------------------------------------------
+def _progress(cfg: ExperimentConfig) -> Any:
+    """A study's console (per population), or None for a single population."""
+    if not cfg.is_study:
+        return None
+    from amr_ray.service.study_progress import StudyProgress
+
+    pops = cfg.population_configs()
+    sizes = {n: (c.ga.generations, c.trials_per_generation) for n, c in pops.items()}
+    return StudyProgress(sizes, results=results_path(cfg))
+
+
+def _print_study(cfg: ExperimentConfig, resumed: bool, where: str, stored: int) -> None:
+    pops = cfg.population_configs()
+    total = sum(c.ga.generations * c.trials_per_generation for c in pops.values())
+    print(
+        f"amr-ray: {'resuming' if resumed else 'starting'} study {cfg.name!r}: {len(pops)}"
+        f" populations, {total} trials, up to {cfg.study_trials_per_generation} at once, on"
+        f" {where}" + (f"; {stored} already in the store" if resumed else ""),
+        flush=True,
+    )
+    for name, c in pops.items():
+        print(
+            f"amr-ray:   {name}: {c.env}, seed {c.seed}, {c.ga.generations} generations x"
+            f" ({c.ga.population} AMR + {c.ga.baseline_per_generation} baseline) trials of"
+            f" {c.agent.episodes} episodes",
+            flush=True,
+        )
+
+
+def _finish_study(cfg: ExperimentConfig, wall_s: float) -> int:
+    from amr_ray.results.query import Results
+
+    pops = cfg.population_configs()
+    res = Results.open(results_path(cfg))
+    try:
+        trials = res.trials()
+        done = {}
+        for name in pops:
+            view = res.for_population(name)
+            try:
+                done[name] = view.progress()["generations_complete"]
+            finally:
+                view.close()
+    finally:
+        res.close()
+    finished = sum(1 for n, c in pops.items() if done.get(n, 0) >= c.ga.generations)
+    ok = int((trials.status == "ok").sum()) if len(trials) else 0
+    learner = float(trials["learner_s"].sum()) if len(trials) else 0.0
+    print(
+        f"amr-ray: {finished}/{len(pops)} populations complete: {ok} trials ok,"
+        f" {len(trials) - ok} failed, in {wall_s:.0f}s ({learner:.0f}s of it learning);"
+        f" results at {results_path(cfg)}",
+        flush=True,
+    )
+    if finished < len(pops):
+        print(
+            "amr-ray: stopped before the end; run the same command with --resume to continue",
+            file=sys.stderr,
+        )
+        return 130
+    return 0
+
+
 def _finish(cfg: ExperimentConfig, grid: Any, wall_s: float) -> int:
     from amr_ray.results.query import Results
+
+    if cfg.is_study:
+        return _finish_study(cfg, wall_s)
 
     res = Results.open(results_path(cfg))
     try:

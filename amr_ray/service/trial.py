@@ -84,7 +84,19 @@ def _experiment(experiment: dict[str, Any] | None, config: dict[str, Any]) -> Ex
     exp = experiment if experiment is not None else config.get("experiment")
     if exp is None:
         raise ValueError("amr_trial: no experiment (use tune.with_parameters(experiment=...))")
-    return from_dict(dict(exp))
+    return _population_experiment(from_dict(dict(exp)), config["member"])
+
+
+def _population_experiment(exp: ExperimentConfig, member: dict[str, Any]) -> ExperimentConfig:
+    """In a study, the member's population's own experiment (env, seed, agent settings and
+    the fault rules that apply to it; storage and name stay the run's)."""
+    if not exp.is_study:
+        return exp
+    pops = exp.population_configs()
+    name = member.get("population")
+    if name not in pops:
+        raise ValueError(f"amr_trial: {member.get('key')}: no population {name!r} in the study")
+    return pops[name]
 
 
 def _new_run(exp: ExperimentConfig, member: dict[str, Any]) -> AgentRun:
