@@ -194,11 +194,6 @@ class ExperimentConfig(_Section):
     def _known_env(cls, v: str) -> str:
         return _check_env(v)
 
-    @model_validator(mode="after")
-    def _populations(self) -> ExperimentConfig:
-        _check_populations(self)
-        return self
-
     @field_validator("storage")
     @classmethod
     def _some_storage(cls, v: str) -> str:
@@ -213,6 +208,11 @@ class ExperimentConfig(_Section):
         if v.startswith((".", "_")):
             raise ValueError("must not start with '.' or '_' (a plain directory name)")
         return v
+
+    @model_validator(mode="after")
+    def _populations(self) -> ExperimentConfig:
+        _check_populations(self)
+        return self
 
     @model_validator(mode="after")
     def _fitness_needs_evaluation(self) -> ExperimentConfig:
