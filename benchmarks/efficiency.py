@@ -92,9 +92,10 @@ def breakdown(
 ) -> dict[str, float]:
     """CPU-seconds by category; they add up to (t_end - t_start) x cpus."""
     # the time every AMR trial of generation g+1 had to wait for: generation g's last result
-    last_of: dict[int, float] = {}
+    # (in a study, of its own population: the barriers are per population)
+    last_of: dict[tuple[Any, int], float] = {}
     for t in trials:
-        g = int(t["generation"])
+        g = (t.get("population"), int(t["generation"]))
         last_of[g] = max(last_of.get(g, 0.0), t["received_at"] or t["ended_at"])
     out = dict.fromkeys(("learner", "in_trial", "startup", "handover", "barrier", "driver"), 0.0)
     for slot in _slots(trials, cpus):
@@ -104,7 +105,7 @@ def breakdown(
         out["startup"] += slot[0]["started_at"] - t_start
         for prev, t in itertools.pairwise(slot):
             gap = max(0.0, t["started_at"] - prev["ended_at"])
-            release = last_of.get(int(t["generation"]) - 1)
+            release = last_of.get((t.get("population"), int(t["generation"]) - 1))
             wait = 0.0
             if t["arm"] == "amr" and release is not None and release > prev["ended_at"]:
                 wait = min(gap, release - prev["ended_at"])
@@ -156,8 +157,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         exp = Path(d) / name
         glob = f"{exp}/results/trials/*/*.parquet"
         rows = duckdb.sql(
-            "SELECT generation, arm, started_at, learn_started_at, ended_at, received_at,"
-            " learner_s, worker_pid, node_id, num_failures "
+            "SELECT generation, arm, population, started_at, learn_started_at, ended_at,"
+            " received_at, learner_s, worker_pid, node_id, num_failures "
             "FROM read_parquet($g, hive_partitioning = true, union_by_name = true)",
             params={"g": glob},
         ).df()
