@@ -232,3 +232,36 @@ def test_dashboard_study_summary_and_population(study: str) -> None:
         assert "Generation 3 of 3" in heads
     finally:
         sys.argv = argv
+
+
+def _evaluate_args(*argv: str):
+    import argparse
+
+    from amr_ray.service.evaluate import add_arguments
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return p.parse_args(list(argv))
+
+
+def test_evaluate_plans_one_population_of_a_study(study: str, tmp_path: Path) -> None:
+    from amr_ray.config import ConfigError
+    from amr_ray.service.evaluate import plan_new
+
+    ev = plan_new(_evaluate_args(study, "--population", "pend-s1", "--storage", str(tmp_path),
+                                 "--top", "2", "--seeds", "3"))  # fmt: skip
+    assert ev.cfg.env == "Pendulum-v1" and not ev.cfg.is_study
+    assert ev.cfg.seed == 1 + 1 and ev.cfg.name == "study-test-pend-s1-eval"
+    assert ev.source["population"] == "pend-s1"
+    assert {g.trial_id.split(".")[0] for g in ev.spec.genomes} == {"pend-s1"}
+    assert ev.spec.generation == 2  # pend-s1's last complete generation
+    behind = plan_new(_evaluate_args(study, "--population", "reacher-s3", "--storage",
+                                     str(tmp_path), "--top", "1", "--seeds", "3"))  # fmt: skip
+    assert behind.spec.generation == 1 and behind.cfg.seed == 3 + 1
+    for argv, msg in (
+        ((), "--population: "),
+        (("--population", "nope"), "no population 'nope' in the study"),
+    ):
+        with pytest.raises(ConfigError) as e:
+            plan_new(_evaluate_args(study, "--storage", str(tmp_path), *argv))
+        assert msg in str(e.value) and "\n" not in str(e.value)

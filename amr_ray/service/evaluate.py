@@ -49,6 +49,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="what 'top' means (default: the source run's ga.fitness)",
     )
     p.add_argument("--env", default=None, help="another environment (transfer)")
+    p.add_argument(
+        "--population", default=None, help="a study's population to re-run (required for a study)"
+    )
     p.add_argument("--seed", type=int, default=None, help="default: the source's seed + 1")
     p.add_argument("--storage", help="default: the source run's storage root")
     p.add_argument("--name", help="default: <source name>-eval")
@@ -97,8 +100,40 @@ def _storage_root(results: str, name: str) -> str | None:
     return None
 
 
-def _source(results: str) -> tuple[Any, dict[str, Any], Any, list[int]]:
-    """(RunInfo, its manifest config, trials DataFrame, complete generations)."""
+def _study_source(
+    info: Any, config: dict[str, Any], population: str | None
+) -> tuple[str | None, dict[str, Any]]:
+    """A study's population to evaluate and its own experiment config (one line errors);
+    (None, config) for a single-population run."""
+    names = [str(p.get("name")) for p in config.get("populations") or [] if isinstance(p, dict)]
+    if not names:
+        if population is not None and population != info.name:
+            raise ConfigError(
+                f"config error: --population: {info.uri} is one population, {info.name!r}"
+            )
+        return None, config
+    if population is None:
+        raise ConfigError(
+            f"config error: --population: {info.uri} is a study of {len(names)} populations"
+            f" ({', '.join(names)}); name the one to re-run"
+        )
+    if population not in names:
+        raise ConfigError(
+            f"config error: --population: no population {population!r} in the study"
+            f" ({', '.join(names)})"
+        )
+    try:
+        own = from_dict(dict(config)).population_configs()[population]
+    except ConfigError as e:
+        raise ConfigError(f"config error: RESULTS: the source run's config: {e}") from None
+    return population, to_dict(own)
+
+
+def _source(
+    results: str, population: str | None = None
+) -> tuple[Any, dict[str, Any], Any, list[int]]:
+    """(RunInfo, its manifest config, trials DataFrame, complete generations); of one
+    population's (its own experiment config and trials) for a study."""
     from amr_ray.results.query import Results, list_runs
 
     runs = list_runs(results)
@@ -110,15 +145,16 @@ def _source(results: str) -> tuple[Any, dict[str, Any], Any, list[int]]:
             " dir (<storage>/<name>/results)"
         )
     info = runs[0]
-    res = Results.open(info.uri)
+    config = info.manifest.get("config")
+    if not isinstance(config, dict):
+        raise ConfigError(f"config error: RESULTS: {info.uri} has no run manifest (run.json)")
+    population, config = _study_source(info, config, population)
+    res = Results.open(info.uri, population=population)
     try:
         trials = res.trials()
         summary = res.generation_summary()
     finally:
         res.close()
-    config = info.manifest.get("config")
-    if not isinstance(config, dict):
-        raise ConfigError(f"config error: RESULTS: {info.uri} has no run manifest (run.json)")
     if config.get(EVALUATE_KEY):
         raise ConfigError(
             f"config error: RESULTS: {info.uri} is itself an evaluate run; pass the GA run"
@@ -149,13 +185,14 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
     """A new evaluation of the run at `args.results` (ConfigError: one line)."""
     from amr_ray.analysis.evaluation import PlanError, plan_spec
 
-    info, src_config, trials, complete = _source(args.results)
+    population = getattr(args, "population", None)
+    info, src_config, trials, complete = _source(args.results, population)
     try:
         src = from_dict(dict(src_config))
     except ConfigError as e:
         raise ConfigError(f"config error: RESULTS: the source run's config: {e}") from None
     data = to_dict(src)
-    data["name"] = args.name or f"{src.name}-eval"
+    data["name"] = args.name or _eval_name(src.name, population)
     data["storage"] = args.storage or _storage_root(info.uri, info.name) or src.storage
     data["seed"] = src.seed + 1 if args.seed is None else int(args.seed)
     if args.env:
@@ -182,7 +219,14 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
     cfg = from_dict(_sized(to_dict(cfg), spec))
     cfg = cfg.model_copy(update={"storage": _absolute(cfg.storage)})
     source = {"name": info.name, "run_id": info.run_id, "results": info.uri, "env_id": src.env}
+    if population is not None:
+        source["population"] = population
     return Evaluation(cfg=cfg, spec=spec, source=source, manifest=None)
+
+
+def _eval_name(source: str, population: str | None) -> str:
+    """The default name of an evaluate run: `<source>-eval`, `<source>-<population>-eval`."""
+    return f"{source}-eval" if population is None else f"{source}-{population}-eval"
 
 
 # options that define the plan: on --resume they must be absent or equal to the recorded ones
@@ -261,7 +305,7 @@ def resolve(args: argparse.Namespace) -> Evaluation:
 
             runs = list_runs(args.results)
             if len(runs) == 1:
-                name = name or f"{runs[0].name}-eval"
+                name = name or _eval_name(runs[0].name, getattr(args, "population", None))
                 storage = storage or _storage_root(runs[0].uri, runs[0].name)
         if name is None or storage is None:
             raise ConfigError("config error: --resume: pass --name and --storage of the run")
