@@ -295,3 +295,22 @@ def test_from_config_uses_each_population_settings() -> None:
     assert study.population_of("r1.g000-amr-03") == "r1"
     _, issued, _ = simulate(study, 2)
     assert len(issued["r1"]) == 2 * 6 and len(issued["p3"]) == 1 * 5
+
+
+def test_a_finished_study_replayed_with_more_generations_continues() -> None:
+    """`--resume` with a larger ga.generations: the recorded study replays, then goes on."""
+    study, issued, _ = simulate(Study(POPS), 3, seed=9)
+    assert all(evo.finished for evo in study.evolutions.values())
+    # the fitness every trial got, as the store holds it (by study key)
+    recorded = {m.key: fitness_of(m) for ms in issued.values() for m in ms}
+    more = {n: (g.model_copy(update={"generations": g.generations + 1}), s)
+            for n, (g, s) in POPS.items()}  # fmt: skip
+    grown = replay(Study(more), recorded)
+    assert not grown.finished
+    assert {m.generation for m in grown.members} == {4, 3}  # a-s*: 4 generations, b: 3
+    assert all(m.key not in recorded for m in grown.members)
+    for name, (ga_cfg, seed) in more.items():
+        alone = [m for m in standalone(ga_cfg, seed) if m.generation == ga_cfg.generations - 1]
+        mine = [own(m) for m in grown.members if m.population == name]
+        key = lambda m: (m.arm, m.member)  # noqa: E731
+        assert sorted(mine, key=key) == sorted(alone, key=key)
