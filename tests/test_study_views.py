@@ -80,6 +80,8 @@ def test_per_population_views(study: str) -> None:
     res = Results.open(study)
     try:
         assert res.is_study and res.population_names() == NAMES
+        assert res.info.label == "study-test (study of 4 populations)"
+        assert res.for_population("pend-s1").info.label == "study-test (Pendulum-v1)"
         assert len(res.trials()) == (len(NAMES) * G - 1) * (P + B)
         for pop in NAMES:
             v = res.for_population(pop)

@@ -86,6 +86,9 @@ class RunInfo:
 
     @property
     def label(self) -> str:
+        pops = _study_populations(self.manifest)
+        if pops and self.population_name is None:
+            return f"{self.name} (study of {len(pops)} populations)"
         return f"{self.name} ({self.env_id})" if self.env_id else self.name
 
 
