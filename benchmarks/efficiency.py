@@ -24,11 +24,13 @@ received_at, learner_s, worker_pid) and prints:
 
 Figures only, no assertions.
 
-    python benchmarks/efficiency.py [--generations 4] [--episodes 200] [--address ADDR]
-        [--cpus N] [--config tune_configs/reacher.yaml] [--set key=value ...] [--json]
+    python benchmarks/efficiency.py [--generations 4] [--episodes 200] [--cluster]
+        [--address ADDR] [--cpus N] [--config tune_configs/reacher.yaml] [--set k=v] [--json]
 
-`--address` runs it as a driver on an existing cluster (RAY_ADDRESS=ADDR, no --local); its
-CPU count is then taken from `--cpus` (default: the cluster's, asked by the driver).
+`--cluster` starts the e2e tests' two-node cluster (tests/_ray_cluster.py: head + worker,
+1 CPU each, own temp dir, ports and auth token), runs the driver on it and stops it.
+`--address` runs the driver on an existing cluster (RAY_ADDRESS=ADDR, no --local); the CPU
+count is then the cluster's (as the driver reports it) unless `--cpus` says otherwise.
 """
 
 from __future__ import annotations
@@ -117,7 +119,7 @@ def breakdown(
     return out
 
 
-def measure(args: argparse.Namespace) -> dict[str, Any]:
+def measure(args: argparse.Namespace, cluster_env: dict[str, str] | None = None) -> dict[str, Any]:
     import duckdb
 
     with tempfile.TemporaryDirectory(prefix="amr-eff-", dir="/tmp") as d:
@@ -131,10 +133,16 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         cmd += ["--storage", d, "--name", name]
         for s in sets:
             cmd += ["--set", s]
-        env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+        env = (
+            dict(cluster_env)
+            if cluster_env
+            else {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+        )
         env["AMR_EFFICIENCY_IO"] = io_file = f"{d}/driver_io.json"
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
-        if args.address:
+        if cluster_env:
+            pass  # RAY_ADDRESS and the cluster's auth token are in it
+        elif args.address:
             env["RAY_ADDRESS"] = args.address
         else:
             cmd.append("--local")
@@ -165,7 +173,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         io = json.loads(Path(io_file).read_text()) if Path(io_file).exists() else {}
         state_bytes = _dir_bytes(exp, skip=("results", "checkpoints"))
         results_bytes = _dir_bytes(exp / "results")
-        cpus = args.cpus or (2 if not args.address else _cluster_cpus(stdout))
+        remote = args.address or cluster_env
+        cpus = args.cpus or (_cluster_cpus(stdout) if remote else 2)
     wall = t1 - t0
     parts = breakdown(trials, t0, t1, cpus)
     learner = parts["learner"]
@@ -208,8 +217,25 @@ def main() -> int:
     ap.add_argument("--cpus", type=int, help="CPUs of the run (default 2 locally)")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument("--json", action="store_true")
+    ap.add_argument(
+        "--cluster",
+        action="store_true",
+        help="on the e2e tests' 2-node cluster (tests/_ray_cluster.py: 2 nodes x 1 CPU)",
+    )
     args = ap.parse_args()
-    r = measure(args)
+    if args.cluster:
+        sys.path.insert(0, str(ROOT))
+        from tests._ray_cluster import LocalCluster, clean_env
+
+        root = Path(tempfile.mkdtemp(prefix="amr-effc-", dir="/tmp"))
+        cluster = LocalCluster(root, workers=1, num_cpus=1)
+        try:
+            cluster.start()
+            r = measure(args, clean_env(cluster.token, RAY_ADDRESS=cluster.gcs_address))
+        finally:
+            cluster.stop()
+    else:
+        r = measure(args)
     if args.json:
         print(json.dumps(r))
         return 0
