@@ -159,9 +159,14 @@ def test_run_on_s3_every_trial_once_never_half_written(s3: dict[str, str]) -> No
         "--name",
         NAME,
         *sets(SMALL),
+        # hold g000-amr-00 at episode 2: its checkpoint must then be on S3 (deterministic)
+        "--set",
+        f"faults=[{{generation: 0, member: 0, at_episode: 2, hold_until: '{ray_tmp}/go'}}]",
     ]
     checked: set[str] = set()
     seen_temp: set[str] = set()
+    held_checkpoint: list[str] = []
+    ckpt_key = f"{PREFIX}/{NAME}/checkpoints/g000-amr-00.ckpt"
     try:
         with log.open("wb") as out:
             proc = subprocess.Popen(
@@ -183,6 +188,9 @@ def test_run_on_s3_every_trial_once_never_half_written(s3: dict[str, str]) -> No
                     if key.endswith(".parquet") and not _is_temp(rel) and key not in checked:
                         _read_parquet(client, key)  # complete the moment it is listed
                         checked.add(key)
+                if not held_checkpoint and Path(f"{ray_tmp}/go.reached").exists():
+                    held_checkpoint = [k for k in _keys(client, ckpt_key) if k == ckpt_key]
+                    Path(f"{ray_tmp}/go").write_text("go")
                 time.sleep(0.2)
         finally:
             if proc.poll() is None:
@@ -195,7 +203,8 @@ def test_run_on_s3_every_trial_once_never_half_written(s3: dict[str, str]) -> No
         # Tune's own state and the trials' checkpoints went to S3 too (same URI)
         exp_keys = _keys(client, f"{PREFIX}/{NAME}/")
         assert any(k.rsplit("/", 1)[-1].startswith("experiment_state") for k in exp_keys)
-        assert any("/checkpoint_" in k for k in exp_keys), "no trial checkpoint on S3"
+        assert held_checkpoint == [ckpt_key], "no trial checkpoint on S3 while it was held"
+        assert not [k for k in exp_keys if k.endswith(".ckpt")], "checkpoints left behind"
 
         # the report reads the results back from S3: every trial, once
         rep = subprocess.run(
