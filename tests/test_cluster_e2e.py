@@ -132,18 +132,18 @@ def _check_complete(
     assert len(keys) == len(set(keys)) == n * episodes, "episodes lost or duplicated"
 
 
-def _wait_for_trials(cluster: LocalCluster, sid: str, results: Path, timeout: float) -> int:
+def _wait_for_file(cluster: LocalCluster, sid: str, path: Path, timeout: float) -> None:
+    """Wait for a state of the job (a file a held trial writes), not for a time."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        n = len(_files(results, "trials"))
-        if n:
-            return n
+        if path.exists():
+            return
         status = cluster.job_status(sid)
         assert status in ("PENDING", "RUNNING"), (
-            f"job {sid} is {status} before writing a trial\n{cluster.job_logs(sid)[-6000:]}"
+            f"job {sid} is {status} before {path.name}\n{cluster.job_logs(sid)[-6000:]}"
         )
         time.sleep(0.5)
-    pytest.fail(f"no trial written within {timeout}s\n{cluster.job_logs(sid)[-6000:]}")
+    pytest.fail(f"no {path.name} within {timeout}s\n{cluster.job_logs(sid)[-6000:]}")
 
 
 def test_job_submit_stop_resume_on_two_nodes(cluster: LocalCluster) -> None:
@@ -162,8 +162,12 @@ def test_job_submit_stop_resume_on_two_nodes(cluster: LocalCluster) -> None:
 
     # 2. stop mid-way, resume, and nothing is lost or duplicated
     results = storage / "e2e-b" / "results"
-    _submit(cluster, "amr-e2e-b1", "e2e-b", LONGER)
-    _wait_for_trials(cluster, "amr-e2e-b1", results, timeout=600)
+    # a deterministic hold: g001-amr-00 waits at episode 5 until `release` exists, so the
+    # stop lands mid-experiment whatever the machine's speed
+    release = cluster.root / "release"
+    hold = f"faults=[{{generation: 1, member: 0, at_episode: 5, hold_until: '{release}'}}]"
+    _submit(cluster, "amr-e2e-b1", "e2e-b", [*LONGER, hold])
+    _wait_for_file(cluster, "amr-e2e-b1", Path(f"{release}.reached"), timeout=600)
     cluster.stop_job("amr-e2e-b1")
     _wait(cluster, "amr-e2e-b1", "STOPPED", timeout=240)
     sup = cluster.supervisor_log("amr-e2e-b1")
@@ -177,7 +181,8 @@ def test_job_submit_stop_resume_on_two_nodes(cluster: LocalCluster) -> None:
         f"{n_before} trials written by the stop: it did not land mid-experiment"
     )
 
-    _submit(cluster, "amr-e2e-b2", "e2e-b", LONGER, "--resume")
+    release.write_text("go")
+    _submit(cluster, "amr-e2e-b2", "e2e-b", [*LONGER, hold], "--resume")
     _wait(cluster, "amr-e2e-b2", "SUCCEEDED", timeout=600)
     assert "resuming 'e2e-b'" in cluster.job_logs("amr-e2e-b2")
     _check_complete(results, G2, E2, nodes, spread=False)
