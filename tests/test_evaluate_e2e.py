@@ -1,0 +1,152 @@
+"""`amr-ray evaluate` end to end on a real embedded Ray (`--local`), on the smoke run's
+results: every (genome, arm, seed) row exactly once with the pairing intact; a driver
+killed with SIGKILL while a trial is held, then `--resume`, gives the same rows; the report
+renders the held-out section."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amr_ray.views import report
+from tests._service import (
+    SMOKE,
+    count_files,
+    ray_tmpdir,
+    reap_session,
+    run_amr,
+    sets,
+    start_amr,
+    table,
+)
+from tests.test_service_e2e import _wait_for
+
+pytestmark = pytest.mark.e2e
+
+TOP, SEEDS = 2, 3
+TRIALS = 2 * TOP * SEEDS + 2 * SEEDS  # amr + shift per genome and seed; baseline, random
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The smoke run, then an uninterrupted `amr-ray evaluate` of it (storage root)."""
+    storage = tmp_path_factory.mktemp("evaluate")
+    with ray_tmpdir() as tmp:
+        p = run_amr("run", str(SMOKE), "--local", "--storage", str(storage), tmp=tmp)
+        assert p.returncode == 0, p.stdout + p.stderr
+        p = run_amr("evaluate", str(storage / "smoke" / "results"), "--top", str(TOP),
+                    "--seeds", str(SEEDS), "--local", tmp=tmp)  # fmt: skip
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "starting evaluation 'smoke-eval' of run 'smoke'" in p.stdout
+    assert f"= {TRIALS} trials of 20 episodes" in p.stdout
+    assert "1/1 generations complete" in p.stdout
+    return storage
+
+
+def check_rows(storage: Path, name: str) -> tuple:
+    """Every (genome, arm, seed) exactly once; the pairing and the provenance intact."""
+    src = table(storage / "smoke" / "results", "trials").set_index("trial_id")
+    trials = table(storage / name / "results", "trials")
+    manifest = json.loads((storage / name / "results" / "run.json").read_text())
+    spec = manifest["config"]["evaluate"]["spec"]
+    seeds = list(spec["seeds"])
+    genomes = [g["trial_id"] for g in spec["genomes"]]
+    assert len(trials) == TRIALS and trials.trial_id.is_unique
+    assert (trials.status == "ok").all() and (trials.generation == 0).all()
+    # the top-2 ok AMR genomes of the last complete generation (2) by score
+    last = src[(src.generation == 2) & (src.arm == "amr")].sort_values("fitness", ascending=False)
+    assert genomes == list(last.index[:TOP])
+    # fresh seeds, none used by the source run
+    assert len(set(seeds)) == SEEDS and not set(seeds) & set(src.seed)
+    for arm in ("amr", "shift"):
+        sub = trials[trials.arm == arm]
+        got = sorted(zip(sub.source_trial_id, sub.seed, strict=True))
+        assert got == sorted((g, s) for g in genomes for s in seeds)
+    for arm in ("baseline", "random"):
+        sub = trials[trials.arm == arm]
+        assert sorted(sub.seed) == sorted(seeds) and sub.source_trial_id.isna().all()
+    assert (trials.source_run_id == src.run_id.iloc[0]).all()
+    assert (trials.population == name).all()
+    for _, row in trials[trials.arm == "amr"].iterrows():
+        assert list(row.genome) == list(src.loc[row.source_trial_id, "genome"])
+    for _, row in trials[trials.arm == "shift"].iterrows():
+        s = src.loc[row.source_trial_id]
+        expected = (s.augmented_fitness - s.fitness) / s.env_steps
+        assert row.reward_shift == pytest.approx(expected)
+        assert not isinstance(row.genome, list | np.ndarray)  # plain DDPG + shift
+    rand = trials[trials.arm == "random"]
+    assert rand.genome.map(tuple).nunique() == SEEDS
+    assert all(np.all(np.abs(np.asarray(g)) <= 1.0) for g in rand.genome)
+    assert trials[trials.arm != "shift"].reward_shift.isna().all()
+    # noise-free evaluations on the same env seeds for every arm (they pair too)
+    evals = table(storage / name / "results", "evaluations")
+    per_trial = evals.sort_values(["eval_index", "eval_episode"]).groupby("trial_id").env_seed
+    assert sorted(per_trial.groups) == sorted(trials.trial_id)
+    assert per_trial.apply(tuple).nunique() == 1
+    return trials.set_index("trial_id"), manifest
+
+
+def test_evaluate_writes_every_row_once_and_the_report_renders(evaluated: Path) -> None:
+    trials, manifest = check_rows(evaluated, "smoke-eval")
+    assert manifest["config"]["seed"] == 1  # the source's seed + 1: fresh evaluation seeds
+    buf = io.StringIO()
+    assert report.run_report(str(evaluated), None, "json", stdout=buf) == 0
+    runs = {r["name"]: r for r in json.loads(buf.getvalue())["runs"]}
+    h = runs["smoke-eval"]["heldout"]
+    measures = runs["smoke-eval"]["measures"]
+    assert measures == ["score", "eval_final", "eval_auc"]
+    assert len(h["comparisons"]) == TOP * len(measures) * 4 + len(measures)
+    assert all(c["n"] == SEEDS and c["too_small"] for c in h["comparisons"])  # 3 < 5 pairs
+    amr_base = [c for c in h["comparisons"] if c["labels"]["contrast"] == "AMR - baseline"]
+    c = next(x for x in amr_base if x["measure"] == "score" and x["labels"]["genome_rank"] == 0)
+    g0 = h["genomes"][0]
+    amr = trials[(trials.arm == "amr") & (trials.source_trial_id == g0)].set_index("seed")
+    base = trials[trials.arm == "baseline"].set_index("seed")
+    assert c["mean_diff"] == pytest.approx((amr.fitness - base.fitness[amr.index]).mean())
+    assert [e["name"] for e in runs["smoke"]["heldout_runs"]] == ["smoke-eval"]
+
+    buf = io.StringIO()
+    assert report.run_report(str(evaluated), None, "text", stdout=buf) == 0
+    text = buf.getvalue()
+    src = text[text.index("\nrun smoke (") :]
+    assert src.index("held-out evaluation of this run: run smoke-eval") < src.index(
+        "in-run figures (selection-biased)"
+    )
+    assert "held-out evaluation (fresh seeds, not selection-biased): source run smoke" in text
+    assert "AMR - random genome" in text and "shift - baseline" in text
+
+
+def test_evaluate_survives_sigkill_and_resume(evaluated: Path, tmp_path: Path) -> None:
+    clean = table(evaluated / "smoke-eval" / "results", "trials").set_index("trial_id")
+    release = tmp_path / "release"
+    hold = (f"faults=[{{generation: 0, member: 1, arm: amr, at_episode: 3,"
+            f" hold_until: '{release}'}}]")  # fmt: skip
+    args = ["evaluate", str(evaluated / "smoke" / "results"), "--top", str(TOP), "--seeds",
+            str(SEEDS), "--local", "--name", "killed", *sets(["ray.checkpoint_s=0", hold])]  # fmt: skip
+    results = evaluated / "killed" / "results"
+    log = tmp_path / "first.log"
+    with ray_tmpdir() as tmp:
+        driver = start_amr(*args, tmp=tmp, log=log)
+        reached = Path(f"{release}.reached")
+        # g000-amr-01 held at episode 3; every other trial written
+        _wait_for(lambda: reached.exists() and count_files(results, "trials") == TRIALS - 1,
+                  driver, log, "g000-amr-01 held, all others written")  # fmt: skip
+        driver.kill()  # SIGKILL the driver alone, as a crash would
+        driver.wait(timeout=30)
+        reap_session(driver.pid)
+        assert count_files(results, "trials") == TRIALS - 1
+        release.write_text("go")
+        p = run_amr(*args, "--resume", tmp=tmp)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "resuming evaluation 'killed'" in p.stdout
+    assert f"{TRIALS - 1} already in the store" in p.stdout
+    trials, _ = check_rows(evaluated, "killed")
+    assert trials.loc["g000-amr-01", "resumed_from_episode"] == 3
+    # the same plan and deterministic trials: the rows of the uninterrupted evaluation
+    assert list(trials.seed[clean.index]) == list(clean.seed)
+    np.testing.assert_allclose(trials.fitness[clean.index], clean.fitness, rtol=1e-12)
+    np.testing.assert_allclose(trials.eval_final[clean.index], clean.eval_final, rtol=1e-12)
