@@ -17,6 +17,7 @@ import streamlit as st
 
 from amr_ray.results.query import FileCache, Results, RunInfo, fingerprint, list_runs
 from amr_ray.results.schema import STATUSES
+from amr_ray.views.dashboard_agents import agents_section
 
 REFRESH_S = 5.0
 MAX_CURVE_TRIALS = 120  # learning-curve lines drawn at once
@@ -54,6 +55,7 @@ def _load_run(uri: str, fp: tuple[Any, ...]) -> dict[str, Any]:  # fp: part of t
         imp = res.improvement()
         paired = res.paired()
         return {
+            "damaged": res.damaged_lines(),
             "empty": res.empty,
             "summary": res.generation_summary(),
             "trials": res.trials(),
@@ -621,13 +623,17 @@ def evaluation_section(info: RunInfo, data: dict[str, Any], runs: list[RunInfo])
 
 def run_view(info: RunInfo) -> None:
     data = load_run(info.uri)
+    for line in data.get("damaged", []):
+        st.warning(f"Skipped (damaged, foreign or stray): `{line}`")
     progress_section(info, data)
     if data["empty"]:
         st.info("This run has no trial results yet.")
         return
     # widgets whose range depends on the run get a key per run (state must not leak)
     run_key = hashlib.sha1(info.uri.encode()).hexdigest()[:10]
-    tabs = st.tabs(["Fitness", "Learning curves", "Trials", "Genomes", "Lineage", "Evaluation"])
+    tabs = st.tabs(
+        ["Fitness", "Learning curves", "Trials", "Genomes", "Lineage", "Evaluation", "Agents"]
+    )
     with tabs[0]:
         fitness_section(data)
     with tabs[1]:
@@ -640,6 +646,8 @@ def run_view(info: RunInfo) -> None:
         lineage_section(data)
     with tabs[5]:
         evaluation_section(info, data, load_runs(results_root()))
+    with tabs[6]:
+        agents_section(info, data, run_key)
 
 
 def main() -> None:
