@@ -317,16 +317,22 @@ def _write_manifest(ev: Evaluation) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """The evaluate run on Tune, through `amr-ray run`'s machinery (service/experiment.py)."""
+    """The evaluate run on Tune, through `amr-ray run`'s machinery (service/experiment.py):
+    the same steps as `experiment.run`, with the evaluation's plan, manifest and console."""
     import logging
     import sys
     import time
 
+    from amr_ray.results import integrity
     from amr_ray.service import experiment as svc
+    from amr_ray.service import preflight
 
     t0 = time.monotonic()
     try:
         ev = resolve(args)
+        preflight.check_storage(ev.cfg)
+        if ev.manifest is not None:  # damaged/foreign trial files: named, moved aside, re-run
+            integrity.resume_hook(svc.results_path(ev.cfg))
         recorded = svc.recorded_fitness(ev.cfg) if ev.manifest is not None else {}
     except ConfigError as e:
         print(e, file=sys.stderr)
@@ -337,10 +343,12 @@ def run(args: argparse.Namespace) -> int:
     for k, v in svc._TUNE_ENV.items():
         os.environ.setdefault(k, v)
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
+    logging.getLogger("ray.tune.tune").setLevel(logging.ERROR)
     stop = svc._Stop()
     where = svc._init_ray(ev.cfg, args.local)
     stop.install()
     try:
+        preflight.exit_if_cluster_refuses(ev.cfg)
         from amr_ray.analysis.evaluation import EvaluationPlan
         from amr_ray.evolution.searcher import PlanSearcher
 
