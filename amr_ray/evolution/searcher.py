@@ -159,6 +159,9 @@ class PlanSearcher(Searcher):
     def _next_member(self) -> Member | None:
         plan = self._plan
         busy = plan.fitness.keys() | self._running.keys()
+        pick = getattr(plan, "next_member", None)  # a study's fair order across populations
+        if callable(pick):
+            return pick(busy)
         return next(
             (m for m in [*plan.members, *ahead_of(plan)] if m.key not in busy),
             None,
@@ -243,9 +246,14 @@ class EvolutionSearcher(PlanSearcher):
         cfg = (
             experiment if isinstance(experiment, ExperimentConfig) else from_dict(dict(experiment))
         )
-        measure = str(getattr(cfg.ga, "fitness", "score"))
+        measure = str(getattr(cfg.ga, "fitness", "score"))  # one per study (config.py)
+        plan: Any = Evolution(cfg.ga, cfg.seed)
+        if cfg.is_study:  # several populations, interleaved (evolution/study.py)
+            from amr_ray.evolution.study import Study
+
+            plan = Study.from_config(cfg)
         super().__init__(
-            Evolution(cfg.ga, cfg.seed),
+            plan,
             run_id,
             recorded=recorded,
             measure=measure,
@@ -254,5 +262,6 @@ class EvolutionSearcher(PlanSearcher):
         )
 
     @property
-    def evolution(self) -> Evolution:
+    def evolution(self) -> Any:
+        """The plan: an Evolution, or a Study for a config with `populations`."""
         return self._plan

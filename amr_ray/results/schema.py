@@ -8,6 +8,7 @@
   evaluations/generation=N/<key>.parquet    one row per noise-free evaluation episode (once)
   agents/generation=N/<key>.parquet         one row: the trial's final actor (written once)
   generations/generation=N.json             marker: generation N complete
+  generations/population=P/generation=N.json  in a study: population P's generation N
   status.json                               live progress (overwritten)
 ```
 Paths here are relative to the results root and use "/" on every filesystem.
@@ -178,10 +179,25 @@ _GEN_RE: Final = re.compile(r"(?:^|/)generation=(\d+)(?:/|\.json$|$)")
 
 
 def parse_member_key(key: str) -> tuple[int, str, int]:
-    m = _KEY_RE.match(key)
+    """(generation, arm, member) of `g003-amr-07`, also of a study's `reacher-s1.g003-amr-07`."""
+    m = _KEY_RE.match(split_population(key)[1])
     if m is None:
         raise ValueError(f"not a member key: {key!r}")
     return int(m.group(1)), m.group(2), int(m.group(3))
+
+
+# In a study, a key is `<population>.<member key>` (population names have no '.').
+_POPULATION_RE: Final = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
+
+
+def split_population(key: str) -> tuple[str | None, str]:
+    """`reacher-s1.g003-amr-07` -> ('reacher-s1', 'g003-amr-07'); no prefix -> (None, key)."""
+    population, sep, rest = key.rpartition(".")
+    if not sep:
+        return None, key
+    if not _POPULATION_RE.match(population):
+        raise ValueError(f"not a member key: {key!r}")
+    return population, rest
 
 
 def gene_names() -> list[str]:
@@ -224,8 +240,22 @@ def agents_file(generation: int, key: str) -> str:
     return f"{partition_dir(AGENTS, generation)}/{key}.parquet"
 
 
-def generation_marker(generation: int) -> str:
-    return f"{GENERATIONS}/generation={int(generation)}.json"
+def generation_marker(generation: int, population: str | None = None) -> str:
+    """`generations/generation=N.json`; a study's population's:
+    `generations/population=<name>/generation=N.json`."""
+    if population is None:
+        return f"{GENERATIONS}/generation={int(generation)}.json"
+    return f"{population_marker_dir(population)}/generation={int(generation)}.json"
+
+
+def population_marker_dir(population: str) -> str:
+    return f"{GENERATIONS}/population={population}"
+
+
+def population_of_marker(path: str) -> str | None:
+    """The population of a study's generation marker path, None for a run's own."""
+    m = re.search(r"(?:^|/)population=([^/]+)/", path)
+    return m.group(1) if m else None
 
 
 def temp_name(final: str) -> str:
