@@ -1,0 +1,106 @@
+"""`amr-ray evaluate` before Ray starts: the plan and config it resolves, what it refuses
+(exit 2, one line naming the option, nothing written), and --resume from the manifest."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from _results_data import write_heldout_run, write_run
+
+from amr_ray.cli import build_parser
+from amr_ray.config import ConfigError
+from amr_ray.service import evaluate
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    return build_parser("evaluate").parse_args(["evaluate", *argv])
+
+
+@pytest.fixture()
+def source(tmp_path: Path) -> Path:
+    write_run(str(tmp_path), generations=3, population=4, baseline=2, episodes=5)
+    return tmp_path / "reacher-test" / "results"
+
+
+def test_new_evaluation_config_and_plan(source: Path, tmp_path: Path) -> None:
+    ev = evaluate.resolve(_args(str(source), "--top", "2", "--seeds", "3"))
+    cfg, spec = ev.cfg, ev.spec
+    assert cfg.name == "reacher-test-eval" and cfg.storage == str(tmp_path)
+    assert cfg.seed == 1 and cfg.env == "Reacher-v5"  # the source's seed + 1
+    assert spec.generation == 2 and len(spec.genomes) == 2 and len(spec.seeds) == 3
+    # the GA section sized to the plan: 2*2*3 amr+shift and 3 random = 15, plus 3 baselines
+    assert (cfg.ga.generations, cfg.ga.population, cfg.ga.baseline_per_generation) == (1, 15, 3)
+    assert cfg.trials_per_generation == spec.trials == 18
+    assert cfg.agent.episodes == 5  # the source's agent settings
+    assert ev.source["name"] == "reacher-test" and ev.source["run_id"] == spec.source_run_id
+    # the manifest's config carries the plan; the trials' experiment does not
+    assert ev.manifest_config["evaluate"]["spec"] == spec.to_dict()
+    assert "evaluate" not in ev.experiment
+    other = evaluate.resolve(
+        _args(str(source), "--seeds", "3", "--seed", "9", "--env", "Pendulum-v1",
+              "--name", "transfer", "--set", "agent.episodes=4")
+    )  # fmt: skip
+    assert other.cfg.env == "Pendulum-v1" and other.cfg.seed == 9 and other.cfg.name == "transfer"
+    assert other.cfg.agent.episodes == 4 and other.spec.seeds != spec.seeds
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--top", "0"], "--top"),
+        (["--seeds", "0"], "--seeds"),
+        (["--generation", "7"], "--generation"),
+        (["--measure", "eval_final"], "eval_every"),  # the source has no evaluations
+        (["--env", "NoSuchEnv-v9"], "env"),
+        (["--set", "agent.episodes=-1"], "agent.episodes"),
+    ],
+)
+def test_bad_requests_exit_2_with_one_line(
+    source: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], needle: str
+) -> None:
+    assert evaluate.run(_args(str(source), *argv)) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err and err.startswith("config error")
+    assert not (tmp_path / "reacher-test-eval").exists()  # nothing written
+
+
+def test_refuses_roots_evaluate_runs_and_overwrites(source: Path, tmp_path: Path) -> None:
+    write_heldout_run(str(tmp_path))  # reacher-eval beside reacher-test
+    with pytest.raises(ConfigError, match="holds 2 runs"):
+        evaluate.resolve(_args(str(tmp_path)))
+    with pytest.raises(ConfigError, match="itself an evaluate run"):
+        evaluate.resolve(_args(str(tmp_path / "reacher-eval" / "results")))
+    with pytest.raises(ConfigError, match="holds the results"):
+        evaluate.resolve(_args(str(source), "--name", "reacher-eval"))
+    with pytest.raises(ConfigError, match="no evaluate run"):
+        evaluate.resolve(_args(str(source), "--resume"))
+
+
+def test_resume_rebuilds_the_recorded_plan(source: Path, tmp_path: Path) -> None:
+    ev = evaluate.resolve(_args(str(source), "--top", "2", "--seeds", "3"))
+    run_id = evaluate._write_manifest(ev)
+    manifest = json.loads((tmp_path / "reacher-test-eval" / "results" / "run.json").read_text())
+    assert manifest["run_id"] == run_id and manifest["config"]["evaluate"]["spec"]["top"] == 2
+    again = evaluate.resolve(_args(str(source), "--resume", "--set", "ray.max_failures=5"))
+    assert again.manifest is not None and again.spec == ev.spec
+    assert again.cfg.model_copy(update={"ray": ev.cfg.ray}) == ev.cfg
+    assert again.cfg.ray.max_failures == 5
+    assert evaluate._write_manifest(again) == run_id  # the recorded run id
+    # the same options are fine, different ones are refused
+    evaluate.resolve(_args(str(source), "--resume", "--top", "2", "--seeds", "3"))
+    for argv, needle in (
+        (["--top", "3"], "--top"),
+        (["--seeds", "4"], "--seeds"),
+        (["--measure", "eval_auc"], "--measure"),
+        (["--env", "Pendulum-v1"], "--env"),
+        (["--set", "agent.episodes=3"], "only ray"),
+    ):
+        with pytest.raises(ConfigError, match=needle):
+            evaluate.resolve(_args(str(source), "--resume", *argv))
