@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 from dataclasses import dataclass
 
 import pyarrow.fs as pafs
@@ -129,6 +130,7 @@ class Store:
             os.makedirs(os.path.dirname(final), exist_ok=True)
             tmp = temp_name(final)
             _write_synced(tmp, data)
+            _test_hold(final)
             os.replace(tmp, final)
             return
         self.fs.create_dir(final.rpartition("/")[0], recursive=True)
@@ -144,6 +146,26 @@ class Store:
         return True
 
 
+# Tests only (the chaos test kills a process in the middle of a write): with
+# AMR_RAY_HOLD_WRITE=<substring> and AMR_RAY_HOLD_WRITE_RELEASE=<path>, a local write whose
+# final path contains <substring> stops after its temp file is written and before it becomes
+# visible, creates "<path>.reached" (holding its pid) and waits until <path> exists.
+HOLD_WRITE_ENV = "AMR_RAY_HOLD_WRITE"
+
+
+def _test_hold(final: str) -> None:
+    sub = os.environ.get(HOLD_WRITE_ENV)
+    if not sub or sub not in final:
+        return
+    release = os.environ.get(f"{HOLD_WRITE_ENV}_RELEASE", "")
+    if not release or os.path.exists(release):
+        return
+    with open(f"{release}.reached", "w") as f:
+        f.write(str(os.getpid()))
+    while not os.path.exists(release):
+        time.sleep(0.05)
+
+
 def _write_synced(path: str, data: bytes) -> None:
     with open(path, "wb") as f:
         f.write(data)
@@ -156,6 +178,7 @@ def _local_write_once(final: str, data: bytes) -> bool:
     tmp = temp_name(final)
     try:
         _write_synced(tmp, data)
+        _test_hold(final)
         try:
             os.link(tmp, final)  # atomic, and fails instead of replacing
         except FileExistsError:
