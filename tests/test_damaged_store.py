@@ -271,3 +271,17 @@ def test_scan_and_quarantine_for_resume(results, capsys):
     res = Results.open(str(results))
     assert "_damaged" not in " ".join(res.damaged) and res.info.run_id == RUN_ID
     res.close()
+
+
+def test_a_damaged_agents_file_is_named_not_raised(results):
+    from amr_ray.results.schema import agents_file
+
+    rel = agents_file(1, "g001-amr-02")
+    (results / rel).parent.mkdir(parents=True, exist_ok=True)
+    (results / rel).write_bytes(b"PAR1 truncated")
+    res = Results.open(str(results))
+    try:
+        assert res.agent("g001-amr-02") is None
+        assert rel in res.damaged and "not a readable Parquet file" in res.damaged[rel]
+    finally:
+        res.close()

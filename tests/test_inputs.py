@@ -306,3 +306,19 @@ def test_strict_json_maps_every_non_finite():
     got = strict_json({"a": float("nan"), "b": float("inf"), "c": -float("inf"), "d": 1.5, "e": 3})
     assert got == {"a": None, "b": None, "c": None, "d": 1.5, "e": 3}
     json.dumps(got, allow_nan=False)
+
+
+@pytest.mark.e2e
+def test_cpus_per_trial_above_the_cluster_is_refused_after_connecting(tmp_path):
+    """The one check that needs Ray: right after it starts, before any trial or write."""
+    from tests._service import ray_tmpdir, run_amr
+
+    storage = tmp_path / "s"
+    with ray_tmpdir() as tmp:
+        p = run_amr("run", SMOKE, "--local", "--storage", str(storage),
+                    "--set", "ray.cpus_per_trial=3", tmp=tmp, timeout=300)  # fmt: skip
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert p.stderr.strip().splitlines() == [
+        "config error: ray.cpus_per_trial: 3 CPUs per trial, but the largest node has 2 (nodes: 1)"
+    ]
+    assert not storage.exists()

@@ -49,8 +49,17 @@ def _on_node(pid: int, node_dir: Path) -> bool:
     return False
 
 
-def _node_processes(cluster: LocalCluster, node_dir: Path) -> list[psutil.Process]:
-    return [p for p in cluster.own_processes() if _on_node(p.pid, node_dir)]
+def _node_processes(cluster: LocalCluster, node) -> list[psutil.Process]:
+    """The node's `ray start`, everything below it, and every process naming the node's temp
+    dir with what is below those (Ray renames its workers' titles to `ray::...`)."""
+    roots = [psutil.Process(node.proc.pid)]
+    roots += [p for p in cluster.own_processes() if _on_node(p.pid, node.temp_dir)]
+    found: dict[int, psutil.Process] = {}
+    for r in roots:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            for p in [r, *r.children(recursive=True)]:
+                found[p.pid] = p
+    return list(found.values())
 
 
 def test_worker_node_lost_mid_run_trials_retry_on_the_head(tmp_path_factory) -> None:
@@ -98,7 +107,7 @@ def test_worker_node_lost_mid_run_trials_retry_on_the_head(tmp_path_factory) -> 
         lost = on_worker[0]
 
         # the worker node dies: its `ray start` process group and every process of it, by PID
-        victims = _node_processes(cluster, worker_node.temp_dir)
+        victims = _node_processes(cluster, worker_node)
         assert reached[lost] in {p.pid for p in victims}
         with contextlib.suppress(ProcessLookupError):
             os.killpg(worker_node.proc.pid, signal.SIGKILL)

@@ -23,13 +23,13 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from amr_ray.results.schema import RUN_MANIFEST, SCHEMAS, TRIALS
+from amr_ray.results.schema import AGENTS, RUN_MANIFEST, SCHEMAS, TRIALS
 from amr_ray.results.store import Store
 
 QUARANTINE = "_damaged"
 # columns a file of a table must have for its rows to mean anything
 KEY_COLUMNS = ("trial_id", "member", "arm", "status", "episode")
-ROWS_PER_FILE = {TRIALS: 1}
+ROWS_PER_FILE = {TRIALS: 1, AGENTS: 1}
 _PATH_RE = re.compile(r"^(?P<table>[^/]+)/generation=(?P<gen>\d+)/(?P<key>[^/]+)\.parquet$")
 _KEY_GEN_RE = r"(?:^|\.)g(\d{3,})-[a-z]+-\d{2,}$"
 

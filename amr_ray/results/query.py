@@ -448,6 +448,7 @@ class Results:
         run_id, bad_manifest = _integrity_run_id(self.store)
         if bad_manifest is not None:
             self.damaged[bad_manifest.path] = bad_manifest.reason
+        self._run_id = run_id
         checked = {"run_id": run_id, "damaged": self.damaged}
         self._trials = _load_table(self.store, TRIALS, TRIALS_SCHEMA, cache, **checked)
         self._episodes = _load_table(self.store, EPISODES, EPISODES_SCHEMA, cache, **checked)
@@ -561,9 +562,9 @@ class Results:
         for rel in candidates:
             if not self.store.exists(rel):
                 continue
-            table = _conform(
-                pq.read_table(self.store.path(rel), filesystem=self.store.fs), AGENTS_SCHEMA
-            )
+            # damaged or foreign: named in self.damaged, never raised
+            table, bad = read_checked(self.store, AGENTS, [rel], AGENTS_SCHEMA, self._run_id)
+            self.damaged.update(bad)
             rows = table.select(list(AGENTS_SCHEMA.names)).to_pylist()
             if rows:
                 return rows[0]
