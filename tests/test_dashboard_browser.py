@@ -18,7 +18,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from _results_data import reports, trial_config, write_run
+from _results_data import reports, trial_config, write_heldout_run, write_run
 
 from amr_ray.results.writer import write_trial
 from amr_ray.views import dashboard
@@ -94,6 +94,7 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
         finish=False,
     )
     write_run(str(root), name="ant-test", env="Ant-v5", generations=2, population=2, baseline=1)
+    write_heldout_run(str(root))  # an `amr-ray evaluate` of reacher-test
     return root
 
 
@@ -176,6 +177,67 @@ def test_dashboard_renders_and_filters(browser: object, server: int, store: Path
     page.close()
 
 
+def _svg_texts(locator: object) -> set[str]:
+    return set(locator.locator("svg text").evaluate_all("ts => ts.map(t => t.textContent)"))
+
+
+def test_dashboard_evaluation_view(browser: object, server: int) -> None:
+    from playwright.sync_api import expect
+
+    page, errors, external = _open(browser, server)
+    page.wait_for_selector(".vega-embed canvas, .vega-embed svg", timeout=60_000)
+    runs = page.get_by_role("combobox", name="run / environment")
+    runs.click()
+    page.get_by_role("option", name="reacher-eval (Reacher-v5)").click()
+    expect(page.get_by_text("Generation 1 of 1 (g000)", exact=False)).to_be_visible(timeout=30_000)
+    page.get_by_role("tab", name="Evaluation").click()
+    expect(page.get_by_text("Held-out evaluation", exact=False).first).to_be_visible()
+    expect(page.get_by_text("top 2 by score, 6 fresh seeds", exact=False)).to_be_visible()
+    # (a rerun keeps the previous run's elements until it is done: wait for them to go)
+    paired = page.get_by_text("Paired differences with 95% CIs (learning score", exact=False)
+    expect(paired).to_have_count(1, timeout=30_000)
+    expect(paired).to_be_visible()
+    panel = page.get_by_role("tabpanel", name="Evaluation")
+    charts = panel.locator(".vega-embed")
+    expect(charts.nth(1)).to_be_visible(timeout=30_000)  # differences, then curves
+    page.wait_for_timeout(1500)
+    diff_labels = _svg_texts(charts.nth(0))
+    assert {
+        "AMR - baseline",
+        "shift - baseline",
+        "AMR - shift",
+        "AMR - random genome",
+    } <= diff_labels, sorted(diff_labels)
+    assert {"#0 g002-amr-03", "#1 g002-amr-02"} <= diff_labels, diff_labels
+    assert "paired difference X - Y (95% CI)" in diff_labels
+    curve_labels = _svg_texts(charts.nth(1))
+    assert "learning episodes before the evaluation" in curve_labels, curve_labels
+    assert {"AMR g002-amr-03", "baseline", "random genome", "shift g002-amr-02"} <= curve_labels
+    # genome 1's shift control lost two seeds: n = 4, no CI
+    expect(panel.get_by_text("n too small").first).to_be_visible()
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "dashboard-evaluation.png"), full_page=True)
+    panel.get_by_text("final evaluation", exact=True).click()
+    expect(
+        page.get_by_text("Paired differences with 95% CIs (final evaluation", exact=False)
+    ).to_be_visible()
+
+    # the source run's Evaluation view: in-run, labelled selection-biased, pointing at it
+    runs.click()
+    page.get_by_role("option", name="reacher-test (Reacher-v5)").click()
+    expect(page.get_by_text("Generation 3 of 3 (g002)", exact=False)).to_be_visible(timeout=30_000)
+    page.get_by_role("tab", name="Evaluation").click()
+    in_run = page.get_by_text("In-run comparisons — selection-biased", exact=False)
+    expect(in_run).to_have_count(1, timeout=30_000)
+    expect(in_run).to_be_visible()
+    expect(
+        page.get_by_text("Held-out evaluation of this run: reacher-eval", exact=False)
+    ).to_be_visible()
+    assert errors == []
+    assert external == []
+    page.close()
+
+
 def test_dashboard_empty_store(browser: object, tmp_path: Path) -> None:
     from playwright.sync_api import expect
 
@@ -236,3 +298,59 @@ def test_listens_on_loopback_only_by_default(store: Path, server: int) -> None:
         pytest.skip("this machine has no non-loopback IPv4 address")
     with pytest.raises(OSError), socket.create_connection((ip, server), timeout=2):
         pass
+
+
+@pytest.fixture(scope="module")
+def agent_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished run whose trials have real (briefly trained) final actors in agents/."""
+    from _agents import actor_of, trained_run
+
+    root = tmp_path_factory.mktemp("agents-store")
+    run = trained_run()
+    write_run(str(root), name="video-test", generations=1, population=2, baseline=2,
+              actor_of=actor_of(run))  # fmt: skip
+    return root
+
+
+def test_dashboard_agent_videos(browser: object, agent_store: Path) -> None:
+    """The Agents tab renders the best agent's video on demand (cached beside the results)
+    and an AMR agent beside its same-seed baseline; Chromium decodes the videos."""
+    from playwright.sync_api import expect
+
+    port = _free_port()
+    videos_dir = agent_store / "video-test" / "videos"
+    with _serve(str(agent_store), port):
+        page, errors, external = _open(browser, port)
+        page.get_by_role("tab", name="Agents").click(timeout=60_000)
+        expect(page.get_by_text("its final policy without exploration noise")).to_be_visible()
+        assert page.locator("video").count() == 0  # nothing rendered before it is asked for
+        page.get_by_role("button", name="Render the best agent's video").click()
+        video = page.locator("video").first
+        expect(video).to_be_visible(timeout=120_000)
+        expect(page.get_by_text("g000-amr-01 (amr", exact=False).first).to_be_visible()
+        expect(page.get_by_text("episode return", exact=False).first).to_be_visible()
+        page.wait_for_function(
+            "() => { const v = document.querySelector('video'); return v && v.readyState >= 1"
+            " && v.duration > 0 && v.videoWidth === 480; }",
+            timeout=30_000,
+        )
+        cached = sorted(p.name for p in videos_dir.glob("*.mp4"))
+        assert cached == ["g000-amr-01-run-test-0001-e1-480x352.mp4"], cached
+        results = agent_store / "video-test" / "results"
+        assert not list(results.rglob("*.mp4"))  # never inside the results tables
+
+        page.get_by_role("button", name="Render side by side").click()
+        expect(page.locator("video")).to_have_count(3, timeout=120_000)
+        expect(page.get_by_text("g000-baseline-01 (baseline", exact=False)).to_be_visible()
+        assert len(list(videos_dir.glob("*.mp4"))) == 2  # the best AMR video is reused
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "dashboard-agents.png"), full_page=True)
+        page.close()
+
+        # a new visitor sees the cached videos without rendering
+        page, errors2, _ = _open(browser, port)
+        page.get_by_role("tab", name="Agents").click(timeout=60_000)
+        expect(page.locator("video")).to_have_count(3, timeout=30_000)
+        page.close()
+    assert errors == [] and errors2 == []
+    assert external == []

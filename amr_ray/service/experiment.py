@@ -232,23 +232,25 @@ def _write_manifest(cfg: ExperimentConfig, manifest: Mapping[str, Any] | None) -
     return str(manifest["run_id"])
 
 
-def build_tuner(cfg: ExperimentConfig, run_id: str, recorded: Mapping[str, float]) -> Any:
-    """A fresh Tuner whose searcher continues from the store's `recorded` fitness."""
+def build_tuner(
+    cfg: ExperimentConfig, run_id: str, recorded: Mapping[str, float], searcher: Any = None
+) -> Any:
+    """A fresh Tuner whose searcher continues from the store's `recorded` fitness.
+
+    `searcher`: another plan's PlanSearcher (`amr-ray evaluate`); default the GA's."""
     from ray import tune
 
     from amr_ray.evolution.searcher import EvolutionSearcher
-    from amr_ray.service.actor_cache import keep_actors_warm
     from amr_ray.service.progress import ConsoleProgress
     from amr_ray.service.results_callback import ResultsCallback
     from amr_ray.service.trial import amr_trial
 
-    if cfg.ray.reuse_actors:
-        keep_actors_warm(cfg.trials_per_generation)
     experiment = to_dict(cfg)
     trainable = tune.with_resources(
         tune.with_parameters(amr_trial, experiment=experiment), {"cpu": cfg.ray.cpus_per_trial}
     )
-    searcher = EvolutionSearcher(cfg, run_id=run_id, recorded=recorded)
+    if searcher is None:
+        searcher = EvolutionSearcher(cfg, run_id=run_id, recorded=recorded)
     callbacks = [
         ResultsCallback(
             results_path(cfg),
@@ -256,14 +258,17 @@ def build_tuner(cfg: ExperimentConfig, run_id: str, recorded: Mapping[str, float
             experiment=experiment,
             checkpoints=checkpoints_uri(cfg.storage, cfg.name),
         ),
-        ConsoleProgress(cfg.ga.generations, cfg.trials_per_generation, results=results_path(cfg)),
+        _progress(cfg)
+        or ConsoleProgress(
+            cfg.ga.generations, cfg.trials_per_generation, results=results_path(cfg)
+        ),
     ]
     return tune.Tuner(
         trainable,
         tune_config=tune.TuneConfig(
             search_alg=searcher,
             num_samples=-1,  # the searcher says when the GA is over (Searcher.FINISHED)
-            max_concurrent_trials=cfg.trials_per_generation,
+            max_concurrent_trials=cfg.study_trials_per_generation,  # all of a study's
             reuse_actors=cfg.ray.reuse_actors,
             trial_name_creator=trial_name,
             trial_dirname_creator=trial_name,
@@ -314,6 +319,9 @@ def run(args: argparse.Namespace) -> int:
     # With the auto loggers off, Tune's ResultGrid finds no result.json per trial and says
     # so for every trial; the results are in the Parquet store instead.
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
+    # Tune's advice on a stop ("Resume experiment with: Tuner.restore(...)") is not ours:
+    # --resume rebuilds from the results store (the console says so).
+    logging.getLogger("ray.tune.tune").setLevel(logging.ERROR)
     stop = _Stop()
     where = _init_ray(cfg, args.local)
     stop.install()  # after ray.init, which installs its own handlers
@@ -323,14 +331,17 @@ def run(args: argparse.Namespace) -> int:
         _drop_stale_checkpoints(cfg, recorded)
         tuner = build_tuner(cfg, run_id, recorded)
         total = cfg.ga.generations * cfg.trials_per_generation
-        print(
-            f"amr-ray: {'resuming' if manifest else 'starting'} {cfg.name!r} on {cfg.env}: "
-            f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
-            f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
-            f"{cfg.agent.episodes} episodes, on {where}"
-            + (f"; {len(recorded)} already in the store" if manifest else ""),
-            flush=True,
-        )
+        if cfg.is_study:
+            _print_study(cfg, manifest is not None, where, len(recorded))
+        else:
+            print(
+                f"amr-ray: {'resuming' if manifest else 'starting'} {cfg.name!r} on {cfg.env}: "
+                f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
+                f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
+                f"{cfg.agent.episodes} episodes, on {where}"
+                + (f"; {len(recorded)} already in the store" if manifest else ""),
+                flush=True,
+            )
         print(f"amr-ray: results -> {results_path(cfg)}", flush=True)
         grid = tuner.fit()
     finally:
@@ -341,8 +352,75 @@ def run(args: argparse.Namespace) -> int:
     return 143 if stop.terminated and code else code
 
 
+# -- studies ---------------------------------------------------------------------------------
+def _progress(cfg: ExperimentConfig) -> Any:
+    """A study's console (per population), or None for a single population."""
+    if not cfg.is_study:
+        return None
+    from amr_ray.service.study_progress import StudyProgress
+
+    pops = cfg.population_configs()
+    sizes = {n: (c.ga.generations, c.trials_per_generation) for n, c in pops.items()}
+    return StudyProgress(sizes, results=results_path(cfg))
+
+
+def _print_study(cfg: ExperimentConfig, resumed: bool, where: str, stored: int) -> None:
+    pops = cfg.population_configs()
+    total = sum(c.ga.generations * c.trials_per_generation for c in pops.values())
+    print(
+        f"amr-ray: {'resuming' if resumed else 'starting'} study {cfg.name!r}: {len(pops)}"
+        f" populations, {total} trials, up to {cfg.study_trials_per_generation} at once, on"
+        f" {where}" + (f"; {stored} already in the store" if resumed else ""),
+        flush=True,
+    )
+    for name, c in pops.items():
+        print(
+            f"amr-ray:   {name}: {c.env}, seed {c.seed}, {c.ga.generations} generations x"
+            f" ({c.ga.population} AMR + {c.ga.baseline_per_generation} baseline) trials of"
+            f" {c.agent.episodes} episodes",
+            flush=True,
+        )
+
+
+def _finish_study(cfg: ExperimentConfig, wall_s: float) -> int:
+    from amr_ray.results.query import Results
+
+    pops = cfg.population_configs()
+    res = Results.open(results_path(cfg))
+    try:
+        trials = res.trials()
+        done = {}
+        for name in pops:
+            view = res.for_population(name)
+            try:
+                done[name] = view.progress()["generations_complete"]
+            finally:
+                view.close()
+    finally:
+        res.close()
+    finished = sum(1 for n, c in pops.items() if done.get(n, 0) >= c.ga.generations)
+    ok = int((trials.status == "ok").sum()) if len(trials) else 0
+    learner = float(trials["learner_s"].sum()) if len(trials) else 0.0
+    print(
+        f"amr-ray: {finished}/{len(pops)} populations complete: {ok} trials ok,"
+        f" {len(trials) - ok} failed, in {wall_s:.0f}s ({learner:.0f}s of it learning);"
+        f" results at {results_path(cfg)}",
+        flush=True,
+    )
+    if finished < len(pops):
+        print(
+            "amr-ray: stopped before the end; run the same command with --resume to continue",
+            file=sys.stderr,
+        )
+        return 130
+    return 0
+
+
 def _finish(cfg: ExperimentConfig, grid: Any, wall_s: float) -> int:
     from amr_ray.results.query import Results
+
+    if cfg.is_study:
+        return _finish_study(cfg, wall_s)
 
     res = Results.open(results_path(cfg))
     try:

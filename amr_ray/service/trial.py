@@ -40,6 +40,13 @@ log = logging.getLogger(__name__)
 # Fields of the last report that are for the results writer only (docs/contracts.md); the
 # results callback removes them from the result before Tune keeps it.
 PAYLOAD_FIELDS = ("history", "evaluations", "actor")
+# What Tune's copy of a result keeps of the trial's fields (the searcher and the console read
+# these from trial.last_result); the rest go to the results writer only, so that Tune's
+# per-trial state (it keeps statistics of every numeric field) stays small.
+TUNE_KEEPS = (
+    "key", "generation", "member", "arm", "episode", "status", "trial_done",
+    "fitness", "eval_final", "eval_auc",
+)  # fmt: skip
 
 
 class InjectedFault(RuntimeError):
@@ -58,18 +65,17 @@ def _hold(path: str) -> None:
         time.sleep(0.05)
 
 
-def _should_crash(faults: list[FaultRule], member: dict[str, Any], episode: int) -> bool:
+def _should_crash(
+    faults: list[FaultRule], member: dict[str, Any], episode: int, ckpts: Checkpoints
+) -> bool:
     for rule in faults:
         if not _rule_applies(rule, member, episode):
             continue
         if rule.hold_until:
             _hold(rule.hold_until)
             continue
-        # attempts are counted in the trial's own directory, which survives its retries
-        marker = Path(tune.get_context().get_trial_dir()) / "injected_faults"
-        done = int(marker.read_text()) if marker.exists() else 0
-        if done < rule.times:
-            marker.write_text(str(done + 1))
+        # attempts are counted beside the member's checkpoint, which survives its retries
+        if ckpts.count_fault(str(member["key"]), rule.times):
             return True
     return False
 
@@ -78,7 +84,19 @@ def _experiment(experiment: dict[str, Any] | None, config: dict[str, Any]) -> Ex
     exp = experiment if experiment is not None else config.get("experiment")
     if exp is None:
         raise ValueError("amr_trial: no experiment (use tune.with_parameters(experiment=...))")
-    return from_dict(dict(exp))
+    return _population_experiment(from_dict(dict(exp)), config["member"])
+
+
+def _population_experiment(exp: ExperimentConfig, member: dict[str, Any]) -> ExperimentConfig:
+    """In a study, the member's population's own experiment (env, seed, agent settings and
+    the fault rules that apply to it; storage and name stay the run's)."""
+    if not exp.is_study:
+        return exp
+    pops = exp.population_configs()
+    name = member.get("population")
+    if name not in pops:
+        raise ValueError(f"amr_trial: {member.get('key')}: no population {name!r} in the study")
+    return pops[name]
 
 
 def _new_run(exp: ExperimentConfig, member: dict[str, Any]) -> AgentRun:
@@ -159,7 +177,7 @@ def amr_trial(config: dict[str, Any], experiment: dict[str, Any] | None = None) 
 
     try:
         while not run.done:
-            if exp.faults and _should_crash(exp.faults, member, run.episode):
+            if exp.faults and _should_crash(exp.faults, member, run.episode, ckpts):
                 raise InjectedFault(f"injected fault in {member['key']} at episode {run.episode}")
             rec = run.run_episode()
             if run.done:

@@ -15,8 +15,17 @@ import altair as alt
 import pandas as pd
 import streamlit as st
 
-from amr_ray.results.query import FileCache, Results, RunInfo, fingerprint, list_runs
+from amr_ray.results.query import (
+    STUDY_METRICS,
+    FileCache,
+    Results,
+    RunInfo,
+    fingerprint,
+    list_runs,
+    study_summary,
+)
 from amr_ray.results.schema import STATUSES
+from amr_ray.views.dashboard_agents import agents_section
 
 REFRESH_S = 5.0
 MAX_CURVE_TRIALS = 120  # learning-curve lines drawn at once
@@ -42,14 +51,15 @@ def file_cache() -> FileCache:
     return FileCache()
 
 
-def load_run(uri: str) -> dict[str, Any]:
-    """Everything the views show; recomputed only when the store has changed."""
-    return _load_run(uri, fingerprint(uri))
+def load_run(uri: str, population: str | None = None) -> dict[str, Any]:
+    """Everything the views show; recomputed only when the store has changed.
+    `population`: one population of a study."""
+    return _load_run(uri, fingerprint(uri), population)
 
 
 @st.cache_data(max_entries=8, show_spinner=False)
-def _load_run(uri: str, fp: tuple[Any, ...]) -> dict[str, Any]:  # fp: part of the cache key
-    res = Results.open(uri, file_cache())
+def _load_run(uri: str, fp: tuple[Any, ...], population: str | None = None) -> dict[str, Any]:
+    res = Results.open(uri, file_cache(), population)  # fp: part of the cache key
     try:
         imp = res.improvement()
         paired = res.paired()
@@ -67,9 +77,65 @@ def _load_run(uri: str, fp: tuple[Any, ...]) -> dict[str, Any]:  # fp: part of t
             "pooled": res.baseline_pooled(),
             "improvement": {k: (v.to_dict() if v else None) for k, v in imp.items()},
             "paired": paired.to_dict() if paired else None,
+            **_evaluation_data(res),
         }
     finally:
         res.close()
+
+
+def _evaluation_data(res: Results) -> dict[str, Any]:
+    """What the Evaluation view shows: paired statistics per measure (held-out or in-run)
+    and the evaluation curves."""
+    from amr_ray.analysis import compare
+    from amr_ray.results import heldout
+
+    trials = res.trials()
+    is_heldout = not trials.empty and compare.is_heldout(trials, res.info.manifest)
+    if trials.empty:
+        comps = []
+    elif is_heldout:
+        comps = compare.heldout_comparisons(trials, n_resamples=4_999)
+    else:
+        comps = compare.in_run_comparisons(trials, n_resamples=4_999)
+    evaluate = (res.info.manifest.get("config") or {}).get("evaluate") or {}
+    return {
+        "heldout": is_heldout,
+        "evaluate": evaluate,
+        "comparisons": comparison_frame([c.to_dict() for c in comps]),
+        "eval_curves": heldout.evaluation_curves(res),
+    }
+
+
+def comparison_frame(comps: list[dict[str, Any]]) -> pd.DataFrame:
+    """One row per paired comparison, flat (labels as columns)."""
+    from amr_ray.analysis.compare import ARM_LABELS, MEASURE_LABELS
+
+    rows = []
+    for c in comps:
+        lab = c["labels"]
+        genome = lab.get("genome")
+        rank = lab.get("genome_rank")
+        rows.append(
+            {
+                "measure": MEASURE_LABELS.get(c["measure"], c["measure"]),
+                "genome": lab.get("scope")
+                or ("all seeds" if genome is None else f"#{rank} {genome}"),
+                "contrast": lab.get("contrast")
+                or f"{ARM_LABELS[lab['arm']]} - {ARM_LABELS[lab['against']]}",
+                "n": c["n"],
+                "mean diff": c["mean_diff"],
+                "ci low": c["ci_low"],
+                "ci high": c["ci_high"],
+                "% vs |Y|": c["pct"],
+                "p (Holm)": c["p_holm"],
+                "p Wilcoxon (Holm)": c["p_wilcoxon_holm"],
+                "P(X>Y)": c["prob_improvement"],
+                "note": c["note"] or "",
+            }
+        )
+    cols = ["measure", "genome", "contrast", "n", "mean diff", "ci low", "ci high", "% vs |Y|",
+            "p (Holm)", "p Wilcoxon (Holm)", "P(X>Y)", "note"]  # fmt: skip
+    return pd.DataFrame(rows, columns=cols)
 
 
 # -- helpers ----------------------------------------------------------------------------------
@@ -305,7 +371,8 @@ def trials_section(data: dict[str, Any], run_key: str) -> None:
         st.info("No trials written yet.")
         return
     c = st.columns([1, 2, 2])
-    arm = c[0].radio("arm", ["all", "amr", "baseline"], horizontal=True, key="arm_filter")
+    arms = ["amr", "baseline", *sorted(set(t.arm.dropna()) - {"amr", "baseline"})]
+    arm = c[0].radio("arm", ["all", *arms], horizontal=True, key="arm_filter")
     statuses = list(STATUSES) + sorted(set(t.status.dropna()) - set(STATUSES))
     chosen = c[1].multiselect("status", statuses, default=statuses, key=f"status-{run_key}")
     glo, ghi = int(t.generation.min()), int(t.generation.max())
@@ -333,6 +400,10 @@ def trials_section(data: dict[str, Any], run_key: str) -> None:
         "wall_s",
         "node_id",
         "error",
+        "eval_final",
+        "eval_auc",
+        "source_trial_id",
+        "reward_shift",
     ]
     view = view[[c for c in cols if c in view.columns]].copy()
     view["error"] = view.error.map(
@@ -459,8 +530,108 @@ def lineage_section(data: dict[str, Any]) -> None:
     )
 
 
-def run_view(info: RunInfo) -> None:
-    data = load_run(info.uri)
+def _diff_chart(df: pd.DataFrame) -> alt.TopLevelMixin:
+    """Mean paired difference (point) and its 95% CI (rule) per contrast, by genome."""
+    base = alt.Chart(df).encode(
+        y=alt.Y("contrast:N", title=None, sort=None, axis=alt.Axis(labelLimit=400)),
+        yOffset=alt.YOffset("genome:N"),
+        color=alt.Color("genome:N", title="genome"),
+    )
+    tooltip = ["genome", "contrast", "n", alt.Tooltip("mean diff:Q", format="+.2f"),
+               alt.Tooltip("ci low:Q", format="+.2f"), alt.Tooltip("ci high:Q", format="+.2f"),
+               alt.Tooltip("p (Holm):Q", format=".3f"), alt.Tooltip("P(X>Y):Q", format=".2f"),
+               "note"]  # fmt: skip
+    rules = base.mark_rule(strokeWidth=2).encode(
+        x=alt.X("ci low:Q", title="paired difference X - Y (95% CI)"), x2="ci high:Q"
+    )
+    points = base.mark_point(filled=True, size=70).encode(x="mean diff:Q", tooltip=tooltip)
+    zero = alt.Chart(pd.DataFrame({"x": [0.0]})).mark_rule(color="black").encode(x="x:Q")
+    height = max(160, 34 * df.contrast.nunique() * max(1, df.genome.nunique()) // 2)
+    return (zero + rules + points).properties(height=height)
+
+
+def evaluation_section(info: RunInfo, data: dict[str, Any], runs: list[RunInfo]) -> None:
+    from amr_ray.results.heldout import heldout_runs_of
+
+    comps = data["comparisons"]
+    if data["heldout"]:
+        spec = data["evaluate"].get("spec") or {}
+        source = data["evaluate"].get("source") or {}
+        st.markdown(
+            f"**Held-out evaluation** of run `{source.get('name', '?')}` (run_id "
+            f"`{source.get('run_id') or spec.get('source_run_id')}`): generation "
+            f"{spec.get('generation')}, top {spec.get('top')} by {spec.get('measure')}, "
+            f"{len(spec.get('seeds') or [])} fresh seeds — not selection-biased"
+        )
+    else:
+        st.markdown(
+            "**In-run comparisons** — selection-biased: the GA selected these genomes on the "
+            "same noisy runs. A held-out re-run: `amr-ray evaluate RESULTS`."
+        )
+        for other in heldout_runs_of(runs, info.run_id):
+            st.info(f"Held-out evaluation of this run: **{other.name}** (pick it in the sidebar)")
+    if comps.empty:
+        st.info("No paired comparisons yet.")
+    else:
+        measures = list(dict.fromkeys(comps.measure))
+        measure = st.radio("measure", measures, horizontal=True, key=f"eval_measure-{info.uri}")
+        sub = comps[comps.measure == measure]
+        st.markdown(
+            f"**Paired differences with 95% CIs** ({measure}; BCa bootstrap, none below "
+            "5 pairs: 'n too small')"
+        )
+        with_ci = sub.dropna(subset=["ci low", "ci high"])
+        if with_ci.empty:
+            st.caption("n too small for confidence intervals")
+        else:
+            show_chart(_diff_chart(with_ci))
+        show_table(
+            sub,
+            column_config={
+                c: st.column_config.NumberColumn(format="%.3f")
+                for c in ("mean diff", "ci low", "ci high", "% vs |Y|", "p (Holm)",
+                          "p Wilcoxon (Holm)", "P(X>Y)")
+            },
+        )  # fmt: skip
+        st.caption(
+            "X - Y on the same trial seeds; p: paired t-test and Wilcoxon signed-rank, "
+            "Holm-corrected over all comparisons of this run; P(X>Y): rliable's probability "
+            "of improvement"
+        )
+    curves = data["eval_curves"]
+    st.markdown("**Evaluation curves** — noise-free evaluation return by learning episode")
+    if curves.empty:
+        st.info("No evaluations written (agent.eval_every = 0, or no trial finished yet).")
+        return
+    from amr_ray.analysis.compare import ARM_LABELS
+
+    cv = curves.copy()
+    if not data["heldout"]:
+        cv = cv[cv.generation == cv.generation.max()]
+    cv["series"] = [
+        ARM_LABELS.get(a, a) + ("" if g is None or pd.isna(g) else f" {g}")
+        for a, g in zip(cv.arm, cv.genome, strict=True)
+    ]
+    cv["lo"] = cv["mean"] - cv.se.fillna(0.0)
+    cv["hi"] = cv["mean"] + cv.se.fillna(0.0)
+    base = alt.Chart(cv).encode(
+        x=alt.X("after_episode:Q", title="learning episodes before the evaluation"),
+        color=alt.Color("series:N", title=None),
+    )
+    band = base.mark_area(opacity=0.15).encode(
+        y=alt.Y("lo:Q", title="mean evaluation return", scale=alt.Scale(zero=False)), y2="hi:Q"
+    )
+    line = base.mark_line(point=True).encode(
+        y="mean:Q",
+        tooltip=["series", "after_episode", alt.Tooltip("mean:Q", format=".2f"), "n"],
+    )
+    show_chart((band + line).properties(height=320))
+    if not data["heldout"]:
+        st.caption(f"generation {int(cv.generation.max())}, mean ± s.e. over trials")
+
+
+def run_view(info: RunInfo, population: str | None = None) -> None:
+    data = load_run(info.uri, population)
     for line in data.get("damaged", []):
         st.warning(f"Skipped (damaged, foreign or stray): `{line}`")
     progress_section(info, data)
@@ -468,8 +639,10 @@ def run_view(info: RunInfo) -> None:
         st.info("This run has no trial results yet.")
         return
     # widgets whose range depends on the run get a key per run (state must not leak)
-    run_key = hashlib.sha1(info.uri.encode()).hexdigest()[:10]
-    tabs = st.tabs(["Fitness", "Learning curves", "Trials", "Genomes", "Lineage"])
+    run_key = hashlib.sha1(f"{info.uri}#{population}".encode()).hexdigest()[:10]
+    tabs = st.tabs(
+        ["Fitness", "Learning curves", "Trials", "Genomes", "Lineage", "Evaluation", "Agents"]
+    )
     with tabs[0]:
         fitness_section(data)
     with tabs[1]:
@@ -480,6 +653,117 @@ def run_view(info: RunInfo) -> None:
         genomes_section(data)
     with tabs[4]:
         lineage_section(data)
+    with tabs[5]:
+        evaluation_section(info, data, load_runs(results_root()))
+    with tabs[6]:
+        agents_section(info, data, run_key)
+
+
+# -- studies: several populations in one run --------------------------------------------------
+ALL_POPULATIONS = "all populations (study summary)"
+METRIC_LABELS = {
+    "amr_mean": "AMR mean",
+    "baseline_mean": "baseline mean",
+    "pct_vs_pooled": "AMR vs baseline %",
+    "amr_best": "AMR best",
+    "paired_mean_diff": "paired diff",
+}
+
+
+def load_study(uri: str) -> dict[str, Any]:
+    return _load_study(uri, fingerprint(uri))
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def _load_study(uri: str, fp: tuple[Any, ...]) -> dict[str, Any]:  # fp: part of the cache key
+    res = Results.open(uri, file_cache())
+    try:
+        if res.empty or not res.is_study:
+            return {"is_study": res.is_study and not res.empty, "names": res.population_names()}
+        summary = study_summary(res)
+        return {
+            "is_study": True,
+            "names": res.population_names(),
+            "status": res.progress(),
+            "populations_status": res.population_status(),
+            **summary,
+        }
+    finally:
+        res.close()
+
+
+def _ci(m: Any, lo: Any, hi: Any, metric: str) -> str:
+    if m is None or pd.isna(m):
+        return "n/a"
+    f = (lambda x: f"{x:+.1f}%") if metric == "pct_vs_pooled" else (lambda x: f"{x:.2f}")
+    return f(m) if lo is None or pd.isna(lo) else f"{f(m)} [{f(lo)}, {f(hi)}]"
+
+
+def _population_progress(name: str, s: dict[str, Any], pops: pd.DataFrame) -> dict[str, Any]:
+    env = pops.loc[pops.population == name, "env_id"]
+    return {
+        "population": name,
+        "env": env.iloc[0] if len(env) else None,
+        "generations complete": f"{s.get('generations_complete', 0)} / {s.get('generations', '?')}",
+        "running": s.get("running", 0),
+        "written": f"{s.get('written', 0)} / {s.get('total', '?')}",
+        "failed": s.get("failed", 0),
+    }
+
+
+def study_view(info: RunInfo) -> None:
+    data = load_study(info.uri)
+    st.subheader(f"Study {info.name}: {len(data['names'])} populations")
+    if "populations" not in data:
+        st.info("This study has no trial results yet.")
+        return
+    pops = data["populations"]
+    status = data["populations_status"]
+    prog = pd.DataFrame([_population_progress(n, status.get(n, {}), pops) for n in data["names"]])
+    st.markdown("**Progress per population**")
+    show_table(prog)
+    st.markdown("**Across populations** — mean and 95% CI over the GA replicates of each env,"
+                " at the last generation every replicate has complete")  # fmt: skip
+    across = data["across"]
+    rows = []
+    for r in across.to_dict("records"):
+        row = {"env": r["env_id"], "replicates": r["replicates"], "generation": r["generation"]}
+        for m in STUDY_METRICS:
+            row[METRIC_LABELS[m]] = _ci(r[m], r[f"{m}_ci_low"], r[f"{m}_ci_high"], m)
+        rows.append(row)
+    show_table(pd.DataFrame(rows))
+    curves = data["curves"]
+    for env in curves.env_id.drop_duplicates():
+        sub = curves[curves.env_id == env]
+        parts = []
+        for col, label in (("amr_mean", "AMR"), ("baseline_mean", "baseline")):
+            part = sub[["generation", col, f"{col}_ci_low", f"{col}_ci_high", f"{col}_n"]].copy()
+            part.columns = ["generation", "mean", "lo", "hi", "n"]
+            part["series"] = label
+            parts.append(part)
+        frame = pd.concat(parts).dropna(subset=["mean"])
+        base = alt.Chart(frame).encode(
+            x=gen_x(),
+            color=alt.Color("series:N", scale=color_scale(["AMR", "baseline"]), title=None),
+        )
+        band = (
+            base.transform_filter("isValid(datum.lo)")
+            .mark_area(opacity=0.18)
+            .encode(
+                y=alt.Y(
+                    "lo:Q", title="fitness (mean over replicates)", scale=alt.Scale(zero=False)
+                ),
+                y2="hi:Q",
+            )
+        )
+        line = base.mark_line(point=True).encode(
+            y="mean:Q",
+            tooltip=["series", "generation", alt.Tooltip("mean:Q", format=".2f"), "n"],
+        )
+        st.markdown(f"**{env}**: AMR and baseline mean per generation, 95% CI over replicates")
+        show_chart((band + line).properties(height=300))
+    with st.expander("Per-population numbers"):
+        show_table(pops)
 
 
 def main() -> None:
@@ -508,11 +792,27 @@ def main() -> None:
         st.header("Run")
         choice = st.selectbox("run / environment", range(len(runs)), format_func=labels.__getitem__)
         info = runs[choice]
-        st.caption(f"run_id `{info.run_id}` · env `{info.env_id}`")
+        study = load_study(info.uri)
+        population = None
+        if study["is_study"]:
+            names = study["names"]
+            pick = st.selectbox(
+                "population",
+                [None, *names],
+                format_func=lambda n: ALL_POPULATIONS if n is None else n,
+                key=f"population-{info.uri}",
+            )
+            population = pick
+        else:
+            st.caption(f"run_id `{info.run_id}` · env `{info.env_id}`")
         st.caption(f"results `{root}`")
         live = load_run(info.uri)["progress"]["state"] == "running"
         auto = st.toggle("auto-refresh", value=live, help=f"reload every {REFRESH_S:.0f} s")
-    st.fragment(run_every=REFRESH_S if auto else None)(run_view)(info)
+    every = REFRESH_S if auto else None
+    if study["is_study"] and population is None:
+        st.fragment(run_every=every)(study_view)(info)
+    else:
+        st.fragment(run_every=every)(run_view)(info, population)
 
 
 main()
