@@ -177,6 +177,13 @@ def measure(args: argparse.Namespace, cluster_env: dict[str, str] | None = None)
         cpus = args.cpus or (_cluster_cpus(stdout) if remote else 2)
     wall = t1 - t0
     parts = breakdown(trials, t0, t1, cpus)
+    # pace: seconds between the completions of consecutive generations (last result in)
+    done_at: dict[int, float] = {}
+    for t in trials:
+        g = int(t["generation"])
+        done_at[g] = max(done_at.get(g, 0.0), t["received_at"] or t["ended_at"])
+    ends = [done_at[g] for g in sorted(done_at)]
+    pace = [b - a for a, b in itertools.pairwise(ends)]
     learner = parts["learner"]
     first = min(t["started_at"] for t in trials)
     return {
@@ -195,6 +202,7 @@ def measure(args: argparse.Namespace, cluster_env: dict[str, str] | None = None)
         "tune_state_bytes": state_bytes,
         "results_bytes": results_bytes,
         "driver_ready_s": ready - t0,
+        "generation_wall_s": pace,
         "console_tail": stdout.strip().splitlines()[-1:],
     }
 
@@ -266,6 +274,14 @@ def main() -> int:
                 f"    of which driver + Ray start-up until 'results ->' "
                 f"{r['driver_ready_s']:.1f} s x {r['cpus']} CPUs"
             )
+    pace = r["generation_wall_s"]
+    if len(pace) >= 2:
+        k = max(1, len(pace) // 4)
+        first, last = sum(pace[:k]) / k, sum(pace[-k:]) / k
+        print(
+            f"pace: generation wall {first:.1f} s (first {k} after generation 0) vs "
+            f"{last:.1f} s (last {k}); all: {' '.join(f'{p:.1f}' for p in pace)}"
+        )
     mb = 1e6
     w = r["driver_write_bytes"]
     print(
