@@ -150,3 +150,41 @@ def test_evaluate_survives_sigkill_and_resume(evaluated: Path, tmp_path: Path) -
     assert list(trials.seed[clean.index]) == list(clean.seed)
     np.testing.assert_allclose(trials.fitness[clean.index], clean.fitness, rtol=1e-12)
     np.testing.assert_allclose(trials.eval_final[clean.index], clean.eval_final, rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_evaluate_as_a_ray_job(evaluated: Path, tmp_path: Path) -> None:
+    """`ray job submit -- amr-ray evaluate ...` on a throwaway cluster (a head of 2 CPUs):
+    it joins the cluster and writes its rows like a local run."""
+    import tempfile
+
+    from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
+
+    root = tmp_path / "rc"
+    if len(str(root / "head")) > MAX_TEMP_DIR:
+        root = Path(tempfile.mkdtemp(prefix="amr-rc-", dir="/tmp"))
+    cluster = LocalCluster(root, workers=0, num_cpus=2)
+    repo = Path(__file__).resolve().parents[1]
+    try:
+        cluster.start()
+        cluster.submit(
+            "amr-eval-job",
+            ["amr-ray", "evaluate", str(evaluated / "smoke" / "results"), "--top", "1",
+             "--seeds", "2", "--name", "jobeval"],
+            working_dir=str(repo),
+            runtime_env=str(repo / "deploy" / "runtime_env.yaml"),
+        )  # fmt: skip
+        status = cluster.wait_job("amr-eval-job", ("SUCCEEDED",), timeout=900)
+        logs = cluster.job_logs("amr-eval-job")
+        assert status == "SUCCEEDED", logs[-6000:]
+    finally:
+        cluster.stop()
+    assert "Ray cluster at" in logs and "1/1 generations complete" in logs
+    trials = table(evaluated / "jobeval" / "results", "trials")
+    assert len(trials) == 2 * 1 * 2 + 2 * 2 and trials.trial_id.is_unique
+    assert (trials.status == "ok").all() and trials.source_run_id.notna().all()
+    clean = table(evaluated / "smoke-eval" / "results", "trials").set_index("trial_id")
+    # the same evaluate seed: genome #0's AMR and baseline rows equal the local run's
+    for key in ("g000-amr-00", "g000-amr-01", "g000-baseline-00", "g000-baseline-01"):
+        row = trials.set_index("trial_id").loc[key]
+        assert row.fitness == pytest.approx(clean.loc[key, "fitness"], rel=1e-12)
