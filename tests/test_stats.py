@@ -99,6 +99,20 @@ def test_iqm_by_hand() -> None:
         stats.iqm([])
 
 
+def test_iqm_ci_stratified() -> None:
+    # one stratum: the percentile interval of the IQM over plain bootstrap resamples
+    x = np.random.default_rng(8).normal(0.0, 1.0, 40)
+    point, lo, hi = stats.iqm_ci([x], np.random.default_rng(0), n_resamples=4_000)
+    assert point == pytest.approx(stats.iqm(x)) and lo < point < hi
+    rng = np.random.default_rng(1)
+    by_hand = [stats.iqm(x[rng.integers(0, 40, 40)]) for _ in range(4_000)]
+    h_lo, h_hi = np.percentile(by_hand, [2.5, 97.5])
+    assert lo == pytest.approx(h_lo, abs=0.1 * (h_hi - h_lo))
+    assert hi == pytest.approx(h_hi, abs=0.1 * (h_hi - h_lo))
+    # strata keep their run counts: 4 runs of 0 and 4 of 10, IQM of the 8 is always 5
+    assert stats.iqm_ci([[0.0] * 4, [10.0] * 4], np.random.default_rng(0)) == (5.0, 5.0, 5.0)
+
+
 def test_probability_of_improvement_by_hand() -> None:
     # pairs (x, y): 1 beats 0; 2 ties 2 twice (1/2 each) and beats 0; 3 beats all three
     assert stats.probability_of_improvement([1, 2, 3], [2, 2, 0]) == pytest.approx(6 / 9)
@@ -172,6 +186,8 @@ def test_paired_comparison_fields() -> None:
     assert c.prob_improvement == pytest.approx(stats.probability_of_improvement(x, y))
     assert c.prob_ci_low <= c.prob_improvement <= c.prob_ci_high
     assert c.iqm_amr == pytest.approx(stats.iqm(x)) and c.wins == 11
+    assert c.iqm_amr_ci[0] <= c.iqm_amr <= c.iqm_amr_ci[1]
+    assert c.iqm_baseline_ci[0] <= c.iqm_baseline <= c.iqm_baseline_ci[1]
     assert stats.paired_comparison(amr, base, measure="eval_final", seed=0) == c
     d_json = c.to_dict()
     assert d_json["too_small"] is False and d_json["labels"] == {}
@@ -182,6 +198,7 @@ def test_paired_comparison_n_too_small() -> None:
     assert c.n == 4 and c.too_small and c.note == "n too small"
     assert c.ci_low is None and c.ci_high is None
     assert c.prob_ci_low is None and c.prob_ci_high is None
+    assert c.iqm_amr_ci is None and c.iqm_baseline_ci is None
     assert c.mean_diff == pytest.approx(1.25) and c.wins == 3
     assert c.p_t is not None  # the tests still run; only the interval is withheld
     five = stats.paired_comparison([1.0, 2.0, 4.0, 3.0, 5.0], [0.0, 0.5, 1.0, 3.5, 4.0])

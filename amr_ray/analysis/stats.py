@@ -54,6 +54,7 @@ __all__ = [
     "holm",
     "holm_adjust",
     "iqm",
+    "iqm_ci",
     "paired_comparison",
     "paired_t_pvalue",
     "pct_vs",
@@ -151,6 +152,29 @@ def iqm(values: ArrayLike) -> float:
     if x.size == 0:
         raise ValueError("iqm: no values")
     return float(sps.trim_mean(x, proportiontocut=0.25, axis=None))
+
+
+def iqm_ci(
+    strata: Sequence[ArrayLike],
+    rng: np.random.Generator,
+    *,
+    level: float = CI_LEVEL,
+    n_resamples: int = 2_000,
+) -> tuple[float, float, float]:
+    """IQM over all runs of all strata (tasks) with rliable's stratified-bootstrap percentile
+    CI: (point, low, high). Each resample redraws every stratum's runs within that stratum
+    (vectorised: `scipy.stats.trim_mean` along the resample axis)."""
+    data = [np.asarray(t, dtype=np.float64).ravel() for t in strata]
+    if not data or any(t.size == 0 for t in data):
+        raise ValueError("iqm_ci: every stratum needs runs")
+    point = iqm(np.concatenate(data))
+    boot = np.concatenate(
+        [t[rng.integers(0, t.size, size=(n_resamples, t.size))] for t in data], axis=1
+    )
+    values = sps.trim_mean(boot, proportiontocut=0.25, axis=1)
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.percentile(values, [100 * alpha, 100 * (1 - alpha)])
+    return point, float(lo), float(hi)
 
 
 def probability_of_improvement(
@@ -274,6 +298,9 @@ class PairedComparison:
     wins: int  # pairs with amr_i > baseline_i
     min_n: int
     note: str | None = None  # TOO_SMALL below min_n
+    # stratified-bootstrap percentile CIs of the IQMs (None when n < min_n)
+    iqm_amr_ci: tuple[float, float] | None = None
+    iqm_baseline_ci: tuple[float, float] | None = None
     p_holm: float | None = None  # p_t, Holm-corrected over the family it was reported in
     p_wilcoxon_holm: float | None = None
     labels: dict[str, Any] = field(default_factory=dict)  # e.g. genome, arm, generation
@@ -326,6 +353,11 @@ def paired_comparison(
             n_resamples=prob_resamples,
         )
         prob_ci = (lo, hi)
+    iqm_cis: list[tuple[float, float] | None] = [None, None]
+    if not too_small:
+        for i, v in enumerate((x, y)):
+            _, lo, hi = iqm_ci([v], rng, level=level, n_resamples=prob_resamples)
+            iqm_cis[i] = (lo, hi)
     return PairedComparison(
         measure=measure,
         n=n,
@@ -346,6 +378,8 @@ def paired_comparison(
         wins=int((d > 0).sum()),
         min_n=min_n,
         note=TOO_SMALL if too_small else None,
+        iqm_amr_ci=iqm_cis[0],
+        iqm_baseline_ci=iqm_cis[1],
         labels=dict(labels or {}),
     )
 

@@ -130,11 +130,13 @@ def comparison_frame(comps: list[dict[str, Any]]) -> pd.DataFrame:
                 "p (Holm)": c["p_holm"],
                 "p Wilcoxon (Holm)": c["p_wilcoxon_holm"],
                 "P(X>Y)": c["prob_improvement"],
+                "IQM X": c["iqm_amr"],
+                "IQM Y": c["iqm_baseline"],
                 "note": c["note"] or "",
             }
         )
     cols = ["measure", "genome", "contrast", "n", "mean diff", "ci low", "ci high", "% vs |Y|",
-            "p (Holm)", "p Wilcoxon (Holm)", "P(X>Y)", "note"]  # fmt: skip
+            "p (Holm)", "p Wilcoxon (Holm)", "P(X>Y)", "IQM X", "IQM Y", "note"]  # fmt: skip
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -590,7 +592,7 @@ def evaluation_section(info: RunInfo, data: dict[str, Any], runs: list[RunInfo])
             column_config={
                 c: st.column_config.NumberColumn(format="%.3f")
                 for c in ("mean diff", "ci low", "ci high", "% vs |Y|", "p (Holm)",
-                          "p Wilcoxon (Holm)", "P(X>Y)")
+                          "p Wilcoxon (Holm)", "P(X>Y)", "IQM X", "IQM Y")
             },
         )  # fmt: skip
         st.caption(
