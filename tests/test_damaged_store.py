@@ -285,3 +285,33 @@ def test_a_damaged_agents_file_is_named_not_raised(results):
         assert rel in res.damaged and "not a readable Parquet file" in res.damaged[rel]
     finally:
         res.close()
+
+
+def test_report_of_a_file_or_an_unreachable_store_is_one_line(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    err = io.StringIO()
+    assert report.run_report(str(f), None, "text", stdout=io.StringIO(), stderr=err) == 2
+    assert err.getvalue().strip().splitlines() == [f"amr-ray report: not a directory: {f}"]
+
+    import os
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if k != "AWS_PROFILE"}
+    env.update(
+        AWS_ENDPOINT_URL=f"http://127.0.0.1:{port}",
+        AWS_ACCESS_KEY_ID="testing",
+        AWS_SECRET_ACCESS_KEY="testing",
+        AWS_DEFAULT_REGION="us-east-1",
+        AWS_EC2_METADATA_DISABLED="true",
+    )
+    p = subprocess.run(
+        [sys.executable, "-m", "amr_ray", "report", "s3://nobucket/x/results"],
+        env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert p.returncode == 2, p.stderr
+    (line,) = p.stderr.strip().splitlines()
+    assert line.startswith("amr-ray report: cannot read s3://nobucket/x/results: ")

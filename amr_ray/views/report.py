@@ -593,6 +593,22 @@ def _figure_dirs(runs: Sequence[RunInfo], out: str) -> list[str]:
     return dirs
 
 
+def _store_problem(results: str) -> str | None:
+    """Why `results` cannot be reported on (one line), or None: missing, a file, or an
+    object store that cannot be read (no traceback)."""
+    if "://" not in results:
+        path = os.path.abspath(os.path.expanduser(results))
+        if not os.path.exists(path):
+            return f"no results at {results}"
+        return None if os.path.isdir(path) else f"not a directory: {results}"
+    try:
+        found = store_exists(results)
+    except Exception as e:  # unreachable endpoint, no credentials, no such bucket
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        return f"cannot read {results.partition('?')[0]}: {first[:200]}"
+    return None if found else f"no results at {results}"
+
+
 def run_report(
     results: str,
     out: str | None = None,
@@ -609,8 +625,9 @@ def run_report(
     if fmt not in FORMATS:
         print(f"amr-ray report: --format must be one of {', '.join(FORMATS)}", file=stderr)
         return 2
-    if not store_exists(results):
-        print(f"amr-ray report: no results at {results}", file=stderr)
+    problem = _store_problem(results)
+    if problem:
+        print(f"amr-ray report: {problem}", file=stderr)
         return 2
     runs = list_runs(results)
     reports = []
