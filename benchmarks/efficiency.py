@@ -162,6 +162,9 @@ def measure(args: argparse.Namespace, cluster_env: dict[str, str] | None = None)
         if proc.returncode != 0:
             raise SystemExit(f"run failed ({proc.returncode}):\n{stdout[-3000:]}\n{err[-3000:]}")
         ready = next((t for t, text in lines if text.startswith("amr-ray: results ->")), t0)
+        summary = next(
+            (t for t, text in lines if "generations complete" in text and "amr-ray:" in text), t1
+        )
         exp = Path(d) / name
         glob = f"{exp}/results/trials/*/*.parquet"
         rows = duckdb.sql(
@@ -203,6 +206,7 @@ def measure(args: argparse.Namespace, cluster_env: dict[str, str] | None = None)
         "tune_state_bytes": state_bytes,
         "results_bytes": results_bytes,
         "driver_ready_s": ready - t0,
+        "teardown_s": t1 - summary,  # after the driver's summary line: exit of Ray and Python
         "generation_wall_s": pace,
         "console_tail": stdout.strip().splitlines()[-1:],
     }
@@ -274,6 +278,11 @@ def main() -> int:
             print(
                 f"    of which driver + Ray start-up until 'results ->' "
                 f"{r['driver_ready_s']:.1f} s x {r['cpus']} CPUs"
+            )
+        if k == "driver":
+            print(
+                f"    of which after the driver's summary line (process exit) "
+                f"{r['teardown_s']:.1f} s x {r['cpus']} CPUs"
             )
     pace = r["generation_wall_s"]
     if len(pace) >= 2:
