@@ -7,9 +7,9 @@
 # Needs the KubeRay operator v1.5.1 or later (authOptions; apiVersion ray.io/v1).
 # Storage: results and Tune state go to S3, so every pod needs S3 access; here through IRSA
 # on the `amr-ray` service account (annotate it with eks.amazonaws.com/role-arn).
-# The entrypoint always passes --resume: it starts the experiment when none exists under
-# --storage/--name and continues it otherwise, so re-applying this manifest after a stop (or a
-# lost cluster) picks up where the last saved state stood.
+# The entrypoint passes --start-or-resume: it starts the experiment when the results store
+# holds no run under --storage/--name and continues it otherwise, so re-applying this manifest
+# after a stop (or a lost cluster) picks up where the results store stands.
 apiVersion: ray.io/v1
 kind: RayJob
 metadata:
@@ -19,7 +19,7 @@ metadata:
 spec:
   entrypoint: >-
     amr-ray run /home/ray/amr-ray/tune_configs/reacher.yaml
-    --storage s3://your-bucket/amr-ray --name reacher --resume
+    --storage s3://your-bucket/amr-ray --name reacher --start-or-resume
   # Read by the job supervisor and passed to the driver and every trial (values are strings).
   runtimeEnvYAML: |
     env_vars:

@@ -216,3 +216,20 @@ def test_resume_over_a_damaged_trial_file_names_it_and_reruns_it(tmp_path, capsy
     assert len(err.splitlines()) == 1 and str(bad) in err and "moved to _damaged/" in err
     assert (results / "_damaged").exists()
     assert pq.read_table(bad).num_rows == 1  # re-run and written afresh
+
+
+def test_start_or_resume_takes_the_path_the_store_says(tmp_path, capsys):
+    from amr_ray.config import load_config, to_dict
+
+    smoke = str(ROOT / "tune_configs" / "smoke.yaml")
+    results = tmp_path / "smoke" / "results"
+    (results / "trials" / "generation=0").mkdir(parents=True)
+    (results / "trials" / "generation=0" / "g000-amr-00.parquet").write_bytes(b"x")
+    args = ["run", smoke, "--storage", str(tmp_path), "--start-or-resume"]
+    # no run.json: a new run, which a store holding trial files refuses
+    assert main(args) == 2 and "pass --resume" in capsys.readouterr().err
+    # a run.json: a resume, with --resume's config check
+    cfg = to_dict(load_config(smoke))
+    (results / "run.json").write_text(json.dumps({"run_id": "abc", "config": cfg}))
+    assert main([*args, "--set", "agent.tau=0.5"]) == 2
+    assert "differs from the run's in agent.tau" in capsys.readouterr().err

@@ -230,7 +230,7 @@ def test_rayjob_entrypoint_is_a_valid_amr_ray_run() -> None:
     assert ep[:2] == ["amr-ray", "run"]
     args = _parse_amr_ray(ep[1:])
     assert not args.local, "--local would start an embedded Ray instead of joining the cluster"
-    assert args.resume, "always --resume: a re-applied RayJob continues instead of failing"
+    assert args.start_or_resume, "a re-applied RayJob must start or continue, never fail"
     assert re.match(r"(s3|gs)://[^/]+/", args.storage), "storage shared by every pod"
     assert args.config.startswith(f"{IMAGE_APP_DIR}/tune_configs/")
     assert (ROOT / "tune_configs" / Path(args.config).name).is_file()
@@ -460,10 +460,8 @@ def test_docs_name_only_files_that_exist() -> None:
 def test_docs_explain_why_node_local_storage_fails() -> None:
     text = (DEPLOY / "README.md").read_text()
     assert "node-local" in text
-    assert "A local path on the head node is not accessible by" in text  # Ray's own error
-    # that error text is what Ray 2.61 raises
-    from ray.train._internal import storage
+    # trials write their own checkpoint files from whichever node they run on
+    assert "<storage>/<name>/checkpoints/<key>.ckpt" in text
+    from amr_ray.service.checkpoints import checkpoints_uri
 
-    assert "A local path on the head node is not accessible by worker nodes" in inspect.getsource(
-        storage
-    )
+    assert checkpoints_uri("s3://b/p", "n") == "s3://b/p/n/checkpoints"

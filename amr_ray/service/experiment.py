@@ -55,6 +55,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", help="experiment YAML (see tune_configs/)")
     p.add_argument("--local", action="store_true", help="embedded Ray with num_cpus=2")
     p.add_argument("--resume", action="store_true", help="continue the experiment of this name")
+    p.add_argument(
+        "--start-or-resume",
+        action="store_true",
+        help="for automation (a RayJob re-applied or retried): start the experiment if the "
+        "store holds no run of this name, else continue it (--resume's checks apply)",
+    )
     p.add_argument("--storage", help="results/experiment root: a path or URI (s3://...)")
     p.add_argument("--name", help="experiment name (default: the config's name)")
     p.add_argument(
@@ -303,6 +309,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = resolve_config(args)
         preflight.check_storage(cfg)
+        if getattr(args, "start_or_resume", False):
+            args.resume = read_manifest(cfg) is not None
         manifest = check_store(cfg, args.resume)
         if manifest is not None:  # damaged/foreign trial files: named, moved aside, re-run
             integrity.resume_hook(results_path(cfg))
