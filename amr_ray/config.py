@@ -6,7 +6,9 @@ anything starts; `ConfigError` carries one line that names the offending field.
 
 from __future__ import annotations
 
+import functools
 import math
+import re
 from pathlib import Path
 from typing import Any, Literal
 
@@ -39,6 +41,11 @@ class GAConfig(_Section):
     mutation_scale: float = Field(0.1, ge=0.0)
     baseline_per_generation: int = Field(2, ge=0)
     init_range: float = Field(1.0, gt=0.0)
+    # What the GA selects on: "score" = the paper's cumulative raw learning return (SPEC §3);
+    # "eval_final" = the mean return of the trial's last noise-free evaluation;
+    # "eval_auc" = the mean over all its evaluation points (area under the evaluation curve).
+    # The evaluation measures need agent.eval_every > 0.
+    fitness: Literal["score", "eval_final", "eval_auc"] = "score"
 
     @model_validator(mode="after")
     def _counts(self) -> GAConfig:
@@ -52,6 +59,13 @@ class GAConfig(_Section):
             raise ValueError("elites: must be <= parents (elites are the best parents)")
         if self.baseline_per_generation > self.population:
             raise ValueError("baseline_per_generation: must be <= population (paired seeds)")
+        if self.elites and self.baseline_per_generation:
+            # baseline j is the paired control of AMR member j, and members 0..elites-1 are
+            # the elites: the pairing would compare the selected best genomes only
+            raise ValueError(
+                "elites: must be 0 when baseline_per_generation > 0 (baselines pair with "
+                "members 0..B-1, which would be the elites)"
+            )
         return self
 
 
@@ -69,6 +83,21 @@ class AgentConfig(_Section):
     learning_starts: int = Field(1000, ge=1)
     noise_start: float = Field(3.0, ge=0.0)
     noise_end: float = Field(0.0, ge=0.0)
+    # Noise-free evaluation of the current actor (sigma 0, no replay writes, no updates) on
+    # env seeds shared by every member and arm of the run: after every `eval_every` learning
+    # episodes and after the last one; 0 = no evaluation.
+    eval_every: int = Field(20, ge=0)
+    # Episodes per evaluation point (the same env seeds at every point).
+    eval_episodes: int = Field(5, ge=1)
+
+    @model_validator(mode="after")
+    def _replay_fits(self) -> AgentConfig:
+        # replay never holds more than buffer_size: learning would never start
+        if self.learning_starts > self.buffer_size:
+            raise ValueError("learning_starts: must be <= buffer_size (replay would never fill)")
+        if self.batch_size > self.buffer_size:
+            raise ValueError("batch_size: must be <= buffer_size")
+        return self
 
 
 class AMRConfig(_Section):
@@ -82,10 +111,14 @@ class RayConfig(_Section):
     num_cpus: int | None = Field(None, gt=0)
     cpus_per_trial: float = Field(1.0, gt=0.0)
     max_failures: int = Field(2, ge=0)
-    checkpoint_every: int = Field(10, gt=0)
-    # Every report is a round trip between the trial and the driver: with Reacher's 50-step
-    # episodes, reporting each one costs about as much as the learning (see README).
-    report_every: int = Field(1, gt=0)
+    # Seconds of a trial's work at risk: a trial checkpoints (its own file, see
+    # service/checkpoints.py) once this much time has passed since its last checkpoint;
+    # 0 = after every episode (tests).
+    checkpoint_s: float = Field(30.0, ge=0.0)
+    # Seconds between a running trial's progress reports (the console's and dashboard's live
+    # view); every report is a round trip to the driver, so not every episode. The last
+    # report of a trial is always sent. 0 = every episode.
+    report_s: float = Field(3.0, ge=0.0)
     reuse_actors: bool = True
 
 
@@ -98,6 +131,49 @@ class FaultRule(_Section):
     at_episode: int = Field(1, ge=0)
     # crash on the first `times` attempts (retries included); a large number: every attempt
     times: int = Field(1, ge=1)
+    # A deterministic hold instead of a crash: at `at_episode` the trial writes the file
+    # `<hold_until>.reached` and waits until the file `hold_until` exists (tests that kill at
+    # an exact point). Every attempt holds; `times` is ignored.
+    hold_until: str | None = None
+    # in a study: only this population's member (None: that member of every population)
+    population: str | None = None
+
+
+# A population's name prefixes its member keys (`reacher-s1.g003-amr-07`) and so its result
+# files: letters, digits, '-' and '_', starting with a letter or digit, no '.' (the separator).
+POPULATION_NAME = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"
+# The sections a population may override, field by field; the rest is the run's.
+POPULATION_SECTIONS = ("ga", "agent", "amr")
+
+
+class PopulationConfig(_Section):
+    """One population of a study: a name, and what differs from the experiment's settings.
+
+    `env` and `seed` default to the experiment's; `ga`, `agent` and `amr` are partial
+    overrides (only the fields given), merged over the experiment's sections.
+    """
+
+    name: str
+    env: str | None = None
+    seed: int | None = Field(None, ge=0)
+    ga: dict[str, Any] = Field(default_factory=dict)
+    agent: dict[str, Any] = Field(default_factory=dict)
+    amr: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        if not re.match(POPULATION_NAME, v):
+            raise ValueError(
+                "must be 1-64 letters, digits, '-' or '_', starting with a letter or digit"
+                " (no '.': it separates the population from the member key)"
+            )
+        return v
+
+    @field_validator("env")
+    @classmethod
+    def _known_env(cls, v: str | None) -> str | None:
+        return None if v is None else _check_env(v)
 
 
 class ExperimentConfig(_Section):
@@ -110,24 +186,159 @@ class ExperimentConfig(_Section):
     amr: AMRConfig = Field(default_factory=AMRConfig)
     ray: RayConfig = Field(default_factory=RayConfig)
     faults: list[FaultRule] = Field(default_factory=list)
+    # A study: several independent populations in one run (empty: one, named after the run).
+    populations: list[PopulationConfig] = Field(default_factory=list)
 
     @field_validator("env")
     @classmethod
     def _known_env(cls, v: str) -> str:
-        import gymnasium as gym
+        return _check_env(v)
 
-        if v not in gym.registry:
-            raise ValueError(f"unknown gymnasium env id {v!r}")
+    @field_validator("storage")
+    @classmethod
+    def _some_storage(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError("must be a path or URI, not empty")
         return v
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, v: str) -> str:
+        # a directory below storage: never '.', '..' or hidden (readers skip '.x' and '_x')
+        if v.startswith((".", "_")):
+            raise ValueError("must not start with '.' or '_' (a plain directory name)")
+        return v
+
+    @model_validator(mode="after")
+    def _populations(self) -> ExperimentConfig:
+        _check_populations(self)
+        return self
+
+    @model_validator(mode="after")
+    def _fitness_needs_evaluation(self) -> ExperimentConfig:
+        if self.ga.fitness != "score" and self.agent.eval_every == 0:
+            raise ValueError(
+                f"ga.fitness: {self.ga.fitness!r} needs noise-free evaluations"
+                " (agent.eval_every > 0)"
+            )
+        return self
 
     @property
     def trials_per_generation(self) -> int:
         return self.ga.population + self.ga.baseline_per_generation
 
+    # -- studies ---------------------------------------------------------------------------
+    @property
+    def is_study(self) -> bool:
+        """True with a `populations` list: member keys then carry the population's name."""
+        return bool(self.populations)
+
+    def population_configs(self) -> dict[str, ExperimentConfig]:
+        """Each population's own experiment, by name, in config order: the run's settings
+        with the population's env, seed and overrides, no `populations`, and only the fault
+        rules that apply to it. Without `populations`: {name: this config}."""
+        if not self.populations:
+            return {self.name: self}
+        return {p.name: _population_config(self, p) for p in self.populations}
+
+    @property
+    def study_trials_per_generation(self) -> int:
+        """Trials of one generation summed over the populations (what can run at once)."""
+        return sum(c.trials_per_generation for c in self.population_configs().values())
+
+
+def _check_env(v: str) -> str:
+    import gymnasium as gym
+
+    if v not in gym.registry:
+        raise ValueError(f"unknown gymnasium env id {v!r}")
+    problem = _env_problem(v)
+    if problem:
+        raise ValueError(problem)
+    return v
+
+
+def _population_config(cfg: ExperimentConfig, pop: PopulationConfig) -> ExperimentConfig:
+    """`pop`'s effective experiment (validated: raises ValidationError on a bad override)."""
+    data = cfg.model_dump(mode="json")
+    data["populations"] = []
+    data["env"] = cfg.env if pop.env is None else pop.env
+    data["seed"] = cfg.seed if pop.seed is None else pop.seed
+    for section in POPULATION_SECTIONS:
+        data[section] = {**data[section], **getattr(pop, section)}
+    data["faults"] = [
+        {**f, "population": None} for f in data["faults"] if f["population"] in (None, pop.name)
+    ]
+    return ExperimentConfig.model_validate(data)
+
+
+def _check_populations(cfg: ExperimentConfig) -> None:
+    """Unique names, valid overrides, no two identical populations; faults name one."""
+    seen: dict[str, int] = {}
+    settings: dict[str, int] = {}
+    for i, pop in enumerate(cfg.populations):
+        where = f"populations[{i}]"
+        if pop.name in seen:
+            raise ValueError(f"{where}.name: {pop.name!r} is also populations[{seen[pop.name]}]")
+        seen[pop.name] = i
+        try:
+            eff = _population_config(cfg, pop)
+        except ValidationError as e:
+            # e.g. "config error: agent.episodes: ..." -> "populations[1].agent.episodes: ..."
+            raise ValueError(f"{where}.{_one_line(e).removeprefix('config error: ')}") from None
+        if eff.ga.fitness != cfg.ga.fitness:
+            raise ValueError(
+                f"{where}.ga.fitness: a study has one fitness measure, the run's ga.fitness"
+                f" ({cfg.ga.fitness!r})"
+            )
+        same = repr(eff.model_dump(include={"env", "seed", *POPULATION_SECTIONS}))
+        if same in settings:
+            raise ValueError(
+                f"{where}: same env, seed and settings as populations[{settings[same]}]"
+                " (a GA replicate needs its own seed)"
+            )
+        settings[same] = i
+    names = set(seen) or {cfg.name}
+    for i, rule in enumerate(cfg.faults):
+        if rule.population is not None and rule.population not in names:
+            raise ValueError(f"faults[{i}].population: no population named {rule.population!r}")
+
+
+def _loc(parts: tuple[Any, ...]) -> str:
+    """('populations', 1, 'env') -> 'populations[1].env'"""
+    out = ""
+    for p in parts:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out
+
+
+@functools.lru_cache(maxsize=32)
+def _env_problem(env_id: str) -> str | None:
+    """Why DDPG cannot run on `env_id` (None if it can): made once per process, cheaply."""
+    import gymnasium as gym
+    import numpy as np
+
+    try:
+        env = gym.make(env_id, disable_env_checker=True)
+    except Exception as e:  # missing extras (box2d, mujoco), bad kwargs, ...
+        first = (str(e).strip().splitlines() or [""])[0]
+        return f"cannot be created ({type(e).__name__}: {first})"[:300]
+    try:
+        act, obs = env.action_space, env.observation_space
+    finally:
+        env.close()
+    if not isinstance(act, gym.spaces.Box):
+        return f"has a {type(act).__name__} action space; DDPG needs a Box"
+    if not (np.isfinite(act.low).all() and np.isfinite(act.high).all()):
+        return "has an unbounded action space; DDPG needs finite bounds"
+    if not isinstance(obs, gym.spaces.Box):
+        return f"has a {type(obs).__name__} observation space; AMR needs a Box"
+    return None
+
 
 def _one_line(err: ValidationError) -> str:
     first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"])
+    loc = _loc(first["loc"])
     msg = first["msg"]
     # model validators put the field name at the start of the message.
     if first["type"] == "value_error":
@@ -145,6 +356,27 @@ def _one_line(err: ValidationError) -> str:
         else f" (got {got!r})"
     )
     return f"config error: {loc or '<root>'}: {msg}{shown}"
+
+
+class _DuplicateKey(yaml.YAMLError):
+    pass
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """safe_load that refuses a key given twice in one mapping (YAML would keep the last)."""
+
+    def construct_mapping(self, node: yaml.Node, deep: bool = False) -> dict[Any, Any]:
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                if key in seen:
+                    raise _DuplicateKey(
+                        f"duplicate key {key!r} at line {line} (first at line {seen[key]})"
+                    )
+                seen[key] = line
+        return super().construct_mapping(node, deep=deep)
 
 
 def parse_value(text: str) -> Any:
@@ -200,16 +432,36 @@ def load_config(path: str | Path | None, overrides: list[str] | None = None) -> 
         except OSError as e:
             raise ConfigError(f"config error: {p}: cannot read ({e.strerror})") from None
         try:
-            data = yaml.safe_load(text)
+            data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader
+        except _DuplicateKey as e:
+            raise ConfigError(f"config error: {p}: {e}") from None
         except yaml.YAMLError as e:
             mark = getattr(e, "problem_mark", None)
             where = f" at line {mark.line + 1}" if mark is not None else ""
             raise ConfigError(f"config error: {p}: not valid YAML{where}") from None
         if data is None:
-            data = {}
+            # not the defaults (the paper's 900-trial Reacher run) by accident
+            raise ConfigError(
+                f"config error: {p}: the file is empty; write the settings to change "
+                "(e.g. `name: reacher`), or `{}` for all the defaults"
+            )
         if not isinstance(data, dict):
             raise ConfigError(f"config error: {p}: top level must be a mapping")
     return from_dict(apply_overrides(data, overrides or []))
+
+
+def load_run_config(
+    path: str | Path | None,
+    overrides: list[str] | None = None,
+    *,
+    name: str | None = None,
+    storage: str | None = None,
+) -> ExperimentConfig:
+    """`load_config` plus `--name` / `--storage`, taken literally (never parsed as YAML:
+    `--name 2024` is the string '2024', `--storage '/x/a #b'` keeps its '#')."""
+    cfg = load_config(path, overrides)
+    literal = {k: v for k, v in (("name", name), ("storage", storage)) if v is not None}
+    return from_dict({**to_dict(cfg), **literal}) if literal else cfg
 
 
 def to_dict(cfg: ExperimentConfig) -> dict[str, Any]:

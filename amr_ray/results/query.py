@@ -33,18 +33,26 @@ import duckdb
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from amr_ray.results.schema import (
+    AGENTS,
+    AGENTS_SCHEMA,
     EPISODES,
     EPISODES_SCHEMA,
+    EVALUATIONS,
+    EVALUATIONS_SCHEMA,
     GENERATIONS,
     RUN_MANIFEST,
     STATUS,
     TRIALS,
     TRIALS_SCHEMA,
+    agents_file,
     gene_names,
     generation_of,
+    population_of_marker,
+    split_population,
 )
 from amr_ray.results.store import Store
 
@@ -57,6 +65,7 @@ __all__ = [
     "bootstrap_mean_ci",
     "fingerprint",
     "list_runs",
+    "mean_ci",
     "store_exists",
 ]
 
@@ -73,9 +82,13 @@ class RunInfo:
     population: int | None = None
     baseline_per_generation: int | None = None
     manifest: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    population_name: str | None = None  # set on one population's view of a study
 
     @property
     def label(self) -> str:
+        pops = _study_populations(self.manifest)
+        if pops and self.population_name is None:
+            return f"{self.name} (study of {len(pops)} populations)"
         return f"{self.name} ({self.env_id})" if self.env_id else self.name
 
 
@@ -123,6 +136,12 @@ def _run_info(store: Store) -> RunInfo:
     )
 
 
+def _integrity_run_id(store: Store) -> tuple[str | None, Any]:
+    from amr_ray.results.integrity import run_id_of
+
+    return run_id_of(store) if store.exists() else (None, None)
+
+
 def store_exists(root: str) -> bool:
     return Store.open(root).exists()
 
@@ -162,16 +181,24 @@ def _conform(table: pa.Table, schema: pa.Schema) -> pa.Table:
     return table
 
 
-def _read_files(store: Store, files: Sequence[str], schema: pa.Schema) -> pa.Table:
+def _read_files(
+    store: Store, files: Sequence[str], schema: pa.Schema, *, filename: bool = False
+) -> pa.Table:
+    """The files' rows, conformed to `schema`; with `filename`, a `filename` column holding
+    each row's file as given in `files`."""
     if store.is_local:
         con = duckdb.connect()
         try:
             got = con.sql(
-                "SELECT * FROM read_parquet(?, hive_partitioning = true, union_by_name = true)",
+                "SELECT * FROM read_parquet(?, hive_partitioning = true, union_by_name = true,"
+                " filename = true)",
                 params=[[store.path(f) for f in files]],
             ).to_arrow_table()
         finally:
             con.close()
+        # back to paths relative to the root (store.path(f) is root + "/" + f)
+        rels = pc.utf8_slice_codeunits(got.column("filename"), len(store.path("")) + 1)
+        got = got.set_column(got.column_names.index("filename"), "filename", rels)
     else:
         parts = []
         for rel in files:
@@ -179,37 +206,96 @@ def _read_files(store: Store, files: Sequence[str], schema: pa.Schema) -> pa.Tab
             if "generation" not in t.column_names:
                 gen = generation_of(rel)
                 t = t.append_column("generation", pa.array([gen] * t.num_rows, pa.int64()))
-            parts.append(t)
+            parts.append(t.append_column("filename", pa.array([rel] * t.num_rows, pa.string())))
         got = pa.concat_tables(parts, promote_options="permissive")
-    return _conform(got, schema)
+    got = _conform(got, schema)
+    return got if filename else got.drop_columns(["filename"])
+
+
+def read_checked(
+    store: Store, table: str, files: Sequence[str], schema: pa.Schema, run_id: str | None
+) -> tuple[pa.Table, dict[str, str]]:
+    """The rows of the usable files among `files`, and {file: reason} for the others
+    (damaged, foreign or stray: `amr_ray.results.integrity`). Never raises on a bad file."""
+    from amr_ray.results import integrity
+
+    bad: dict[str, str] = {}
+    good = []
+    for rel in files:
+        why = integrity.check_footer(store, table, rel, schema)
+        if why:
+            bad[rel] = why
+        else:
+            good.append(rel)
+    if not good:
+        return schema.empty_table(), bad
+    try:
+        got = _read_files(store, good, schema, filename=True)
+    except Exception:  # a page damaged behind a good footer: find the file(s) one by one
+        ok = []
+        for rel in good:
+            try:
+                _read_files(store, [rel], schema)
+                ok.append(rel)
+            except Exception as e:
+                bad[rel] = f"unreadable Parquet data ({integrity._first_line(e)})"
+        if not ok:
+            return schema.empty_table(), bad
+        got = _read_files(store, ok, schema, filename=True)
+    rows_bad = integrity.check_rows(got, table, run_id, {f: f for f in good})
+    if rows_bad:
+        bad.update(rows_bad)
+        drop = pa.array(sorted(rows_bad), pa.string())
+        got = got.filter(pc.invert(pc.is_in(got.column("filename"), value_set=drop)))
+    return got.drop_columns(["filename"]), bad
 
 
 class FileCache:
     """Tables already read, by file: result files are immutable, so a long-lived reader
-    (the dashboard) reads only the files that appeared since its last look."""
+    (the dashboard) reads only the files that appeared since its last look. Damaged files
+    are remembered too (and reported again, not re-read)."""
 
     _MAX_CHUNKS = 16
 
     def __init__(self) -> None:
         self._chunks: dict[tuple[str, str], list[tuple[frozenset[str], pa.Table]]] = {}
+        self._bad: dict[tuple[str, str], dict[str, str]] = {}
         self._lock = threading.Lock()
 
-    def load(self, store: Store, table: str, schema: pa.Schema) -> pa.Table:
-        files = store.list_files(table, ".parquet")
-        if not files:
-            return schema.empty_table()
+    def load(
+        self,
+        store: Store,
+        table: str,
+        schema: pa.Schema,
+        run_id: str | None = None,
+        damaged: dict[str, str] | None = None,
+    ) -> pa.Table:
+        files = store.list_files(table)
         key = (store.uri, table)
         with self._lock:
+            bad = {f: why for f, why in self._bad.get(key, {}).items() if f in set(files)}
+            files = [f for f in files if f not in bad]
+            if not files:
+                self._bad[key] = bad
+                if damaged is not None:
+                    damaged.update(bad)
+                return schema.empty_table()
             chunks = self._chunks.get(key, [])
             have = frozenset().union(*(paths for paths, _ in chunks))
             if not have <= set(files):  # files vanished (store replaced): start over
                 chunks, have = [], frozenset()
             new = [f for f in files if f not in have]
             if new:
-                chunks = [*chunks, (frozenset(new), _read_files(store, new, schema))]
+                got, new_bad = read_checked(store, table, new, schema, run_id)
+                bad.update(new_bad)
+                new = [f for f in new if f not in new_bad]
+                chunks = [*chunks, (frozenset(new), got)]
             if len(chunks) > self._MAX_CHUNKS:
                 chunks = [(have | frozenset(new), _concat([t for _, t in chunks], schema))]
             self._chunks[key] = chunks
+            self._bad[key] = bad
+            if damaged is not None:
+                damaged.update(bad)
             return _concat([t for _, t in chunks], schema)
 
 
@@ -220,12 +306,21 @@ def _concat(tables: list[pa.Table], schema: pa.Schema) -> pa.Table:
 
 
 def _load_table(
-    store: Store, table: str, schema: pa.Schema, cache: FileCache | None = None
+    store: Store,
+    table: str,
+    schema: pa.Schema,
+    cache: FileCache | None = None,
+    *,
+    run_id: str | None = None,
+    damaged: dict[str, str] | None = None,
 ) -> pa.Table:
+    """A table's usable rows; damaged, foreign and stray files are skipped (into `damaged`)."""
     if cache is not None:
-        return cache.load(store, table, schema)
-    files = store.list_files(table, ".parquet")
-    return _read_files(store, files, schema) if files else schema.empty_table()
+        return cache.load(store, table, schema, run_id, damaged)
+    got, bad = read_checked(store, table, store.list_files(table), schema, run_id)
+    if damaged is not None:
+        damaged.update(bad)
+    return got
 
 
 def fingerprint(uri: str) -> tuple[Any, ...]:
@@ -349,23 +444,45 @@ def _age(status: dict[str, Any]) -> float:
 
 
 class Results:
-    """One results directory loaded into DuckDB (Arrow tables `trials` and `episodes`)."""
+    """One results directory loaded into DuckDB (Arrow tables `trials`, `episodes` and
+    `evaluations`; an `agents` row is read on demand, file by file)."""
 
-    def __init__(self, uri: str, cache: FileCache | None = None) -> None:
+    def __init__(
+        self, uri: str, cache: FileCache | None = None, population: str | None = None
+    ) -> None:
+        """`population`: only that population of a study (see `for_population`)."""
+        self._cache = cache if cache is not None else FileCache()
+        cache = self._cache
         self.store = Store.open(uri)
         self.info = _run_info(self.store) if self.store.exists() else RunInfo(uri, uri)
-        self._trials = _load_table(self.store, TRIALS, TRIALS_SCHEMA, cache)
-        self._episodes = _load_table(self.store, EPISODES, EPISODES_SCHEMA, cache)
+        # files skipped as damaged, foreign or stray, with why (`damaged_lines()`)
+        self.damaged: dict[str, str] = {}
+        run_id, bad_manifest = _integrity_run_id(self.store)
+        if bad_manifest is not None:
+            self.damaged[bad_manifest.path] = bad_manifest.reason
+        self._run_id = run_id
+        checked = {"run_id": run_id, "damaged": self.damaged}
+        self._trials = _with_population(
+            _load_table(self.store, TRIALS, TRIALS_SCHEMA, cache, **checked), self.info.name
+        )
+        self._episodes = _load_table(self.store, EPISODES, EPISODES_SCHEMA, cache, **checked)
+        self._evaluations = _load_table(
+            self.store, EVALUATIONS, EVALUATIONS_SCHEMA, cache, **checked
+        )
         self._status = _read_json(self.store, STATUS) or {}
+        marker_files = self.store.list_files(GENERATIONS, ".json")
         self._markers = sorted(
             g
-            for g in (generation_of(p) for p in self.store.list_files(GENERATIONS, ".json"))
+            for g in (generation_of(p) for p in marker_files if population_of_marker(p) is None)
             if g is not None
         )
+        if population is not None:
+            self._restrict(population, marker_files)
         self._lock = threading.Lock()
         self._con = duckdb.connect()
         self._con.register("trials_raw", self._trials)
         self._con.register("episodes_raw", self._episodes)
+        self._con.register("evaluations_raw", self._evaluations)
         # A trial appears once; should a key ever repeat, the first file read wins.
         self._con.execute(
             "CREATE VIEW trials AS SELECT * FROM trials_raw "
@@ -375,13 +492,73 @@ class Results:
             "CREATE VIEW episodes AS SELECT * FROM episodes_raw "
             "QUALIFY row_number() OVER (PARTITION BY trial_id, episode) = 1"
         )
+        self._con.execute(
+            "CREATE VIEW evaluations AS SELECT * FROM evaluations_raw "
+            "QUALIFY row_number() OVER (PARTITION BY trial_id, eval_index, eval_episode) = 1"
+        )
 
     @classmethod
-    def open(cls, uri: str, cache: FileCache | None = None) -> Results:
-        return cls(uri, cache)
+    def open(
+        cls, uri: str, cache: FileCache | None = None, population: str | None = None
+    ) -> Results:
+        return cls(uri, cache, population)
+
+    def damaged_lines(self) -> list[str]:
+        """One line per skipped file: its full path and why."""
+        from amr_ray.results.integrity import Damaged
+
+        return [Damaged(p, why).line(self.store.uri) for p, why in sorted(self.damaged.items())]
 
     def close(self) -> None:
         self._con.close()
+
+    # populations (studies) ----------------------------------------------------------------
+    @property
+    def is_study(self) -> bool:
+        """A study: the run's config lists `populations` (or its rows name several)."""
+        return bool(_study_populations(self.info.manifest)) or len(self.population_names()) > 1
+
+    def population_names(self) -> list[str]:
+        """The populations, in the config's order, then any others found in the rows."""
+        if self.info.population_name is not None:
+            return [self.info.population_name]
+        listed = [str(p.get("name")) for p in _study_populations(self.info.manifest)]
+        seen = self._trials.column("population").unique().to_pylist()
+        return listed + sorted(str(p) for p in seen if p is not None and p not in listed)
+
+    def population_status(self) -> dict[str, dict[str, Any]]:
+        """status.json's live counts per population of a study (empty without)."""
+        pops = self._status.get("populations")
+        return (
+            {str(k): v for k, v in pops.items() if isinstance(v, dict)}
+            if isinstance(pops, dict)
+            else {}
+        )
+
+    def for_population(self, name: str) -> Results:
+        """This store seen as one population of a study (files already read are reused):
+        every method then answers for that population alone."""
+        return Results(self.store.uri, self._cache, population=name)
+
+    def _restrict(self, name: str, marker_files: Sequence[str]) -> None:
+        import pyarrow.compute as pc
+
+        self._trials = self._trials.filter(pc.equal(self._trials.column("population"), name))
+        ids = self._trials.column("trial_id")
+        self._episodes = self._episodes.filter(pc.is_in(self._episodes.column("trial_id"), ids))
+        self._evaluations = self._evaluations.filter(
+            pc.is_in(self._evaluations.column("trial_id"), ids)
+        )
+        if _study_populations(self.info.manifest):
+            self._markers = sorted(
+                g
+                for g in (generation_of(p) for p in marker_files if population_of_marker(p) == name)
+                if g is not None
+            )
+        self.info = _population_info(self.info, name)
+        status = (self._status.get("populations") or {}).get(name)
+        if isinstance(status, dict):  # the run's state, the population's counts
+            self._status = {**self._status, **status}
 
     def _q(self, sql: str, params: Sequence[Any] | None = None) -> pd.DataFrame:
         with self._lock:
@@ -422,6 +599,43 @@ class Results:
             " ORDER BY generation, arm, member, episode",
             [lo, hi, arms is None, list(arms or []), trial_ids is None, list(trial_ids or [])],
         )
+
+    def evaluations(
+        self,
+        *,
+        arms: Sequence[str] | None = None,
+        generations: tuple[int, int] | None = None,
+        trial_ids: Sequence[str] | None = None,
+    ) -> pd.DataFrame:
+        """evaluations/ rows (one per noise-free evaluation episode), optionally filtered,
+        ordered by generation, arm, member, eval_index, eval_episode."""
+        lo, hi = generations or (-(2**62), 2**62)
+        return self._q(
+            "SELECT * FROM evaluations WHERE generation BETWEEN ? AND ?"
+            " AND (? OR list_contains(?, arm)) AND (? OR list_contains(?, trial_id))"
+            " ORDER BY generation, arm, member, eval_index, eval_episode",
+            [lo, hi, arms is None, list(arms or []), trial_ids is None, list(trial_ids or [])],
+        )
+
+    def agent(self, trial_id: str) -> dict[str, Any] | None:
+        """The agents/ row of a trial as a dict (its final actor, genome, env, shapes), or
+        None if the store has none. Reads that one file only."""
+        gen = self._q("SELECT generation FROM trials WHERE trial_id = ? LIMIT 1", [trial_id])
+        if not gen.empty:
+            candidates = [agents_file(int(gen.generation[0]), trial_id)]
+        else:  # not committed (yet): look for the file itself
+            name = f"/{trial_id}.parquet"
+            candidates = [f for f in self.store.list_files(AGENTS, ".parquet") if f.endswith(name)]
+        for rel in candidates:
+            if not self.store.exists(rel):
+                continue
+            # damaged or foreign: named in self.damaged, never raised
+            table, bad = read_checked(self.store, AGENTS, [rel], AGENTS_SCHEMA, self._run_id)
+            self.damaged.update(bad)
+            rows = table.select(list(AGENTS_SCHEMA.names)).to_pylist()
+            if rows:
+                return rows[0]
+        return None
 
     def generations(self) -> list[int]:
         return [
@@ -668,3 +882,212 @@ class Results:
             "updated_at_unix": st.get("updated_at_unix"),
             "stale": st.get("state") == "running" and _age(st) > STALE_AFTER_S,
         }
+
+
+# -- studies: several populations in one store -----------------------------------------------
+# Across populations (GA replicates of one environment, differing in seed), each population is
+# one observation: its figures are averaged over the replicates with a Student-t 95% CI
+# (n - 1 degrees of freedom; none for a single replicate). The end point is the last
+# generation that every replicate of the environment has complete ("common generation"), so
+# a study in progress compares like with like.
+STUDY_METRICS: tuple[str, ...] = (
+    "amr_mean",  # AMR mean fitness at the common generation
+    "baseline_mean",  # pooled baseline mean (every ok baseline trial of the population)
+    "pct_vs_pooled",  # improvement % of amr_mean over the pooled baseline
+    "amr_best",  # best AMR fitness up to the common generation
+    "paired_mean_diff",  # mean AMR j - baseline j (same seed) over generations 0..common
+)
+
+
+def mean_ci(
+    values: Sequence[float], ci: float = 0.95
+) -> tuple[float | None, float | None, float | None, int]:
+    """(mean, low, high, n) of the finite values: Student-t CI; low/high None for n < 2."""
+    from scipy import stats
+
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    n = int(x.size)
+    if n == 0:
+        return None, None, None, 0
+    m = float(x.mean())
+    if n < 2:
+        return m, None, None, n
+    half = float(stats.t.ppf(0.5 + ci / 2, n - 1) * x.std(ddof=1) / math.sqrt(n))
+    return m, m - half, m + half, n
+
+
+def _study_populations(manifest: dict[str, Any]) -> list[dict[str, Any]]:
+    pops = (manifest.get("config") or {}).get("populations") or []
+    return [p for p in pops if isinstance(p, dict) and p.get("name")]
+
+
+def _population_entry(manifest: dict[str, Any], name: str) -> dict[str, Any] | None:
+    return next((p for p in _study_populations(manifest) if p["name"] == name), None)
+
+
+def _population_info(info: RunInfo, name: str) -> RunInfo:
+    """A run's info narrowed to one population: its env and GA sizes from the manifest."""
+    from dataclasses import replace
+
+    entry = _population_entry(info.manifest, name)
+    if entry is None:
+        return replace(info, population_name=name)
+    cfg = info.manifest.get("config") or {}
+    ga = {**(cfg.get("ga") or {}), **(entry.get("ga") or {})}
+
+    def num(key: str) -> int | None:
+        v = ga.get(key)
+        return int(v) if isinstance(v, int | float) else None
+
+    pop, base = num("population"), num("baseline_per_generation")
+    return replace(
+        info,
+        env_id=entry.get("env") or cfg.get("env") or info.env_id,
+        generations=num("generations"),
+        population=pop,
+        baseline_per_generation=base,
+        trials_per_generation=pop + base if pop is not None and base is not None else None,
+        population_name=name,
+    )
+
+
+def _key_population(key: Any) -> str | None:
+    try:
+        return split_population(str(key))[0]
+    except ValueError:
+        return None
+
+
+def _with_population(table: pa.Table, default: str) -> pa.Table:
+    """Every trial row names its population: the `population` column where written, else the
+    key's prefix (`reacher-s1.g003-amr-07`), else the run's name (a single population)."""
+    ids = table.column("trial_id").to_pylist()
+    have = (
+        table.column("population").to_pylist()
+        if "population" in table.column_names
+        else [None] * len(ids)
+    )
+    pops = pa.array(
+        [
+            p if p is not None else (_key_population(k) or default)
+            for p, k in zip(have, ids, strict=True)
+        ],
+        pa.string(),
+    )
+    if "population" in table.column_names:
+        return table.set_column(table.column_names.index("population"), "population", pops)
+    return table.append_column("population", pops)
+
+
+def _population_row(res: Results, common: int | None) -> dict[str, Any]:
+    """One population's figures at generation `common` (default: its last with AMR data)."""
+    info = res.info
+    s = res.generation_summary()
+    with_amr = s[s.amr_n > 0]
+    g = (
+        common
+        if common is not None
+        else (int(with_amr.generation.max()) if len(with_amr) else None)
+    )
+    row: dict[str, Any] = {
+        "population": info.population_name,
+        "env_id": info.env_id,
+        "seed": _population_seed(info),
+        "generations": info.generations,
+        "generations_complete": int(s.complete.sum()) if len(s) else 0,
+        "last_generation": int(with_amr.generation.max()) if len(with_amr) else None,
+        "generation": g,
+        "ok": int(s.trials.sum() - s.failed.sum()) if len(s) else 0,
+        "failed": int(s.failed.sum()) if len(s) else 0,
+    }
+    at = s[s.generation == g] if g is not None else s.iloc[0:0]
+    pooled, _, _ = res.baseline_pooled()
+    amr_mean = _none(at.amr_mean.iloc[0]) if len(at) else None
+    upto = s[s.generation <= g] if g is not None else s.iloc[0:0]
+    best = upto.amr_best.astype(float).max() if len(upto) else None
+    paired = res.paired((0, g), n_boot=1000) if g is not None else None
+    row.update(
+        amr_mean=amr_mean,
+        baseline_mean=pooled,
+        pct_vs_pooled=_pct(amr_mean, pooled),
+        amr_best=_none(best),
+        paired_mean_diff=paired.mean_diff if paired else None,
+    )
+    return row
+
+
+def _population_seed(info: RunInfo) -> int | None:
+    cfg = info.manifest.get("config") or {}
+    entry = _population_entry(info.manifest, info.population_name or "") or {}
+    seed = entry.get("seed", cfg.get("seed"))
+    return int(seed) if isinstance(seed, int) else None
+
+
+def _last_complete_with_amr(res: Results) -> int | None:
+    s = res.generation_summary()
+    s = s[(s.amr_n > 0) & s.complete]
+    return int(s.generation.max()) if len(s) else None
+
+
+def study_summary(res: Results, ci: float = 0.95) -> dict[str, pd.DataFrame]:
+    """Per population and across the populations of each environment (GA replicates):
+
+    - `populations`: one row per population: env, GA seed, generations complete, the common
+      generation of its environment and, at it, the `STUDY_METRICS`;
+    - `across`: one row per environment: number of replicates, common generation and, per
+      metric, `<metric>`, `<metric>_ci_low`, `<metric>_ci_high` (mean and CI over replicates);
+    - `curves`: per (environment, generation): over the replicates with that generation,
+      n and the mean and CI of the AMR mean, the baseline mean and pct_vs_pooled.
+    """
+    views = {name: res.for_population(name) for name in res.population_names()}
+    try:
+        envs: dict[str, list[str]] = {}
+        for name, v in views.items():
+            envs.setdefault(v.info.env_id or "unknown", []).append(name)
+        common: dict[str, int | None] = {}
+        for env, names in envs.items():
+            lasts = [_last_complete_with_amr(views[n]) for n in names]
+            common[env] = None if any(g is None for g in lasts) else min(lasts)  # type: ignore[type-var]
+        rows = []
+        for env, names in envs.items():
+            for n in names:
+                g = common[env]
+                rows.append(_population_row(views[n], g))
+        populations = pd.DataFrame(rows)
+        across = []
+        for env, names in envs.items():
+            sub = populations[populations.env_id.fillna("unknown") == env]
+            out: dict[str, Any] = {
+                "env_id": env,
+                "replicates": len(names),
+                "generation": common[env],
+            }
+            for metric in STUDY_METRICS:
+                m, lo, hi, n = mean_ci(list(sub[metric]), ci)
+                out.update(
+                    {metric: m, f"{metric}_ci_low": lo, f"{metric}_ci_high": hi, f"{metric}_n": n}
+                )
+            across.append(out)
+        curves = []
+        for env, names in envs.items():
+            per = {n: views[n].generation_summary() for n in names}
+            gens = sorted({int(g) for s in per.values() for g in s.generation})
+            for g in gens:
+                out = {"env_id": env, "generation": g}
+                for col in ("amr_mean", "baseline_mean", "pct_vs_pooled"):
+                    vals = [
+                        _none(s.loc[s.generation == g, col].iloc[0])
+                        for s in per.values()
+                        if (s.generation == g).any()
+                    ]
+                    m, lo, hi, n = mean_ci([v for v in vals if v is not None], ci)
+                    out.update({col: m, f"{col}_ci_low": lo, f"{col}_ci_high": hi, f"{col}_n": n})
+                curves.append(out)
+        return {
+            "populations": populations,
+            "across": pd.DataFrame(across),
+            "curves": pd.DataFrame(curves),
+        }
+    finally:
+        for v in views.values():
+            v.close()

@@ -5,7 +5,10 @@
   run.json                                  manifest (written once)
   trials/generation=N/<key>.parquet         one row per trial (written once)
   episodes/generation=N/<key>.parquet       one row per episode (written once)
+  evaluations/generation=N/<key>.parquet    one row per noise-free evaluation episode (once)
+  agents/generation=N/<key>.parquet         one row: the trial's final actor (written once)
   generations/generation=N.json             marker: generation N complete
+  generations/population=P/generation=N.json  in a study: population P's generation N
   status.json                               live progress (overwritten)
 ```
 Paths here are relative to the results root and use "/" on every filesystem.
@@ -23,11 +26,13 @@ SCHEMA_VERSION: Final = 1
 
 TRIALS: Final = "trials"
 EPISODES: Final = "episodes"
+EVALUATIONS: Final = "evaluations"
+AGENTS: Final = "agents"
 GENERATIONS: Final = "generations"
 RUN_MANIFEST: Final = "run.json"
 STATUS: Final = "status.json"
 
-ARMS: Final = ("amr", "baseline")
+ARMS: Final = ("amr", "baseline", "random", "shift")  # the last two: `amr-ray evaluate`
 STATUSES: Final = ("ok", "error", "nan")
 GENOME_LENGTH: Final = 25
 
@@ -56,8 +61,20 @@ TRIALS_SCHEMA: Final = pa.schema(
         ("started_at", pa.float64()),  # unix time the trial's last attempt started
         ("ended_at", pa.float64()),  # unix time of its last report
         ("num_failures", pa.int64()),  # Tune retries before the final attempt
+        # timestamps for the efficiency accounting (benchmarks/efficiency.py), unix seconds
+        ("learn_started_at", pa.float64()),  # env, agent and checkpoint ready; learning starts
+        ("received_at", pa.float64()),  # the driver got the trial's last report
+        ("worker_pid", pa.int64()),  # the trial's worker process (one per CPU slot)
+        ("resumed_from_episode", pa.int64()),  # episodes restored from its checkpoint
         ("tune_trial_id", pa.string()),
         ("schema_version", pa.int64()),
+        # noise-free evaluation (issue 8): null without evaluations (agent.eval_every = 0)
+        ("eval_final", pa.float64()),  # mean return of the last evaluation point
+        ("eval_auc", pa.float64()),  # mean over the evaluation points of their mean return
+        ("population", pa.string()),  # never null; a single-population run: its name
+        ("source_run_id", pa.string()),  # `amr-ray evaluate`: the run the genome came from
+        ("source_trial_id", pa.string()),  # ... and its trial; null in a GA run
+        ("reward_shift", pa.float64()),  # null unless arm = 'shift'
     ]
 )
 
@@ -82,9 +99,68 @@ EPISODES_SCHEMA: Final = pa.schema(
     ]
 )
 
-SCHEMAS: Final = {TRIALS: TRIALS_SCHEMA, EPISODES: EPISODES_SCHEMA}
+EVALUATIONS_SCHEMA: Final = pa.schema(
+    [
+        ("run_id", pa.string()),
+        ("trial_id", pa.string()),
+        ("generation", pa.int64()),
+        ("member", pa.int64()),
+        ("arm", pa.string()),
+        ("eval_index", pa.int64()),  # 0, 1, ...: the trial's evaluation points in order
+        ("after_episode", pa.int64()),  # learning episodes done before it
+        ("eval_episode", pa.int64()),  # 0 .. agent.eval_episodes-1 within the point
+        ("env_seed", pa.int64()),  # >= 2**31, from the experiment seed only: pairs arms
+        ("return", pa.float64()),  # raw return with sigma 0
+        ("steps", pa.int64()),
+        ("schema_version", pa.int64()),
+    ]
+)
+
+AGENTS_SCHEMA: Final = pa.schema(
+    [
+        ("run_id", pa.string()),
+        ("trial_id", pa.string()),
+        ("generation", pa.int64()),
+        ("member", pa.int64()),
+        ("arm", pa.string()),
+        ("env_id", pa.string()),
+        ("obs_dim", pa.int64()),
+        ("act_dim", pa.int64()),
+        ("actor_hidden", pa.int64()),
+        ("action_low", pa.list_(pa.float64())),
+        ("action_high", pa.list_(pa.float64())),
+        # the final actor's flat parameters in learner/kernels.py's layout:
+        # W1 (obs, hidden) | b1 (hidden) | W2 (hidden, act) | b2 (act), a = low + (tanh + 1)
+        # * (high - low) / 2; null for a trial that failed without a last report
+        ("actor", pa.list_(pa.float64())),
+        ("genome", pa.list_(pa.float64())),  # null for baseline
+        ("beta", pa.float64()),
+        ("reward_shift", pa.float64()),  # null unless arm = 'shift'
+        ("schema_version", pa.int64()),
+    ]
+)
+
+SCHEMAS: Final = {
+    TRIALS: TRIALS_SCHEMA,
+    EPISODES: EPISODES_SCHEMA,
+    EVALUATIONS: EVALUATIONS_SCHEMA,
+    AGENTS: AGENTS_SCHEMA,
+}
 TRIAL_COLUMNS: Final = tuple(TRIALS_SCHEMA.names)
 EPISODE_COLUMNS: Final = tuple(EPISODES_SCHEMA.names)
+EVALUATION_COLUMNS: Final = tuple(EVALUATIONS_SCHEMA.names)
+AGENT_COLUMNS: Final = tuple(AGENTS_SCHEMA.names)
+# The fields of a trial's `evaluations` records (evaluations/ minus the ids).
+EVALUATION_RECORD_FIELDS: Final = (
+    "eval_index",
+    "after_episode",
+    "eval_episode",
+    "env_seed",
+    "return",
+    "steps",
+)
+# The fields of a trial's `actor` (agents/ columns it fills).
+ACTOR_FIELDS: Final = ("obs_dim", "act_dim", "actor_hidden", "action_low", "action_high", "actor")
 # The per-episode fields of a trial's `history` records (episodes/ minus the ids).
 EPISODE_RECORD_FIELDS: Final = (
     "episode",
@@ -98,15 +174,30 @@ EPISODE_RECORD_FIELDS: Final = (
     "wall_s",
 )
 
-_KEY_RE: Final = re.compile(r"^g(\d{3,})-(amr|baseline)-(\d{2,})$")
+_KEY_RE: Final = re.compile(r"^g(\d{3,})-(amr|baseline|random|shift)-(\d{2,})$")
 _GEN_RE: Final = re.compile(r"(?:^|/)generation=(\d+)(?:/|\.json$|$)")
 
 
 def parse_member_key(key: str) -> tuple[int, str, int]:
-    m = _KEY_RE.match(key)
+    """(generation, arm, member) of `g003-amr-07`, also of a study's `reacher-s1.g003-amr-07`."""
+    m = _KEY_RE.match(split_population(key)[1])
     if m is None:
         raise ValueError(f"not a member key: {key!r}")
     return int(m.group(1)), m.group(2), int(m.group(3))
+
+
+# In a study, a key is `<population>.<member key>` (population names have no '.').
+_POPULATION_RE: Final = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
+
+
+def split_population(key: str) -> tuple[str | None, str]:
+    """`reacher-s1.g003-amr-07` -> ('reacher-s1', 'g003-amr-07'); no prefix -> (None, key)."""
+    population, sep, rest = key.rpartition(".")
+    if not sep:
+        return None, key
+    if not _POPULATION_RE.match(population):
+        raise ValueError(f"not a member key: {key!r}")
+    return population, rest
 
 
 def gene_names() -> list[str]:
@@ -141,8 +232,30 @@ def episodes_file(generation: int, key: str) -> str:
     return f"{partition_dir(EPISODES, generation)}/{key}.parquet"
 
 
-def generation_marker(generation: int) -> str:
-    return f"{GENERATIONS}/generation={int(generation)}.json"
+def evaluations_file(generation: int, key: str) -> str:
+    return f"{partition_dir(EVALUATIONS, generation)}/{key}.parquet"
+
+
+def agents_file(generation: int, key: str) -> str:
+    return f"{partition_dir(AGENTS, generation)}/{key}.parquet"
+
+
+def generation_marker(generation: int, population: str | None = None) -> str:
+    """`generations/generation=N.json`; a study's population's:
+    `generations/population=<name>/generation=N.json`."""
+    if population is None:
+        return f"{GENERATIONS}/generation={int(generation)}.json"
+    return f"{population_marker_dir(population)}/generation={int(generation)}.json"
+
+
+def population_marker_dir(population: str) -> str:
+    return f"{GENERATIONS}/population={population}"
+
+
+def population_of_marker(path: str) -> str | None:
+    """The population of a study's generation marker path, None for a run's own."""
+    m = re.search(r"(?:^|/)population=([^/]+)/", path)
+    return m.group(1) if m else None
 
 
 def temp_name(final: str) -> str:
