@@ -12,6 +12,20 @@ from typing import Any, TextIO
 from ray.tune import Callback
 
 
+def summary_line(what: str, amr: list[float], base: list[float], failed: int) -> str:
+    """One generation's console summary: AMR best and mean, baseline mean, AMR vs baseline."""
+    line = (
+        f"== {what}: AMR best {max(amr, default=math.nan):.1f} mean {_mean(amr):.1f} (n={len(amr)})"
+    )
+    if base:
+        b = _mean(base)
+        gain = (_mean(amr) - b) / abs(b) * 100 if b else math.nan
+        line += f" | baseline mean {b:.1f} (n={len(base)}) | AMR vs baseline {gain:+.1f}%"
+    if failed:
+        line += f" | {failed} failed"
+    return line
+
+
 def _fmt_s(s: float) -> str:
     if not math.isfinite(s):
         return "?"
@@ -119,15 +133,6 @@ class ConsoleProgress(Callback):
         return _fmt_s(remaining * per_trial)
 
     def generation_line(self, g: int) -> str:
-        amr, base = self.done[g]["amr"], self.done[g]["baseline"]
-        line = (
-            f"== generation {g + 1}/{self.generations}: AMR best {max(amr, default=math.nan):.1f}"
-            f" mean {_mean(amr):.1f} (n={len(amr)})"
-        )
-        if base:
-            b = _mean(base)
-            gain = (_mean(amr) - b) / abs(b) * 100 if b else math.nan
-            line += f" | baseline mean {b:.1f} (n={len(base)}) | AMR vs baseline {gain:+.1f}%"
-        if self.failed[g]:
-            line += f" | {self.failed[g]} failed"
-        return line
+        done = self.done[g]
+        return summary_line(f"generation {g + 1}/{self.generations}", done["amr"],
+                            done["baseline"], self.failed[g])  # fmt: skip

@@ -12,7 +12,7 @@ from typing import Any, TextIO
 
 from ray.tune import Callback
 
-from amr_ray.service.progress import _fmt_s, _mean
+from amr_ray.service.progress import _fmt_s, summary_line
 
 
 class StudyProgress(Callback):
@@ -117,15 +117,6 @@ class StudyProgress(Callback):
     def generation_line(self, pop: str, g: int) -> str:
         where = (pop, g)
         generations = self.populations.get(pop, (0, 0))[0]
-        amr, base = self.done[where]["amr"], self.done[where]["baseline"]
-        line = (
-            f"== {pop} generation {g + 1}/{generations}: AMR best "
-            f"{max(amr, default=math.nan):.1f} mean {_mean(amr):.1f} (n={len(amr)})"
-        )
-        if base:
-            b = _mean(base)
-            gain = (_mean(amr) - b) / abs(b) * 100 if b else math.nan
-            line += f" | baseline mean {b:.1f} (n={len(base)}) | AMR vs baseline {gain:+.1f}%"
-        if self.failed[where]:
-            line += f" | {self.failed[where]} failed"
-        return line
+        done = self.done[where]
+        return summary_line(f"{pop} generation {g + 1}/{generations}", done["amr"],
+                            done["baseline"], self.failed[where])  # fmt: skip
