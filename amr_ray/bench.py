@@ -48,15 +48,15 @@ def bench(
     eval_episodes: int | None = None,
 ) -> dict[str, float | int | str]:
     from amr_ray.config import AgentConfig, AMRConfig
-    from amr_ray.learner.ddpg import AgentRun, make_env
+    from amr_ray.learner.ddpg import AgentRun
 
     single_thread()
-    probe = make_env(env_id, AgentConfig().max_episode_steps)
-    ep_len = probe.spec.max_episode_steps if probe.spec else None
-    probe.close()
     evals = {"eval_every": eval_every, "eval_episodes": eval_episodes}
+    # The run ends at `steps` env steps, however long its episodes are (Ant's end early when
+    # it falls), so the noise schedule spans `steps` episodes: sigma stays near noise_start.
+    # The noise level changes no per-step cost.
     cfg = AgentConfig(
-        episodes=max(1, math.ceil(steps / (ep_len or 1000))),
+        episodes=steps,
         **{k: v for k, v in evals.items() if v is not None},
     )
     genome = np.random.default_rng(seed).uniform(-1.0, 1.0, 25)

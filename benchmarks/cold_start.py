@@ -20,6 +20,13 @@ imports, compiling or loading the learner kernels, and all the steps.
    trial: the cache is keyed by the kernels' content, not their path, so it finds what job 1
    compiled.
 
+3. a whole run, `amr-ray run` (Reacher, 1 generation of 12 trials of 50 episodes): its first
+   trial (by start time, from the results store's started_at/ended_at) and the driver's wall
+   time, first with an empty cache and then warm. The driver compiles the kernels in the
+   background while Ray starts (amr_ray/service/warm_up.py), so its first trials load them.
+   Locally (`--local`, 2 CPUs), and as `ray job submit --working-dir` jobs on the one-node
+   cluster (1 CPU): job A with an empty cache, then job B with the code at a new path.
+
 Prints figures only (never asserts a time).
 """
 
@@ -87,6 +94,89 @@ def local_trial(env_id: str, steps: int, cache: Path) -> dict:
     out = json.loads(line[len(MARK) :])
     out["process_wall_s"] = wall
     return out
+
+
+# -- a whole run ----------------------------------------------------------------------------------
+RUN_SETS = ("ga.generations=1", "agent.episodes=50")
+
+
+def run_argv(storage: Path, name: str, local: bool) -> list[str]:
+    argv = ["-m", "amr_ray", "run", "tune_configs/reacher.yaml", "--storage", str(storage)]
+    argv += ["--name", name, *(["--local"] if local else [])]
+    for s in RUN_SETS:
+        argv += ["--set", s]
+    return argv
+
+
+def first_trial(results: Path) -> dict:
+    """The run's first trial (by start) from its store: wall seconds, and the count."""
+    import duckdb
+
+    rows = duckdb.sql(
+        f"SELECT started_at, ended_at FROM read_parquet('{results}/trials/**/*.parquet',"
+        " union_by_name=true) ORDER BY started_at"
+    ).fetchall()
+    return {"first_trial_s": rows[0][1] - rows[0][0], "trials": len(rows)}
+
+
+def local_run(cache: Path, storage: Path, name: str) -> dict:
+    """`amr-ray run --local` with NUMBA_CACHE_DIR=cache, in a fresh process."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    env["PYTHONPATH"] = os.pathsep.join(x for x in (str(REPO), env.get("PYTHONPATH", "")) if x)
+    env.pop("RAY_ADDRESS", None)
+    t0 = time.perf_counter()
+    subprocess.run(
+        [sys.executable, *run_argv(storage, name, local=True)],
+        env=env, cwd=REPO, capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return {"run_s": time.perf_counter() - t0, **first_trial(storage / name / "results")}
+
+
+def cluster_run_jobs(timeout: float) -> dict:
+    """Job A (empty cache) then job B (code at a new path) of `amr-ray run` on a one-node
+    cluster; each job's run wall is its driver's, from submission to SUCCEEDED."""
+    sys.path.insert(0, str(REPO))
+    from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
+
+    root = Path(tempfile.mkdtemp(prefix="amr-cr-", dir="/tmp"))
+    assert len(str(root / "head")) <= MAX_TEMP_DIR
+    cache, storage = root / "numba-cache", root / "store"
+    cache.mkdir()
+    renv = root / "runtime_env.yaml"
+    renv.write_text(json.dumps({"env_vars": {"NUMBA_CACHE_DIR": str(cache)}}))
+    cluster = LocalCluster(root, workers=0, num_cpus=1)
+    out: dict = {}
+    try:
+        cluster.start()
+        for name, extra in (("runA", None), ("runB", "an unrelated edit\n")):
+            wd = stage(root / f"wd-{name}", extra)
+            shutil.copytree(REPO / "tune_configs", wd / "tune_configs")
+            sid = f"cold-start-{name}-{os.getpid()}"
+            t0 = time.perf_counter()
+            cluster.submit(
+                sid,
+                ["python", *run_argv(storage, name, local=False)],
+                working_dir=str(wd),
+                runtime_env=str(renv),
+            )
+            status = cluster.wait_job(sid, ("SUCCEEDED", "FAILED", "STOPPED"), timeout)
+            wall = time.perf_counter() - t0
+            if status != "SUCCEEDED":
+                raise RuntimeError(f"{sid}: {status}\n{cluster.job_logs(sid)[-3000:]}")
+            out[name] = {"run_s": wall, **first_trial(storage / name / "results")}
+    finally:
+        survivors = cluster.stop()
+        if survivors:
+            print(f"cluster: killed survivors {survivors}", file=sys.stderr)
+        shutil.rmtree(root, ignore_errors=True)
+    return out
+
+
+def run_row(label: str, cold: dict, warm: dict) -> str:
+    def cells(key: str) -> str:
+        return f"{cold[key]:8.2f} {warm[key]:8.2f} {cold[key] - warm[key]:+8.2f}"
+
+    return f"{label:<46} | {cells('first_trial_s')} | {cells('run_s')}"
 
 
 # -- inside the Ray job --------------------------------------------------------------------------
@@ -189,9 +279,12 @@ def main(argv: list[str] | None = None) -> int:
             warm = local_trial(args.env, args.steps, Path(d))
         pairs.append((cold, warm))
     jobs = None if args.skip_cluster else cluster_runs(args.env, args.steps, args.timeout)
+    with tempfile.TemporaryDirectory(prefix="amr-cs-run-") as d:
+        runs = [local_run(Path(d) / "cache", Path(d) / "store", n) for n in ("cold", "warm")]
+    run_jobs = None if args.skip_cluster else cluster_run_jobs(args.timeout)
 
     if args.json:
-        print(json.dumps({"local": pairs, "cluster": jobs}))
+        print(json.dumps({"local": pairs, "cluster": jobs, "runs": runs, "run_jobs": run_jobs}))
         return 0
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
@@ -215,6 +308,16 @@ def main(argv: list[str] | None = None) -> int:
         print(row("ray job 2, code at a new path", "as job 1 left it", j2, w))
         print(f"  job 1 code: {c['code']}\n  job 2 code: {j2['code']}")
         print(f"  kernels cache: {c['cache_dir']}")
+    print()
+    print(f"a whole run: amr-ray run tune_configs/reacher.yaml --set {' --set '.join(RUN_SETS)}")
+    head3 = f"{'first':>8} {'warm':>8} {'diff':>8}"
+    print(f"{'':<46} | {'first trial wall s':^26} | {'run wall s (jobs: 2 s polls)':^26}")
+    print(f"{'compile cache':<46} | {head3} | {head3}")
+    print("-" * 103)
+    print(run_row("--local: empty -> as the first run left it", *runs))
+    if run_jobs:
+        print(run_row("job A --working-dir, empty -> job B, new path", run_jobs["runA"],
+                      run_jobs["runB"]))  # fmt: skip
     return 0
 
 

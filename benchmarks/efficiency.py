@@ -1,9 +1,9 @@
 """How much of a run's CPU time goes to learning, and where the rest goes.
 
 Runs `amr-ray run` on a config (default: Reacher at the paper's sizes, 12 trials of 200
-episodes per generation, a few generations) in a fresh process and results dir, then reads
-the timestamps every trial recorded (trials/ columns started_at, learn_started_at, ended_at,
-received_at, learner_s, worker_pid) and prints:
+episodes per generation, 12 generations: ~2 minutes on 2 idle CPUs) in a fresh process and
+results dir, then reads the timestamps every trial recorded (trials/ columns started_at,
+learn_started_at, ended_at, received_at, learner_s, worker_pid) and prints:
 
 - wall time of the driver process, the CPUs, the sum of learner time, and
   efficiency = learner time / (wall x CPUs);
@@ -24,7 +24,7 @@ received_at, learner_s, worker_pid) and prints:
 
 Figures only, no assertions.
 
-    python benchmarks/efficiency.py [--generations 4] [--episodes 200] [--cluster]
+    python benchmarks/efficiency.py [--generations 12] [--episodes 200] [--cluster]
         [--address ADDR] [--cpus N] [--config tune_configs/reacher.yaml] [--set k=v] [--json]
 
 `--cluster` starts the e2e tests' two-node cluster (tests/_ray_cluster.py: head + worker,
@@ -224,7 +224,9 @@ def main() -> int:
         return _driver(sys.argv[2:])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(REACHER))
-    ap.add_argument("--generations", type=int, default=4)
+    # 12: a run long enough that Ray's fixed start and stop (~8 s of wall on an idle machine,
+    # printed as start-up and driver) do not stand for the run; at 4 they are a quarter of it
+    ap.add_argument("--generations", type=int, default=12)
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--address", help="run on this Ray cluster (GCS address) instead of --local")
     ap.add_argument("--cpus", type=int, help="CPUs of the run (default 2 locally)")

@@ -241,3 +241,63 @@ def test_cache_is_keyed_by_content_not_path(tmp_path):
     assert _probe(tmp_path / "a", cache) == 0  # empty cache: compiled
     assert _probe(tmp_path / "b", cache) > 0  # same content, other path: loaded
     assert _probe(tmp_path / "c", cache) == 0  # amr.py edited: kernels.py's entries recompile
+
+
+_HOLDER = """
+import sys, time
+from pathlib import Path
+from amr_ray.learner import compile_cache
+from amr_ray.learner.precompile import compile_all
+held, go = Path(sys.argv[1]), Path(sys.argv[2])
+with compile_cache.compile_lock(exclusive=True) as taken:
+    assert taken
+    held.write_text("held")
+    deadline = time.monotonic() + 120
+    while not go.exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    compile_all()
+"""
+
+
+@pytest.mark.slow  # two fresh processes, one compiling
+def test_a_kernel_waits_for_the_precompiler_then_loads_its_code(tmp_path, monkeypatch):
+    """While a precompiler holds the cache's compile lock, a process about to compile waits
+    for it and then loads from the cache what it compiled (none of its own compiling)."""
+    import os
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from amr_ray.learner import compile_cache
+
+    root = Path(kernels.__file__).resolve().parents[2]
+    cache = tmp_path / "cache"
+    env = {**os.environ, "PYTHONPATH": str(root), "NUMBA_CACHE_DIR": str(cache)}
+    held, go = tmp_path / "held", tmp_path / "go"
+    holder = subprocess.Popen([sys.executable, "-c", _HOLDER, str(held), str(go)], env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while not held.exists() and holder.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert held.exists(), "the holder never took the lock"
+        monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))  # compile_cache reads it each call
+        with compile_cache.compile_lock(exclusive=False, wait_s=0.0) as taken:
+            assert not taken  # held elsewhere: not waited for with wait_s=0
+        assert not compile_cache.is_warm()
+        # the kernels are compiled only once `go` exists: a probe started now that found
+        # them cached can only have waited for the holder
+        probe = subprocess.Popen(
+            [sys.executable, "-c", _PROBE], env=env, stdout=subprocess.PIPE, text=True
+        )
+        go.write_text("go")
+        out, _ = probe.communicate(timeout=300)
+        assert holder.wait(timeout=300) == 0
+        hits, misses, _file = out.split()[-3:]
+        assert int(hits) == 1 and int(misses) == 0
+    finally:
+        holder.kill()
+    assert compile_cache.is_warm()
+    from amr_ray.service import warm_up
+
+    assert warm_up.start() is None  # a warm cache: nothing to start

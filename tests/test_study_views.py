@@ -181,8 +181,14 @@ def test_single_population_run_is_unchanged(tmp_path: Path) -> None:
     pq.write_table(t2, extra)
     res = Results.open(run.results)
     try:
-        got = dict(zip(res.trials().trial_id, res.trials().population, strict=True))
+        rows = res.trials()
+        got = dict(zip(rows.trial_id, rows.population, strict=True))
         assert got[f.stem] == "solo" and got["other.g000-amr-09"] == "other"
+        # the copy ties with its original on (generation, arm, member): population and trial
+        # id order them, so every call lists the rows alike
+        cols = ["generation", "arm", "member", "population", "trial_id"]
+        keys = list(rows[cols].itertuples(index=False, name=None))
+        assert keys == sorted(keys)
     finally:
         res.close()
 

@@ -34,6 +34,7 @@ from amr_ray.evolution.genetics import (
     GENOME_SIZE,
     SEED_BOUND,
     Member,
+    MemberPlan,
     as_fitness,
     member_key,
     random_genome,
@@ -316,7 +317,7 @@ def build_members(spec: EvaluationSpec) -> list[Member]:
 
 
 # -- the plan ----------------------------------------------------------------------------
-class EvaluationPlan:
+class EvaluationPlan(MemberPlan):
     """A fixed one-generation plan (the searcher's plan protocol).
 
     `generation` is 0 while it runs and 1 once `advance()` closed it (`finished`). The state
@@ -337,21 +338,8 @@ class EvaluationPlan:
     def finished(self) -> bool:
         return self.generation >= 1
 
-    @property
-    def generation_complete(self) -> bool:
-        return not self.finished and all(m.key in self.fitness for m in self.members)
-
-    def member(self, key: str) -> Member | None:
-        return next((m for m in self.members if m.key == key), None)
-
-    def record(self, key: str, fitness: Any) -> bool:
-        """Record a member's fitness once; a second report is ignored (returns False)."""
-        if self.member(key) is None:
-            raise KeyError(f"{key} is not a member of this evaluation")
-        if key in self.fitness:
-            return False
-        self.fitness[key] = as_fitness(fitness)
-        return True
+    def _not_a_member(self, key: str) -> str:
+        return f"{key} is not a member of this evaluation"
 
     def advance(self) -> None:
         if not self.generation_complete:

@@ -324,7 +324,40 @@ def _summary(generation: int, members: Sequence[Member], fitness: Mapping[str, f
     return out
 
 
-class Evolution:
+class MemberPlan:
+    """What a plan of trials does with results, whatever breeds its members (`Evolution`,
+    `analysis.evaluation.EvaluationPlan`): each member of the open generation gets its
+    fitness recorded once, and the generation is complete when all have one."""
+
+    generation: int
+    members: list[Member]
+    fitness: dict[str, float]  # -inf = failed
+
+    @property
+    def finished(self) -> bool:
+        raise NotImplementedError
+
+    @property
+    def generation_complete(self) -> bool:
+        return not self.finished and all(m.key in self.fitness for m in self.members)
+
+    def member(self, key: str) -> Member | None:
+        return next((m for m in self.members if m.key == key), None)
+
+    def _not_a_member(self, key: str) -> str:
+        return f"{key} is not a member of generation {self.generation}"
+
+    def record(self, key: str, fitness: Any) -> bool:
+        """Record a member's fitness once; a second report is ignored (returns False)."""
+        if self.member(key) is None:
+            raise KeyError(self._not_a_member(key))
+        if key in self.fitness:
+            return False
+        self.fitness[key] = as_fitness(fitness)
+        return True
+
+
+class Evolution(MemberPlan):
     """Generation after generation: record each member's fitness, then breed the next.
 
     The state (`to_state`) is plain JSON: failed fitness (-inf) is stored as null.
@@ -342,10 +375,6 @@ class Evolution:
     def finished(self) -> bool:
         return self.generation >= self.ga.generations
 
-    @property
-    def generation_complete(self) -> bool:
-        return not self.finished and all(m.key in self.fitness for m in self.members)
-
     def ahead(self) -> list[Member]:
         """Members of the next generation that can run now: its baselines, which depend on no
         fitness. Their fitness may be recorded before this generation completes (it is kept
@@ -361,17 +390,10 @@ class Evolution:
 
     def member(self, key: str) -> Member | None:
         """The member with this key of the current generation or of `ahead()`, or None."""
-        found = next((m for m in self.members if m.key == key), None)
-        return found or next((m for m in self.ahead() if m.key == key), None)
+        return super().member(key) or next((m for m in self.ahead() if m.key == key), None)
 
-    def record(self, key: str, fitness: Any) -> bool:
-        """Record a member's fitness once; a second report is ignored (returns False)."""
-        if self.member(key) is None:
-            raise KeyError(f"{key} is not a member of generation {self.generation} (or ahead)")
-        if key in self.fitness:
-            return False
-        self.fitness[key] = as_fitness(fitness)
-        return True
+    def _not_a_member(self, key: str) -> str:
+        return f"{key} is not a member of generation {self.generation} (or ahead)"
 
     def advance(self) -> None:
         """Close the complete generation and breed the next (none after the last)."""

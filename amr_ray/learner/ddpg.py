@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -40,7 +40,14 @@ import numpy as np
 from amr_ray.config import AgentConfig, AMRConfig
 from amr_ray.learner import kernels
 from amr_ray.learner.amr import GENOME_SIZE, check_genome, transition_augmentation
-from amr_ray.learner.evaluate import SEED_SPLIT, EvalRecord, eval_due, eval_seeds, evaluate
+from amr_ray.learner.evaluate import (
+    SEED_SPLIT,
+    EvalRecord,
+    ReturnRecord,
+    eval_due,
+    eval_seeds,
+    evaluate,
+)
 from amr_ray.learner.measures import eval_auc, eval_final, point_means
 from amr_ray.learner.replay import ReplayBuffer
 
@@ -177,7 +184,7 @@ class DDPGAgent:
 
 
 @dataclass(frozen=True)
-class EpisodeRecord:
+class EpisodeRecord(ReturnRecord):
     episode: int
     ret: float  # raw return: the score
     augmented_return: float  # sum of r' = r + beta*A (+ shift): what the agent learned from
@@ -187,17 +194,6 @@ class EpisodeRecord:
     critic_loss: float  # means over the episode's updates; NaN before learning starts
     actor_loss: float
     wall_s: float
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["return"] = d.pop("ret")
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> EpisodeRecord:
-        d = dict(d)
-        d["ret"] = d.pop("return")
-        return cls(**d)
 
 
 @dataclass

@@ -15,9 +15,9 @@ construction.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Self
 
 import gymnasium as gym
 import numpy as np
@@ -53,8 +53,24 @@ def eval_due(episodes_done: int, total_episodes: int, eval_every: int) -> bool:
     return episodes_done % eval_every == 0 or episodes_done == total_episodes
 
 
+class ReturnRecord:
+    """A dataclass record whose raw return is `ret` here and `return` in its dict, as in the
+    results store's columns (`return` is a Python keyword)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)  # type: ignore[call-overload]  # every subclass is a dataclass
+        d["return"] = d.pop("ret")
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Self:
+        d = dict(d)
+        d["ret"] = d.pop("return")
+        return cls(**d)
+
+
 @dataclass(frozen=True)
-class EvalRecord:
+class EvalRecord(ReturnRecord):
     """One evaluation episode: the fields of the results store's evaluations/ minus the ids."""
 
     eval_index: int  # 0, 1, ... : which evaluation point of the trial
@@ -63,17 +79,6 @@ class EvalRecord:
     env_seed: int
     ret: float  # raw return, sigma 0
     steps: int
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["return"] = d.pop("ret")
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> EvalRecord:
-        d = dict(d)
-        d["ret"] = d.pop("return")
-        return cls(**d)
 
 
 def run_policy(

@@ -15,41 +15,19 @@ own locations are used (next to the sources, then the user-wide numba cache).
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import os
-from pathlib import Path
 from typing import ClassVar
 
 import numba as nb
 from numba.core import caching
 from numba.core import config as nb_config
 
-SOURCES = ("jit.py", "kernels.py", "amr.py")  # every module of this package with compiled code
+from amr_ray.learner import compile_cache
+from amr_ray.learner.compile_cache import cache_dir, source_digest
+
+__all__ = ["cache_dir", "entry", "helper", "inlined", "source_digest"]
 
 _FLAGS = {"fastmath": False, "error_model": "numpy"}
-
-
-@functools.cache
-def source_digest() -> str:
-    """sha256 over the names and bytes of `SOURCES`: the cache's key (with numba's own keys:
-    numba version, signature, CPU)."""
-    here = Path(__file__).resolve().parent
-    h = hashlib.sha256()
-    for name in SOURCES:
-        h.update(name.encode() + b"\0" + (here / name).read_bytes() + b"\0")
-    return h.hexdigest()[:24]
-
-
-def cache_root() -> Path:
-    if nb.config.CACHE_DIR:
-        return Path(nb.config.CACHE_DIR)
-    xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(xdg) / "amr-ray" / "numba"
-
-
-def cache_dir() -> Path:
-    return cache_root() / f"learner-{source_digest()}"
 
 
 class _ContentKeyedLocator(caching._CacheLocator):
@@ -96,6 +74,9 @@ OPT_LEVEL = 1
 
 def _at_opt_level(compile_):
     def compile_at_opt_level(sig):
+        if not compile_cache.holding_lock():
+            with compile_cache.compile_lock(exclusive=False):
+                pass  # a precompiler running now: wait, then numba's compile loads its result
         if "NUMBA_OPT" in os.environ:
             return compile_(sig)
         saved = nb.config.OPT  # read by numba's pass builders while it compiles

@@ -3,6 +3,9 @@
     python -m amr_ray.learner.precompile      # prints the seconds it took and the cache dir
     python -m amr_ray.learner.precompile --require-cached   # exit 1 if anything compiled
 
+`amr-ray run` starts it in the background while Ray starts, when this node's cache lacks
+the kernels (`service/warm_up.py`), and holds the cache's compile lock meanwhile.
+
 The Docker image runs this at build time; a worker that finds the cache (same code, same
 numba, same CPU) loads it in well under a second. Calling this is never required: the
 kernels compile on their first call anyway. The dummy arguments below have exactly the
@@ -18,7 +21,7 @@ import time
 
 import numpy as np
 
-from amr_ray.learner import amr, kernels
+from amr_ray.learner import amr, compile_cache, kernels
 from amr_ray.learner.jit import cache_dir
 
 TRIAL_KERNELS = (kernels.explore, kernels.act, amr.transition_augmentation, kernels.replay_update)
@@ -55,7 +58,9 @@ def compiled_here() -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    seconds = compile_all()
+    # exclusive while it compiles: a trial starting meanwhile waits, then loads the result
+    with compile_cache.compile_lock(exclusive=True, wait_s=0.0):
+        seconds = compile_all()
     compiled = compiled_here()
     how = f"compiled {', '.join(compiled)}" if compiled else "all loaded from the cache"
     print(f"learner kernels ready in {seconds:.2f} s, {how} (cache: {cache_dir()})")

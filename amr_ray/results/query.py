@@ -426,11 +426,12 @@ _PAIRS_SQL = """
 SELECT a.generation, a.member, a.seed, a.fitness AS amr, b.fitness AS baseline
 FROM trials a JOIN trials b
   ON a.generation = b.generation AND a.member = b.member AND a.seed = b.seed
+  AND a.population = b.population
 WHERE a.arm = 'amr' AND b.arm = 'baseline'
   AND a.status = 'ok' AND b.status = 'ok'
   AND a.fitness IS NOT NULL AND b.fitness IS NOT NULL
   AND a.generation BETWEEN ? AND ?
-ORDER BY a.generation, a.member
+ORDER BY a.generation, a.member, a.population
 """
 
 
@@ -576,12 +577,13 @@ class Results:
         statuses: Sequence[str] | None = None,
         generations: tuple[int, int] | None = None,
     ) -> pd.DataFrame:
-        """trials/ rows, optionally filtered, ordered by generation, arm, member."""
+        """trials/ rows, optionally filtered, ordered by generation, arm, member, then
+        population and trial id (a study's populations share the first three)."""
         lo, hi = generations or (-(2**62), 2**62)
         return self._q(
             "SELECT * FROM trials WHERE generation BETWEEN ? AND ?"
             " AND (? OR list_contains(?, arm)) AND (? OR list_contains(?, status))"
-            " ORDER BY generation, arm, member",
+            " ORDER BY generation, arm, member, population, trial_id",
             [lo, hi, arms is None, list(arms or []), statuses is None, list(statuses or [])],
         )
 
@@ -596,7 +598,7 @@ class Results:
         return self._q(
             "SELECT * FROM episodes WHERE generation BETWEEN ? AND ?"
             " AND (? OR list_contains(?, arm)) AND (? OR list_contains(?, trial_id))"
-            " ORDER BY generation, arm, member, episode",
+            " ORDER BY generation, arm, member, trial_id, episode",
             [lo, hi, arms is None, list(arms or []), trial_ids is None, list(trial_ids or [])],
         )
 
@@ -613,7 +615,7 @@ class Results:
         return self._q(
             "SELECT * FROM evaluations WHERE generation BETWEEN ? AND ?"
             " AND (? OR list_contains(?, arm)) AND (? OR list_contains(?, trial_id))"
-            " ORDER BY generation, arm, member, eval_index, eval_episode",
+            " ORDER BY generation, arm, member, trial_id, eval_index, eval_episode",
             [lo, hi, arms is None, list(arms or []), trial_ids is None, list(trial_ids or [])],
         )
 
@@ -734,7 +736,7 @@ class Results:
         return self._q(
             "SELECT trial_id, generation, member, fitness, status, genome, parent_ids"
             " FROM trials WHERE arm = 'amr' AND genome IS NOT NULL"
-            " ORDER BY generation, member"
+            " ORDER BY generation, member, population, trial_id"
         )
 
     def best_trial(self) -> pd.Series | None:

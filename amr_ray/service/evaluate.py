@@ -361,13 +361,10 @@ def _write_manifest(ev: Evaluation) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """The evaluate run on Tune, through `amr-ray run`'s machinery (service/experiment.py):
-    the same steps as `experiment.run`, with the evaluation's plan, manifest and console."""
-    import logging
-    import sys
+    """The evaluate run on Tune, through `amr-ray run`'s machinery (service/experiment.py),
+    with the evaluation's plan, manifest and console."""
     import time
 
-    from amr_ray.results import integrity
     from amr_ray.service import experiment as svc
     from amr_ray.service import preflight
 
@@ -375,48 +372,30 @@ def run(args: argparse.Namespace) -> int:
     try:
         ev = resolve(args)
         preflight.check_storage(ev.cfg)
-        if ev.manifest is not None:  # damaged/foreign trial files: named, moved aside, re-run
-            integrity.resume_hook(svc.results_path(ev.cfg))
-        recorded = svc.recorded_fitness(ev.cfg) if ev.manifest is not None else {}
-    except ConfigError as e:
-        print(e, file=sys.stderr)
-        return 2
-    except ValueError as e:  # a damaged trial file
-        print(f"results error: {e}", file=sys.stderr)
-        return 2
-    for k, v in svc._TUNE_ENV.items():
-        os.environ.setdefault(k, v)
-    logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
-    logging.getLogger("ray.tune.tune").setLevel(logging.ERROR)
-    stop = svc._Stop()
-    where = svc._init_ray(ev.cfg, args.local)
-    stop.install()
-    try:
-        preflight.exit_if_cluster_refuses(ev.cfg)
+        recorded = svc.stored_state(ev.cfg, ev.manifest)
+    except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
+        return svc.refuse(e)
+
+    def searcher(run_id: str) -> Any:
         from amr_ray.analysis.evaluation import EvaluationPlan
         from amr_ray.evolution.searcher import PlanSearcher
 
-        run_id = _write_manifest(ev)
-        svc._drop_stale_checkpoints(ev.cfg, recorded)
-        searcher = PlanSearcher(
-            EvaluationPlan(ev.spec), run_id, recorded=recorded, measure=str(ev.cfg.ga.fitness)
-        )
-        tuner = svc.build_tuner(ev.cfg, run_id, recorded, searcher=searcher)
-        for line in describe(ev):
-            print(line, flush=True)
-        print(
-            f"amr-ray: on {where}"
-            + (f"; {len(recorded)} already in the store" if ev.manifest else ""),
-            flush=True,
-        )
-        print(f"amr-ray: results -> {svc.results_path(ev.cfg)}", flush=True)
-        grid = tuner.fit()
-    finally:
-        import ray
+        plan = EvaluationPlan(ev.spec)
+        return PlanSearcher(plan, run_id, recorded=recorded, measure=str(ev.cfg.ga.fitness))
 
-        ray.shutdown()
-    code = svc._finish(ev.cfg, grid, time.monotonic() - t0)
-    return 143 if stop.terminated and code else code
+    def announce(where: str) -> list[str]:
+        stored = f"; {len(recorded)} already in the store" if ev.manifest else ""
+        return [*describe(ev), f"amr-ray: on {where}{stored}"]
+
+    return svc.launch(
+        ev.cfg,
+        local=args.local,
+        t0=t0,
+        recorded=recorded,
+        write_manifest=lambda: _write_manifest(ev),
+        searcher=searcher,
+        announce=announce,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -31,7 +31,7 @@ import signal
 import sys
 import time
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from amr_ray.config import ConfigError, ExperimentConfig, from_dict, load_run_config, to_dict
@@ -304,6 +304,69 @@ class _Stop:
         signal.signal(signal.SIGTERM, on_term)
 
 
+def refuse(e: Exception) -> int:
+    """A refusal before anything starts: one line on stderr, exit 2."""
+    print(e if isinstance(e, ConfigError) else f"results error: {e}", file=sys.stderr)
+    return 2
+
+
+def stored_state(cfg: ExperimentConfig, manifest: Mapping[str, Any] | None) -> dict[str, float]:
+    """The recorded fitness of a run to continue (none for a new run), once damaged or
+    foreign trial files are set aside. Raises ValueError for a damaged trial file."""
+    if manifest is None:
+        return {}
+    integrity.resume_hook(results_path(cfg))  # damaged/foreign trial files: named, moved aside
+    return recorded_fitness(cfg)
+
+
+def launch(
+    cfg: ExperimentConfig,
+    *,
+    local: bool,
+    t0: float,
+    recorded: Mapping[str, float],
+    write_manifest: Callable[[], str],
+    searcher: Callable[[str], Any] | None = None,
+    announce: Callable[[str], list[str]],
+) -> int:
+    """Start Ray, run the plan on Tune to its end (or a stop) and print the summary.
+
+    `write_manifest()` gives the run id; `searcher(run_id)` the plan's searcher (default the
+    GA's); `announce(where)` the console lines to print before the first trial."""
+    for k, v in _TUNE_ENV.items():
+        os.environ.setdefault(k, v)
+    # With the auto loggers off, Tune's ResultGrid finds no result.json per trial and says
+    # so for every trial; the results are in the Parquet store instead.
+    logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
+    # Tune's advice on a stop ("Resume experiment with: Tuner.restore(...)") is not ours:
+    # --resume rebuilds from the results store (the console says so).
+    logging.getLogger("ray.tune.tune").setLevel(logging.ERROR)
+    from amr_ray.service import warm_up
+
+    compiling = warm_up.start()  # overlaps Ray's start-up; trials wait for it if they must
+    stop = _Stop()
+    where = _init_ray(cfg, local)
+    stop.install()  # after ray.init, which installs its own handlers
+    try:
+        preflight.exit_if_cluster_refuses(cfg)
+        run_id = write_manifest()
+        _drop_stale_checkpoints(cfg, recorded)
+        plan = searcher(run_id) if searcher is not None else None
+        tuner = build_tuner(cfg, run_id, recorded, searcher=plan)
+        for line in announce(where):
+            print(line, flush=True)
+        print(f"amr-ray: results -> {results_path(cfg)}", flush=True)
+        grid = tuner.fit()
+    finally:
+        import ray
+
+        ray.shutdown()
+        if compiling is not None:
+            compiling.wait()  # long done by now, but never left a zombie
+    code = _finish(cfg, grid, time.monotonic() - t0)
+    return 143 if stop.terminated and code else code
+
+
 def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
@@ -312,52 +375,30 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, "start_or_resume", False):
             args.resume = read_manifest(cfg) is not None
         manifest = check_store(cfg, args.resume)
-        if manifest is not None:  # damaged/foreign trial files: named, moved aside, re-run
-            integrity.resume_hook(results_path(cfg))
-        recorded = recorded_fitness(cfg) if manifest is not None else {}
-    except ConfigError as e:
-        print(e, file=sys.stderr)
-        return 2
-    except ValueError as e:  # a damaged trial file (results.writer.DamagedFile)
-        print(f"results error: {e}", file=sys.stderr)
-        return 2
-    for k, v in _TUNE_ENV.items():
-        os.environ.setdefault(k, v)
+        recorded = stored_state(cfg, manifest)
+    except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
+        return refuse(e)
 
-    # With the auto loggers off, Tune's ResultGrid finds no result.json per trial and says
-    # so for every trial; the results are in the Parquet store instead.
-    logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
-    # Tune's advice on a stop ("Resume experiment with: Tuner.restore(...)") is not ours:
-    # --resume rebuilds from the results store (the console says so).
-    logging.getLogger("ray.tune.tune").setLevel(logging.ERROR)
-    stop = _Stop()
-    where = _init_ray(cfg, args.local)
-    stop.install()  # after ray.init, which installs its own handlers
-    try:
-        preflight.exit_if_cluster_refuses(cfg)
-        run_id = _write_manifest(cfg, manifest)
-        _drop_stale_checkpoints(cfg, recorded)
-        tuner = build_tuner(cfg, run_id, recorded)
-        total = cfg.ga.generations * cfg.trials_per_generation
+    def announce(where: str) -> list[str]:
         if cfg.is_study:
-            _print_study(cfg, manifest is not None, where, len(recorded))
-        else:
-            print(
-                f"amr-ray: {'resuming' if manifest else 'starting'} {cfg.name!r} on {cfg.env}: "
-                f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
-                f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
-                f"{cfg.agent.episodes} episodes, on {where}"
-                + (f"; {len(recorded)} already in the store" if manifest else ""),
-                flush=True,
-            )
-        print(f"amr-ray: results -> {results_path(cfg)}", flush=True)
-        grid = tuner.fit()
-    finally:
-        import ray
+            return _study_lines(cfg, manifest is not None, where, len(recorded))
+        total = cfg.ga.generations * cfg.trials_per_generation
+        return [
+            f"amr-ray: {'resuming' if manifest else 'starting'} {cfg.name!r} on {cfg.env}: "
+            f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
+            f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
+            f"{cfg.agent.episodes} episodes, on {where}"
+            + (f"; {len(recorded)} already in the store" if manifest else "")
+        ]
 
-        ray.shutdown()
-    code = _finish(cfg, grid, time.monotonic() - t0)
-    return 143 if stop.terminated and code else code
+    return launch(
+        cfg,
+        local=args.local,
+        t0=t0,
+        recorded=recorded,
+        write_manifest=lambda: _write_manifest(cfg, manifest),
+        announce=announce,
+    )
 
 
 # -- studies ---------------------------------------------------------------------------------
@@ -372,22 +413,21 @@ def _progress(cfg: ExperimentConfig) -> Any:
     return StudyProgress(sizes, results=results_path(cfg))
 
 
-def _print_study(cfg: ExperimentConfig, resumed: bool, where: str, stored: int) -> None:
+def _study_lines(cfg: ExperimentConfig, resumed: bool, where: str, stored: int) -> list[str]:
     pops = cfg.population_configs()
     total = sum(c.ga.generations * c.trials_per_generation for c in pops.values())
-    print(
+    lines = [
         f"amr-ray: {'resuming' if resumed else 'starting'} study {cfg.name!r}: {len(pops)}"
         f" populations, {total} trials, up to {cfg.study_trials_per_generation} at once, on"
-        f" {where}" + (f"; {stored} already in the store" if resumed else ""),
-        flush=True,
-    )
+        f" {where}" + (f"; {stored} already in the store" if resumed else "")
+    ]
     for name, c in pops.items():
-        print(
+        lines.append(
             f"amr-ray:   {name}: {c.env}, seed {c.seed}, {c.ga.generations} generations x"
             f" ({c.ga.population} AMR + {c.ga.baseline_per_generation} baseline) trials of"
-            f" {c.agent.episodes} episodes",
-            flush=True,
+            f" {c.agent.episodes} episodes"
         )
+    return lines
 
 
 def _finish_study(cfg: ExperimentConfig, wall_s: float) -> int:

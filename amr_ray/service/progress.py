@@ -26,6 +26,19 @@ def summary_line(what: str, amr: list[float], base: list[float], failed: int) ->
     return line
 
 
+def stored_trials(results: str | None) -> list[Any]:
+    """The trials already in the store (a resumed run counts them as done), as row tuples."""
+    if not results:
+        return []
+    from amr_ray.results.query import Results
+
+    res = Results.open(results)
+    try:
+        return list(res.trials().itertuples())
+    finally:
+        res.close()
+
+
 def _fmt_s(s: float) -> str:
     if not math.isfinite(s):
         return "?"
@@ -72,16 +85,7 @@ class ConsoleProgress(Callback):
         self._reset()
 
     def setup(self, **info: Any) -> None:
-        if not self.results:
-            return
-        from amr_ray.results.query import Results
-
-        res = Results.open(self.results)
-        try:
-            trials = res.trials()
-        finally:
-            res.close()
-        for t in trials.itertuples():
+        for t in stored_trials(self.results):
             if t.status == "ok":
                 self.done[int(t.generation)][t.arm].append(float(t.fitness))
             else:

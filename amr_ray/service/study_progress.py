@@ -12,7 +12,7 @@ from typing import Any, TextIO
 
 from ray.tune import Callback
 
-from amr_ray.service.progress import _fmt_s, summary_line
+from amr_ray.service.progress import _fmt_s, stored_trials, summary_line
 
 
 class StudyProgress(Callback):
@@ -54,16 +54,7 @@ class StudyProgress(Callback):
         return sum(g * n for g, n in self.populations.values())
 
     def setup(self, **info: Any) -> None:
-        if not self.results:
-            return
-        from amr_ray.results.query import Results
-
-        res = Results.open(self.results)
-        try:
-            trials = res.trials()
-        finally:
-            res.close()
-        for t in trials.itertuples():
+        for t in stored_trials(self.results):
             self.counted.add(str(t.trial_id))
             where = (str(t.population), int(t.generation))
             if t.status == "ok":
