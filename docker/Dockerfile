@@ -12,8 +12,8 @@ FROM rayproject/ray:2.61.0-py311-cpu
 
 # Single-threaded BLAS per process: one trial per CPU, and Ray starts many processes per node.
 # NUMBA_CACHE_DIR: where the build below leaves the compiled learner kernels and every worker
-# looks for them (amr_ray/learner/jit.py keys them by the code's content, so a job submitted
-# with --working-dir and unchanged kernels uses them too).
+# looks for them (amr_ray/learner/compile_cache.py keys them by the code's content, so a job
+# submitted with --working-dir and unchanged kernels uses them too).
 ENV OMP_NUM_THREADS=1 \
     MKL_NUM_THREADS=1 \
     OPENBLAS_NUM_THREADS=1 \
@@ -36,5 +36,15 @@ RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu . \
     && python -m amr_ray.learner.precompile \
     && python -m amr_ray.learner.precompile --require-cached \
     && amr-ray bench --env Reacher-v5 --steps 1200 --json
+
+# MuJoCo's offscreen rendering on the CPU for `amr-ray render` and the dashboard's Agents tab
+# (the packages scripts/render-deps.sh installs): EGL with Mesa's software driver, and OSMesa.
+USER root
+# hadolint ignore=DL3008
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 \
+    && rm -rf /var/lib/apt/lists/*
+USER ray
+ENV MUJOCO_GL=egl
 
 # The Ray image's default (bash) is kept: the cluster launcher and KubeRay run `ray start`.
