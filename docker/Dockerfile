@@ -39,11 +39,13 @@ RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu . \
 
 # MuJoCo's offscreen rendering on the CPU for `amr-ray render` and the dashboard's Agents tab
 # (the packages scripts/render-deps.sh installs): EGL with Mesa's software driver, and OSMesa.
+# hadolint ignore=DL3066
 USER root
 # hadolint ignore=DL3008
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 \
     && rm -rf /var/lib/apt/lists/*
+# hadolint ignore=DL3066
 USER ray
 ENV MUJOCO_GL=egl
 
