@@ -33,6 +33,7 @@ Prints figures only (never asserts a time).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -41,7 +42,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -135,19 +138,9 @@ def local_run(cache: Path, storage: Path, name: str) -> dict:
 def cluster_run_jobs(timeout: float) -> dict:
     """Job A (empty cache) then job B (code at a new path) of `amr-ray run` on a one-node
     cluster; each job's run wall is its driver's, from submission to SUCCEEDED."""
-    sys.path.insert(0, str(REPO))
-    from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
-
-    root = Path(tempfile.mkdtemp(prefix="amr-cr-", dir="/tmp"))
-    assert len(str(root / "head")) <= MAX_TEMP_DIR
-    cache, storage = root / "numba-cache", root / "store"
-    cache.mkdir()
-    renv = root / "runtime_env.yaml"
-    renv.write_text(json.dumps({"env_vars": {"NUMBA_CACHE_DIR": str(cache)}}))
-    cluster = LocalCluster(root, workers=0, num_cpus=1)
     out: dict = {}
-    try:
-        cluster.start()
+    with one_node_cluster("amr-cr-") as (cluster, root, renv):
+        storage = root / "store"
         for name, extra in (("runA", None), ("runB", "an unrelated edit\n")):
             wd = stage(root / f"wd-{name}", extra)
             shutil.copytree(REPO / "tune_configs", wd / "tune_configs")
@@ -164,11 +157,6 @@ def cluster_run_jobs(timeout: float) -> dict:
             if status != "SUCCEEDED":
                 raise RuntimeError(f"{sid}: {status}\n{cluster.job_logs(sid)[-3000:]}")
             out[name] = {"run_s": wall, **first_trial(storage / name / "results")}
-    finally:
-        survivors = cluster.stop()
-        if survivors:
-            print(f"cluster: killed survivors {survivors}", file=sys.stderr)
-        shutil.rmtree(root, ignore_errors=True)
     return out
 
 
@@ -204,20 +192,34 @@ def stage(dst: Path, extra: str | None) -> Path:
     return dst
 
 
-def cluster_runs(env_id: str, steps: int, timeout: float) -> dict:
+@contextlib.contextmanager
+def one_node_cluster(prefix: str) -> Iterator[tuple[Any, Path, Path]]:
+    """A started one-node, 1-CPU cluster (tests/_ray_cluster.py) in a new temp dir, and a
+    runtime env file whose NUMBA_CACHE_DIR is an empty directory there (every job's workers
+    use it: one node, one disk). Stopped by its own process groups, the dir removed."""
     sys.path.insert(0, str(REPO))
     from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
 
-    root = Path(tempfile.mkdtemp(prefix="amr-cs-", dir="/tmp"))
+    root = Path(tempfile.mkdtemp(prefix=prefix, dir="/tmp"))
     assert len(str(root / "head")) <= MAX_TEMP_DIR
-    cache = root / "numba-cache"  # empty; both jobs' workers use it (one node: one disk)
+    cache = root / "numba-cache"
     cache.mkdir()
     renv = root / "runtime_env.yaml"
     renv.write_text(json.dumps({"env_vars": {"NUMBA_CACHE_DIR": str(cache)}}))
     cluster = LocalCluster(root, workers=0, num_cpus=1)
-    out: dict = {}
     try:
         cluster.start()
+        yield cluster, root, renv
+    finally:
+        survivors = cluster.stop()
+        if survivors:
+            print(f"cluster: killed survivors {survivors}", file=sys.stderr)
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def cluster_runs(env_id: str, steps: int, timeout: float) -> dict:
+    out: dict = {}
+    with one_node_cluster("amr-cs-") as (cluster, root, renv):
         for name, extra, n in (("job1", None, 2), ("job2", "an unrelated edit\n", 1)):
             wd = stage(root / f"wd-{name}", extra)
             sid = f"cold-start-{name}-{os.getpid()}"
@@ -233,11 +235,6 @@ def cluster_runs(env_id: str, steps: int, timeout: float) -> dict:
                 raise RuntimeError(f"{sid}: {status}\n{logs[-3000:]}")
             (line,) = [ln for ln in logs.splitlines() if ln.startswith(MARK)]
             out[name] = json.loads(line[len(MARK) :])
-    finally:
-        survivors = cluster.stop()
-        if survivors:
-            print(f"cluster: killed survivors {survivors}", file=sys.stderr)
-        shutil.rmtree(root, ignore_errors=True)
     return out
 
 

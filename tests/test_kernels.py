@@ -180,9 +180,11 @@ def test_precompile_covers_the_signatures_of_a_real_run():
     """What the Docker image compiles at build time is all a trial compiles: a short run of
     an AMR agent and a baseline adds no signature to those of `compile_all`."""
     from amr_ray.config import AgentConfig, AMRConfig
+    from amr_ray.learner import compile_cache
     from amr_ray.learner.ddpg import AgentRun
-    from amr_ray.learner.precompile import compile_all
+    from amr_ray.learner.precompile import TRIAL_KERNELS, compile_all
 
+    assert len(TRIAL_KERNELS) == compile_cache.KERNELS  # is_warm counts their index files
     compile_all()
     before = _signatures()
     assert all(before.values())

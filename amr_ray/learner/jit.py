@@ -2,15 +2,16 @@
 
 Compiling everything takes a fresh process a few seconds (kernels.py says how it is kept
 short); the result is cached on disk, in a directory keyed by the *content* of the modules
-with compiled code (`SOURCES`), not by their path as numba's own cache is. So a job shipped
-with `ray job submit --working-dir` (which unpacks the code at a new path for every job)
+with compiled code (`compile_cache.SOURCES`), not by their path as numba's own cache is. So a
+job shipped with `ray job submit --working-dir` (which unpacks the code at a new path)
 loads what an earlier job, the Docker image build, or `python -m amr_ray.learner.precompile`
 compiled on that node, and an edit to any of these modules (amr.py's compiled code calls
 kernels.py's) recompiles all of them, where numba's cache would only see the edited file.
 
 The cache lives under `$NUMBA_CACHE_DIR` if set, else `$XDG_CACHE_HOME/amr-ray/numba`
-(default `~/.cache/amr-ray/numba`), in `learner-<digest>/`; if that is not writable, numba's
-own locations are used (next to the sources, then the user-wide numba cache).
+(default `~/.cache/amr-ray/numba`), in `learner-<digest>/` (compile_cache.py, which also holds
+the lock a background precompiler takes); if that is not writable, numba's own locations are
+used (next to the sources, then the user-wide numba cache).
 """
 
 from __future__ import annotations
@@ -72,8 +73,11 @@ class _FunctionCache(caching.FunctionCache):
 OPT_LEVEL = 1
 
 
-def _at_opt_level(compile_):
-    def compile_at_opt_level(sig):
+def _compiling(compile_):
+    """numba's `compile`, after waiting for a precompiler that holds the cache's lock, at
+    OPT_LEVEL."""
+
+    def compile_after_precompiler(sig):
         if not compile_cache.holding_lock():
             with compile_cache.compile_lock(exclusive=False):
                 pass  # a precompiler running now: wait, then numba's compile loads its result
@@ -86,7 +90,7 @@ def _at_opt_level(compile_):
         finally:
             nb.config.OPT = saved
 
-    return compile_at_opt_level
+    return compile_after_precompiler
 
 
 def entry(fn):
@@ -94,7 +98,7 @@ def entry(fn):
     OPT_LEVEL), cached on disk by content."""
     dispatcher = nb.njit(nogil=True, **_FLAGS)(fn)
     dispatcher._cache = _FunctionCache(dispatcher.py_func)
-    dispatcher.compile = _at_opt_level(dispatcher.compile)
+    dispatcher.compile = _compiling(dispatcher.compile)
     return dispatcher
 
 
