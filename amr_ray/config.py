@@ -106,6 +106,25 @@ class AMRConfig(_Section):
     entropy: Literal["softmax"] = "softmax"
 
 
+class ControlsConfig(_Section):
+    """Optional controls of `amr-ray evaluate` (analysis/evaluation.py); its command line
+    options of the same names override these. A GA run only carries them to its evaluation."""
+
+    # A sweep of constant reward shifts, chosen on `selection_seeds` fresh seeds and
+    # confirmed on the evaluation's own seeds (empty: no sweep).
+    shifts: list[float] = Field(default_factory=list)
+    selection_seeds: int = Field(10, ge=1)
+
+    @field_validator("shifts")
+    @classmethod
+    def _distinct_finite(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(c) for c in v):
+            raise ValueError("must be finite numbers")
+        if len(set(v)) != len(v):
+            raise ValueError("values must be distinct")
+        return v
+
+
 class RayConfig(_Section):
     # None: use what the cluster (or the embedded Ray) offers.
     num_cpus: int | None = Field(None, gt=0)
@@ -185,6 +204,7 @@ class ExperimentConfig(_Section):
     agent: AgentConfig = Field(default_factory=AgentConfig)
     amr: AMRConfig = Field(default_factory=AMRConfig)
     ray: RayConfig = Field(default_factory=RayConfig)
+    controls: ControlsConfig = Field(default_factory=ControlsConfig)
     faults: list[FaultRule] = Field(default_factory=list)
     # A study: several independent populations in one run (empty: one, named after the run).
     populations: list[PopulationConfig] = Field(default_factory=list)

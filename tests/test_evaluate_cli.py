@@ -104,3 +104,50 @@ def test_resume_rebuilds_the_recorded_plan(source: Path, tmp_path: Path) -> None
     ):
         with pytest.raises(ConfigError, match=needle):
             evaluate.resolve(_args(str(source), "--resume", *argv))
+
+
+def test_shift_sweep_from_the_command_line_or_the_config(source: Path, tmp_path: Path) -> None:
+    # "-3,-2,..." is a value, not an option
+    ev = evaluate.resolve(
+        _args(str(source), "--seeds", "3", "--shifts", "-3,-2,-0.5,0.5", "--selection-seeds", "2")
+    )
+    spec = ev.spec
+    assert spec.shifts == (-3.0, -2.0, -0.5, 0.5) and len(spec.selection_seeds) == 2
+    assert not set(spec.selection_seeds) & set(spec.seeds)
+    assert ev.cfg.controls.shifts == [-3.0, -2.0, -0.5, 0.5]  # recorded in the run's config
+    assert ev.cfg.trials_per_generation == spec.trials == 2 * 3 * 3 + 2 * 3 + 4 * 2 + 3
+    listed = evaluate.resolve(
+        _args(str(source), "--seeds", "3", "--set", "controls.shifts=[-1, 1]")
+    )
+    assert listed.spec.shifts == (-1.0, 1.0) and len(listed.spec.selection_seeds) == 10
+    assert listed.spec.seeds == spec.seeds  # the sweep leaves the evaluation seeds alone
+    evaluate._write_manifest(ev)
+    again = evaluate.resolve(_args(str(source), "--resume", "--shifts=-3,-2,-0.5,0.5"))
+    assert again.spec == spec
+    for argv, needle in (
+        (["--shifts", "-3,-2"], "--shifts"),
+        (["--selection-seeds", "3"], "--selection-seeds"),
+    ):
+        with pytest.raises(ConfigError, match=needle):
+            evaluate.resolve(_args(str(source), "--resume", *argv))
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--shifts", "1,1"], "controls.shifts"),
+        (["--shifts", "1", "--selection-seeds", "0"], "controls.selection_seeds"),
+    ],
+)
+def test_bad_sweeps_exit_2_with_one_line(
+    source: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], needle: str
+) -> None:
+    assert evaluate.run(_args(str(source), *argv)) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err and err.startswith("config error")
+    assert not (tmp_path / "reacher-test-eval").exists()
+
+
+def test_a_list_that_is_not_numbers_is_an_argparse_error() -> None:
+    with pytest.raises(SystemExit):
+        _args("x", "--shifts", "-1,a")

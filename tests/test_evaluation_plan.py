@@ -193,3 +193,121 @@ def test_member_round_trips_new_fields() -> None:
         assert Member.from_dict(d) == m and d["population"] == "evalpop"
     old = {k: v for k, v in m.to_dict().items() if k not in ("population", "reward_shift")}
     assert Member.from_dict(old).reward_shift == 0.0  # dicts from before the new fields
+
+
+SHIFTS = (-1.0, 0.5, 2.0)
+
+
+def _sweep_spec(**kw) -> ev.EvaluationSpec:
+    return ev.plan_spec(
+        source_trials(), top=2, seeds=3, seed=4, shifts=SHIFTS, selection_seeds=4, **kw
+    )
+
+
+def _sweep_fitness(spec: ev.EvaluationSpec, means: dict[float, float]) -> dict[str, float]:
+    """Sweep trials' fitness: value c scores means[c] + s (s = selection seed index)."""
+    return {
+        m.key: means[m.reward_shift] + (m.member % len(spec.selection_seeds))
+        for m in ev.sweep_members(spec)
+    }
+
+
+def test_sweep_seed_sets_are_disjoint_and_keep_the_evaluation_seeds() -> None:
+    spec = _sweep_spec()
+    src = set(source_trials().seed)
+    sel, conf = set(spec.selection_seeds), set(spec.seeds)
+    assert len(sel) == 4 and len(conf) == 3
+    assert not sel & conf and not sel & src and not conf & src
+    # adding a sweep changes none of the evaluation (confirmation) seeds
+    plain = ev.plan_spec(source_trials(), top=2, seeds=3, seed=4)
+    assert plain.seeds == spec.seeds and plain.selection_seeds == () and plain.shifts == ()
+    by_arm: dict[str, list[Member]] = {}
+    for m in ev.build_members(spec):
+        by_arm.setdefault(m.arm, []).append(m)
+    assert "bestshift" not in by_arm  # it waits for the sweep
+    assert [(m.reward_shift, m.seed) for m in by_arm["sweep"]] == [
+        (c, s) for c in SHIFTS for s in spec.selection_seeds
+    ]
+    assert all(m.genome is None and m.source_trial_id is None for m in by_arm["sweep"])
+    assert spec.trials == 2 * 2 * 3 + 2 * 3 + 3 * 4 + 3
+    assert ev.EvaluationSpec.from_dict(json.loads(json.dumps(spec.to_dict()))) == spec
+    old = {k: v for k, v in spec.to_dict().items() if k not in ("shifts", "selection_seeds")}
+    assert ev.EvaluationSpec.from_dict(old).shifts == ()  # a record from before the sweep
+
+
+def test_best_shift_is_chosen_on_selection_seeds_only() -> None:
+    spec = _sweep_spec()
+    plan = ev.EvaluationPlan(spec)
+    sweep = _sweep_fitness(spec, {-1.0: -50.0, 0.5: -20.0, 2.0: -10.0})
+    # 2.0 has the highest mean but one of its trials diverged: not the best value
+    diverged = next(m.key for m in ev.sweep_members(spec) if m.reward_shift == 2.0)
+    sweep[diverged] = float("nan")
+    others = [m for m in plan.members if m.arm != "sweep"]
+    for i, m in enumerate(others):  # the confirmation-seed arms finish first, wildly
+        plan.record(m.key, 1e6 * (i + 1))
+    last = list(sweep)[-1]
+    for k in list(sweep)[:-1]:
+        plan.record(k, sweep[k])
+    assert plan.chosen_shift is None and ev.best_shift(spec, plan.fitness) is None
+    assert not any(m.arm == "bestshift" for m in plan.members)
+    assert not plan.generation_complete  # the sweep is not done
+    plan.record(last, sweep[last])
+    assert plan.chosen_shift == 0.5
+    best = [m for m in plan.members if m.arm == "bestshift"]
+    assert [m.seed for m in best] == list(spec.seeds)  # confirmed on the evaluation seeds
+    assert all(m.reward_shift == 0.5 and m.genome is None for m in best)
+    assert not plan.generation_complete  # ... and they must run
+    # the choice is a function of the sweep's fitness alone: other arms do not move it
+    only_sweep = {**sweep}
+    assert ev.best_shift(spec, only_sweep) == 0.5
+    assert ev.best_shift(spec, {**sweep, **{m.key: -1e9 for m in others}}) == 0.5
+    flipped = _sweep_fitness(spec, {-1.0: 10.0, 0.5: -20.0, 2.0: -10.0})
+    assert ev.best_shift(spec, flipped) == -1.0
+    tied = _sweep_fitness(spec, {-1.0: 0.0, 0.5: 0.0, 2.0: 0.0})
+    assert ev.best_shift(spec, tied) == -1.0  # a tie: the earlier value
+    for m in best:
+        plan.record(m.key, -30.0)
+    assert plan.generation_complete
+    plan.advance()
+    assert plan.summaries[0]["best_shift"] == 0.5
+    assert plan.summaries[0]["bestshift"]["n"] == 3 and plan.summaries[0]["sweep"]["n"] == 12
+
+
+def test_sweep_plan_rebuilds_from_the_store_and_state() -> None:
+    from amr_ray.evolution.searcher import replay
+
+    spec = _sweep_spec()
+    done = ev.EvaluationPlan(spec)
+    recorded = _sweep_fitness(spec, {-1.0: -50.0, 0.5: -20.0, 2.0: -10.0})
+    for m in done.members:
+        recorded.setdefault(m.key, -40.0)
+    recorded.update({m.key: -30.0 for m in ev.bestshift_members(spec, 2.0)})
+    for k in sorted(recorded):  # 'bestshift' keys sort first: they are not members yet
+        if done.member(k) is not None:
+            done.record(k, recorded[k])
+    assert done.chosen_shift == 2.0 and not done.generation_complete
+    for m in ev.bestshift_members(spec, 2.0):
+        done.record(m.key, recorded[m.key])
+    done.advance()
+    # both rebuilds record the best shift's trials though they sort before the sweep's
+    rebuilt = ev.EvaluationPlan(spec).replay(recorded)
+    assert rebuilt.finished and rebuilt.summaries == done.summaries
+    searcher_plan = ev.EvaluationPlan(spec)
+    assert replay(searcher_plan, recorded) == spec.trials and searcher_plan.finished
+    # mid-run: the sweep done, the confirmation running
+    mid = ev.EvaluationPlan(spec)
+    for k in [m.key for m in ev.build_members(spec)]:
+        mid.record(k, recorded[k])
+    state = json.loads(json.dumps(mid.to_state(), allow_nan=False))
+    restored = ev.EvaluationPlan.from_state(state)
+    assert restored.members == mid.members and restored.chosen_shift == 2.0
+
+
+def test_bad_sweeps_are_one_line_errors() -> None:
+    t = source_trials()
+    with pytest.raises(ev.PlanError, match="--shifts"):
+        ev.plan_spec(t, shifts=(1.0, 1.0))
+    with pytest.raises(ev.PlanError, match="--shifts"):
+        ev.plan_spec(t, shifts=(math.inf,))
+    with pytest.raises(ev.PlanError, match="--selection-seeds"):
+        ev.plan_spec(t, shifts=(1.0,), selection_seeds=0)

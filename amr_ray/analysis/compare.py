@@ -13,7 +13,9 @@ return, `eval_auc` = the mean over all evaluation points (area under the evaluat
   generation is a maximum over noisy generation means.
 - In an `amr-ray evaluate` run ("held-out"): per source genome, on fresh seeds, pairs by seed:
   AMR - baseline, shift - baseline, AMR - shift (shaping beyond the constant shift), AMR -
-  random (the evolved genome vs a random draw), and once for the run random - baseline.
+  random (the evolved genome vs a random draw), AMR - best shift (of a sweep, on the
+  confirmation seeds only), and once for the run random - baseline and best shift - baseline.
+  A contrast with no rows (a control the run did not have) is left out.
 """
 
 from __future__ import annotations
@@ -39,9 +41,17 @@ GENOME_CONTRASTS: tuple[tuple[str, str], ...] = (
     ("shift", "baseline"),
     ("amr", "shift"),
     ("amr", "random"),
+    ("amr", "bestshift"),
 )
-RUN_CONTRASTS: tuple[tuple[str, str], ...] = (("random", "baseline"),)
-ARM_LABELS = {"amr": "AMR", "baseline": "baseline", "random": "random genome", "shift": "shift"}
+RUN_CONTRASTS: tuple[tuple[str, str], ...] = (("random", "baseline"), ("bestshift", "baseline"))
+ARM_LABELS = {
+    "amr": "AMR",
+    "baseline": "baseline",
+    "random": "random genome",
+    "shift": "shift",
+    "sweep": "shift sweep",
+    "bestshift": "best shift",
+}
 SELECTION_BIAS_NOTE = (
     "selection-biased: the GA selected these genomes on the same noisy runs, and the "
     "'best generation' is a maximum over noisy generation means"
@@ -66,7 +76,7 @@ def is_heldout(trials: pd.DataFrame, manifest: dict[str, Any] | None = None) -> 
         return True
     if "source_run_id" in trials.columns and trials.source_run_id.notna().any():
         return True
-    return bool(trials.arm.isin(["random", "shift"]).any())
+    return bool(trials.arm.isin([a for a in ARM_LABELS if a not in ("amr", "baseline")]).any())
 
 
 # -- in-run ----------------------------------------------------------------------------------
@@ -137,7 +147,8 @@ def genome_ids(trials: pd.DataFrame) -> list[str]:
 def heldout_pairs(
     trials: pd.DataFrame, measure: str, arm: str, against: str, genome: str | None
 ) -> pd.DataFrame:
-    """(seed, x, y): `arm` (of `genome`, for amr and shift) vs `against` on the same seed."""
+    """(seed, x, y): `arm` vs `against` on the same seed; an arm whose rows name a source
+    genome (amr, shift: source_trial_id) only that genome's rows."""
     col = MEASURE_COLUMNS[measure]
     if col not in trials.columns:
         return pd.DataFrame(columns=["seed", "x", "y"])
@@ -145,7 +156,7 @@ def heldout_pairs(
 
     def side(a: str, name: str) -> pd.DataFrame:
         s = t[t.arm == a]
-        if a in ("amr", "shift") and genome is not None:
+        if genome is not None and "source_trial_id" in s and s.source_trial_id.notna().any():
             s = s[s.source_trial_id.astype(str) == genome]
         s = s[["seed", col]].dropna().drop_duplicates("seed")
         return s.rename(columns={col: name})
@@ -191,6 +202,36 @@ def heldout_comparisons(
             )
         )
     return with_holm(out)
+
+
+def sweep_summary(trials: pd.DataFrame, measure: str = "score") -> dict[str, Any] | None:
+    """The shift sweep of a held-out run: per value its selection-seed trials (n, ok, mean
+    of `measure` over the ok ones) and the value confirmed (the bestshift rows'); None
+    without a sweep. The values are the reward_shift of the 'sweep' rows."""
+    col = MEASURE_COLUMNS[measure]
+    if "reward_shift" not in trials.columns or col not in trials.columns:
+        return None
+    sweep = trials[trials.arm == "sweep"]
+    if sweep.empty:
+        return None
+    values = []
+    for c, g in sweep.groupby("reward_shift", sort=True):
+        ok = g[(g.status == "ok") & g[col].notna()][col].to_numpy(float)
+        values.append(
+            {
+                "shift": float(c),
+                "n": len(g),
+                "ok": int(ok.size),
+                "mean": float(ok.mean()) if ok.size else None,
+            }
+        )
+    chosen = trials[trials.arm == "bestshift"].reward_shift.dropna().unique()
+    return {
+        "measure": measure,
+        "selection_seeds": int(sweep.seed.nunique()),
+        "values": values,
+        "chosen": float(chosen[0]) if len(chosen) else None,
+    }
 
 
 def by_labels(comparisons: Sequence[PairedComparison], **labels: Any) -> list[PairedComparison]:

@@ -12,6 +12,14 @@ used, and lays out one generation of members, all on those N seeds:
               r' = r + c_k, c_k = the mean beta*A per step genome k produced in its source
               trial, (augmented_fitness - fitness) / env_steps. DDPG is sensitive to reward
               shift and scale; this control separates shaping from shifting.
+- 'sweep':    plain DDPG with each constant shift c_v of a sweep (`--shifts`) on M
+              *selection* seeds (member v*M + s), drawn after and disjoint from the N seeds;
+- 'bestshift': plain DDPG with the sweep's best value on the N seeds (member s). Best = the
+              most trials ok, then the highest mean fitness (the evaluate run's ga.fitness)
+              over the selection seeds, then the earlier value. Its members exist only once
+              every sweep trial has a fitness, and the choice reads the sweep's trials and
+              nothing else: the AMR - best shift comparison uses only the N (confirmation)
+              seeds, none of which took part in choosing the value.
 
 Every row records where its genome came from (`source_run_id`, `source_trial_id`). Seeds and
 random genomes come from generators seeded by the evaluate seed only, so the same source and
@@ -41,7 +49,7 @@ from amr_ray.evolution.genetics import (
 )
 
 MEASURES = FITNESS_FIELDS  # ga.fitness name -> trials/ column
-EVAL_ARMS = ("amr", "baseline", "random", "shift")
+EVAL_ARMS = ("amr", "baseline", "random", "shift", "sweep", "bestshift")
 STATE_VERSION = 1
 
 
@@ -88,8 +96,10 @@ class EvaluationSpec:
     seed: int  # the evaluate seed
     init_range: float
     genomes: tuple[SourceGenome, ...]
-    seeds: tuple[int, ...]  # the N fresh trial seeds
+    seeds: tuple[int, ...]  # the N fresh trial seeds (the confirmation seeds of the sweep)
     population: str | None = None
+    shifts: tuple[float, ...] = ()  # the sweep's constant shifts (empty: no sweep)
+    selection_seeds: tuple[int, ...] = ()  # the sweep's M seeds, disjoint from `seeds`
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -102,6 +112,8 @@ class EvaluationSpec:
             "genomes": [g.to_dict() for g in self.genomes],
             "seeds": list(self.seeds),
             "population": self.population,
+            "shifts": list(self.shifts),
+            "selection_seeds": list(self.selection_seeds),
         }
 
     @classmethod
@@ -116,13 +128,17 @@ class EvaluationSpec:
             genomes=tuple(SourceGenome.from_dict(g) for g in d["genomes"]),
             seeds=tuple(int(s) for s in d["seeds"]),
             population=None if d.get("population") is None else str(d["population"]),
+            shifts=tuple(float(c) for c in d.get("shifts") or ()),
+            selection_seeds=tuple(int(s) for s in d.get("selection_seeds") or ()),
         )
 
     @property
     def trials(self) -> int:
-        """Trials of the plan: K*N amr + N baseline + N random + K*N shift."""
+        """Trials of the plan: K*N amr + N baseline + N random + K*N shift, and with a sweep
+        V*M sweep + N bestshift."""
         k, n = len(self.genomes), len(self.seeds)
-        return 2 * k * n + 2 * n
+        sweep = len(self.shifts) * len(self.selection_seeds) + (n if self.shifts else 0)
+        return 2 * k * n + 2 * n + sweep
 
 
 # -- choosing ----------------------------------------------------------------------------
@@ -214,6 +230,18 @@ def pick_genomes(
     return out
 
 
+def check_shifts(shifts: Sequence[float], selection_seeds: int) -> tuple[float, ...]:
+    """The sweep's values, distinct and finite, and a usable selection seed count."""
+    values = tuple(float(c) for c in shifts)
+    if not all(math.isfinite(c) for c in values):
+        raise PlanError(f"--shifts: must be finite numbers, got {list(values)}")
+    if len(set(values)) != len(values):
+        raise PlanError(f"--shifts: values must be distinct, got {list(values)}")
+    if values and selection_seeds < 1:
+        raise PlanError(f"--selection-seeds: must be >= 1 with --shifts, got {selection_seeds}")
+    return values
+
+
 def plan_spec(
     trials: pd.DataFrame,
     *,
@@ -226,16 +254,25 @@ def plan_spec(
     init_range: float = 1.0,
     source_run_id: str | None = None,
     population: str | None = None,
+    shifts: Sequence[float] = (),
+    selection_seeds: int = 10,
 ) -> EvaluationSpec:
     """The spec of a held-out re-run of `trials` (one run's trials/ rows)."""
     if trials.empty:
         raise PlanError("RESULTS: the source run has no trials")
+    values = check_shifts(shifts, selection_seeds)
+    m = selection_seeds if values else 0
     g = default_generation(trials, complete) if generation is None else int(generation)
     genomes = pick_genomes(trials, g, top, measure)
     if source_run_id is None and "run_id" in trials.columns:
         ids = trials.run_id.dropna().unique()
         source_run_id = str(ids[0]) if len(ids) else None
     used = [int(s) for s in trials.seed.dropna()]
+    if seeds < 1:
+        raise PlanError(f"--seeds: must be >= 1, got {seeds}")
+    # one stream: its first N draws are the seeds a plan without a sweep gets, so adding a
+    # sweep changes none of them; the next M (the selection seeds) differ from all of them
+    drawn = fresh_seeds(seeds + m, used, seed)
     return EvaluationSpec(
         source_run_id=source_run_id,
         generation=g,
@@ -244,22 +281,81 @@ def plan_spec(
         seed=int(seed),
         init_range=float(init_range),
         genomes=tuple(genomes),
-        seeds=tuple(fresh_seeds(seeds, used, seed)),
+        seeds=tuple(drawn[:seeds]),
         population=population,
+        shifts=values,
+        selection_seeds=tuple(drawn[seeds:]),
     )
 
 
-def build_members(spec: EvaluationSpec) -> list[Member]:
-    """The members of the plan: amr (k, s), baseline (s), random (s), shift (k, s)."""
-    n = len(spec.seeds)
-    common = {
+def _common(spec: EvaluationSpec) -> dict[str, Any]:
+    return {
         "generation": 0,
         "parent_ids": (),
         "mutated_genes": 0,
         "population": spec.population,
         "source_run_id": spec.source_run_id,
     }
-    out: list[Member] = []
+
+
+def sweep_members(spec: EvaluationSpec) -> list[Member]:
+    """Each sweep value v on each selection seed s (member v*M + s): plain DDPG + c_v."""
+    m = len(spec.selection_seeds)
+    return [
+        Member(
+            key=member_key(0, "sweep", v * m + s),
+            member=v * m + s,
+            arm="sweep",
+            genome=None,
+            seed=trial_seed,
+            reward_shift=c,
+            **_common(spec),
+        )
+        for v, c in enumerate(spec.shifts)
+        for s, trial_seed in enumerate(spec.selection_seeds)
+    ]
+
+
+def bestshift_members(spec: EvaluationSpec, shift: float) -> list[Member]:
+    """The chosen shift on each confirmation seed s (member s, paired with the baseline)."""
+    return [
+        Member(
+            key=member_key(0, "bestshift", s),
+            member=s,
+            arm="bestshift",
+            genome=None,
+            seed=trial_seed,
+            reward_shift=shift,
+            **_common(spec),
+        )
+        for s, trial_seed in enumerate(spec.seeds)
+    ]
+
+
+def best_shift(spec: EvaluationSpec, fitness: Mapping[str, float]) -> float | None:
+    """The sweep value to confirm, from the sweep trials' fitness alone (None until every
+    sweep trial has one): most trials ok, then the highest mean over the ok ones, then the
+    earlier value. A value whose trials diverge is not the best value."""
+    by_value: list[tuple[int, float, int]] = []
+    m = len(spec.selection_seeds)
+    for v in range(len(spec.shifts)):
+        keys = [member_key(0, "sweep", v * m + s) for s in range(m)]
+        if any(k not in fitness for k in keys):
+            return None
+        ok = [fitness[k] for k in keys if math.isfinite(fitness[k])]
+        mean = math.fsum(ok) / len(ok) if ok else -math.inf
+        by_value.append((len(ok), mean, -v))
+    if not by_value:
+        return None
+    return spec.shifts[-max(by_value)[2]]
+
+
+def build_members(spec: EvaluationSpec) -> list[Member]:
+    """The members of the plan that depend on no fitness: sweep (v, s) first (the best
+    shift waits for them), amr (k, s), baseline (s), random (s), shift (k, s)."""
+    n = len(spec.seeds)
+    common = _common(spec)
+    out: list[Member] = sweep_members(spec)
     for g in spec.genomes:
         for s, trial_seed in enumerate(spec.seeds):
             j = g.rank * n + s
@@ -323,6 +419,9 @@ class EvaluationPlan(MemberPlan):
     `generation` is 0 while it runs and 1 once `advance()` closed it (`finished`). The state
     is plain JSON; failed fitness (-inf) is stored as null. Rebuilding from the store:
     `EvaluationPlan(spec).replay(recorded)` with the recorded fitness of the finished trials.
+    With a sweep, the 'bestshift' members join `members` when the last sweep trial is
+    recorded (`record`), so the generation is complete only once they are done too; the
+    choice is a function of the recorded sweep fitness, hence rebuilt identically.
     """
 
     generations = 1
@@ -333,10 +432,25 @@ class EvaluationPlan(MemberPlan):
         self.members: list[Member] = build_members(spec)
         self.fitness: dict[str, float] = {}
         self.summaries: list[dict[str, Any]] = []
+        self.chosen_shift: float | None = None
 
     @property
     def finished(self) -> bool:
         return self.generation >= 1
+
+    def record(self, key: str, fitness: Any) -> bool:
+        recorded = super().record(key, fitness)
+        self._confirm()
+        return recorded
+
+    def _confirm(self) -> None:
+        """Add the best shift's confirmation members once the sweep is complete."""
+        if self.chosen_shift is not None or self.finished:
+            return
+        chosen = best_shift(self.spec, self.fitness)
+        if chosen is not None:
+            self.chosen_shift = chosen
+            self.members = [*self.members, *bestshift_members(self.spec, chosen)]
 
     def _not_a_member(self, key: str) -> str:
         return f"{key} is not a member of this evaluation"
@@ -345,8 +459,12 @@ class EvaluationPlan(MemberPlan):
         if not self.generation_complete:
             raise RuntimeError("the evaluation is not complete")
         summary: dict[str, Any] = {"generation": 0}
+        if self.chosen_shift is not None:
+            summary["best_shift"] = self.chosen_shift
         for arm in EVAL_ARMS:
             values = [self.fitness[m.key] for m in self.members if m.arm == arm]
+            if not values and arm not in EVAL_ARMS[:4]:
+                continue  # an arm this plan has not (the first four: always listed)
             ok = [v for v in values if math.isfinite(v)]
             summary[arm] = {
                 "n": len(values),
@@ -361,9 +479,15 @@ class EvaluationPlan(MemberPlan):
 
     def replay(self, recorded: Mapping[str, Any]) -> EvaluationPlan:
         """Record the fitness of every finished trial (keys of other plans are ignored) and
-        advance when complete. Returns self."""
-        for key in sorted(recorded):
-            if not self.finished and self.member(key) is not None:
+        advance when complete. Returns self. Repeated until nothing new is recorded: members
+        that join later (the best shift's) are recorded too."""
+        while True:
+            new = [
+                k for k in sorted(recorded) if k not in self.fitness and self.member(k) is not None
+            ]
+            if self.finished or not new:
+                break
+            for key in new:
                 self.record(key, recorded[key])
         if self.generation_complete:
             self.advance()
@@ -389,4 +513,5 @@ class EvaluationPlan(MemberPlan):
             plan.members = []
         plan.fitness = {k: as_fitness(v) for k, v in state["fitness"].items()}
         plan.summaries = list(state["summaries"])
+        plan._confirm()
         return plan

@@ -34,9 +34,10 @@ GENOME_SIZE = 25  # W1 (4x4, row = hidden unit), b1 (4), W2 (4), b2 (1)
 EPS = 1e-8  # the eps of the crossover weights w_i = f_i - min_j f_j + eps
 SEED_BOUND = 2**31  # trial seeds are ints in [0, 2**31)
 
-# 'random' (a random genome drawn like generation 0) and 'shift' (plain DDPG with a constant
-# reward shift) are the controls of an `amr-ray evaluate` run (analysis/evaluation.py).
-Arm = Literal["amr", "baseline", "random", "shift"]
+# 'random' (a random genome drawn like generation 0), 'shift' (plain DDPG with a constant
+# reward shift), 'sweep' and 'bestshift' (a sweep of shifts and its chosen value) are the
+# controls of an `amr-ray evaluate` run (analysis/evaluation.py).
+Arm = Literal["amr", "baseline", "random", "shift", "sweep", "bestshift"]
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -64,7 +65,7 @@ class Member:
     population: str | None = None  # None: the run's only population (the experiment name)
     source_run_id: str | None = None  # evaluate runs: the run and trial the genome came from
     source_trial_id: str | None = None
-    reward_shift: float = 0.0  # the 'shift' arm: r' = r + reward_shift
+    reward_shift: float = 0.0  # 'shift', 'sweep', 'bestshift': r' = r + reward_shift
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -87,15 +87,20 @@ def ahead_of(plan: Any) -> list[Member]:
 def replay(plan: Any, recorded: Mapping[str, float]) -> int:
     """Record into `plan` every recorded fitness it can take, advancing through complete
     generations; stops at the first generation with a member not in `recorded`.
-    Returns how many records were applied."""
+    Returns how many records were applied. A record may add members to the open generation
+    (an evaluation's best-shift confirmation), so a generation is scanned until nothing new
+    is recorded."""
     n = 0
     while not plan.finished:
+        applied = 0
         for m in [*plan.members, *ahead_of(plan)]:
             if m.key in recorded and m.key not in plan.fitness:
-                n += bool(plan.record(m.key, recorded[m.key]))
-        if not plan.generation_complete:
+                applied += bool(plan.record(m.key, recorded[m.key]))
+        n += applied
+        if plan.generation_complete:
+            plan.advance()
+        elif not applied:
             break
-        plan.advance()
     return n
 
 

@@ -37,9 +37,8 @@ def evaluation_curves(res: Results) -> pd.DataFrame:
     )
     if "source_trial_id" not in per_trial.columns:
         per_trial["source_trial_id"] = None
-    per_trial["genome"] = per_trial.source_trial_id.where(
-        per_trial.arm.isin(["amr", "shift"]) & per_trial.source_trial_id.notna(), None
-    )
+    # the arms of one source genome (amr, shift, ...) name it; the shared arms do not
+    per_trial["genome"] = per_trial.source_trial_id.where(per_trial.source_trial_id.notna(), None)
     rows: list[dict[str, Any]] = []
     keys = ["generation", "arm", "genome", "eval_index"]
     for k, g in per_trial.groupby(keys, dropna=False, sort=True):

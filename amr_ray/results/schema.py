@@ -32,7 +32,10 @@ GENERATIONS: Final = "generations"
 RUN_MANIFEST: Final = "run.json"
 STATUS: Final = "status.json"
 
-ARMS: Final = ("amr", "baseline", "random", "shift")  # the last two: `amr-ray evaluate`
+# all but the first two: the controls of `amr-ray evaluate` (analysis/evaluation.py)
+ARMS: Final = ("amr", "baseline", "random", "shift", "sweep", "bestshift")
+# arms whose trials run plain DDPG with a constant reward shift (the reward_shift column)
+SHIFT_ARMS: Final = ("shift", "sweep", "bestshift")
 STATUSES: Final = ("ok", "error", "nan")
 GENOME_LENGTH: Final = 25
 
@@ -74,7 +77,7 @@ TRIALS_SCHEMA: Final = pa.schema(
         ("population", pa.string()),  # never null; a single-population run: its name
         ("source_run_id", pa.string()),  # `amr-ray evaluate`: the run the genome came from
         ("source_trial_id", pa.string()),  # ... and its trial; null in a GA run
-        ("reward_shift", pa.float64()),  # null unless arm = 'shift'
+        ("reward_shift", pa.float64()),  # null unless arm in SHIFT_ARMS
     ]
 )
 
@@ -135,7 +138,7 @@ AGENTS_SCHEMA: Final = pa.schema(
         ("actor", pa.list_(pa.float64())),
         ("genome", pa.list_(pa.float64())),  # null for baseline
         ("beta", pa.float64()),
-        ("reward_shift", pa.float64()),  # null unless arm = 'shift'
+        ("reward_shift", pa.float64()),  # null unless arm in SHIFT_ARMS
         ("schema_version", pa.int64()),
     ]
 )
@@ -174,7 +177,7 @@ EPISODE_RECORD_FIELDS: Final = (
     "wall_s",
 )
 
-_KEY_RE: Final = re.compile(r"^g(\d{3,})-(amr|baseline|random|shift)-(\d{2,})$")
+_KEY_RE: Final = re.compile(rf"^g(\d{{3,}})-({'|'.join(ARMS)})-(\d{{2,}})$")
 _GEN_RE: Final = re.compile(r"(?:^|/)generation=(\d+)(?:/|\.json$|$)")
 
 

@@ -33,6 +33,7 @@ from amr_ray.results.schema import (
     EVALUATIONS_SCHEMA,
     RUN_MANIFEST,
     SCHEMA_VERSION,
+    SHIFT_ARMS,
     STATUS,
     TRIALS,
     TRIALS_SCHEMA,
@@ -164,7 +165,7 @@ def _floats(x: Any) -> list[float] | None:
 
 
 def _reward_shift(member: Mapping[str, Any]) -> float | None:
-    return _float(member.get("reward_shift")) if member.get("arm") == "shift" else None
+    return _float(member.get("reward_shift")) if member.get("arm") in SHIFT_ARMS else None
 
 
 def agent_row(config: Mapping[str, Any], actor: Mapping[str, Any] | None) -> dict[str, Any]:

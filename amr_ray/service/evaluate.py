@@ -2,14 +2,16 @@
 
     amr-ray evaluate RESULTS [--generation N] [--top K] [--seeds N] [--measure M] [--env ENV]
                              [--seed S] [--storage URI] [--name NAME] [--resume] [--local]
+                             [--shifts C1,C2,... [--selection-seeds M]]
                              [--set key.path=value ...]
 
 The top-K genomes of one generation of the source run (default: its last complete one) by a
 measure (`score`, `eval_final`, `eval_auc`; default the source's `ga.fitness`) are re-run on
 N trial seeds the source never used, each seed also with a baseline, a random genome (drawn
 like generation 0) and, per genome, a constant reward shift equal to the mean beta*A that
-genome produced in its source trial (`analysis/evaluation.py` has the plan). `--env` runs
-them on another environment (transfer).
+genome produced in its source trial (`analysis/evaluation.py` has the plan). `--shifts`
+adds a sweep of constant shifts, chosen on M selection seeds of its own and confirmed on the
+N seeds. `--env` runs them on another environment (transfer).
 
 It is an ordinary amr-ray experiment, made by the same machinery as `amr-ray run`: one agent
 per trial on one CPU, every trial in the results store exactly once, resumable (`--resume`,
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -35,6 +38,16 @@ from amr_ray.results.schema import RUN_MANIFEST, TRIALS, results_uri
 
 EVALUATE_KEY = "evaluate"  # run.json: config.evaluate = {source, spec}
 DEFAULT_TOP, DEFAULT_SEEDS = 3, 20
+_NEGATIVE_LIST = re.compile(r"^-\.?\d[\d.,eE+-]*$")
+
+
+def _floats(text: str) -> list[float]:
+    """`-3,-2,-0.5,0.5` -> [-3.0, -2.0, -0.5, 0.5] (argparse's one-line error otherwise)."""
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        msg = f"not a comma-separated list of numbers: {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,6 +61,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="what 'top' means (default: the source run's ga.fitness)",
     )
+    p.add_argument(
+        "--shifts",
+        type=_floats,
+        default=None,
+        metavar="C1,C2,...",
+        help="a sweep of constant reward shifts, chosen on selection seeds and confirmed on"
+        " the evaluation seeds (default: the config's controls.shifts)",
+    )
+    p.add_argument(
+        "--selection-seeds",
+        type=int,
+        default=None,
+        help="the sweep's selection seeds (default: controls.selection_seeds, 10)",
+    )
+    # argparse reads a value like "-3,-2" as an option unless it looks like a negative number
+    p._negative_number_matcher = _NEGATIVE_LIST
     p.add_argument("--env", default=None, help="another environment (transfer)")
     p.add_argument(
         "--population", default=None, help="a study's population to re-run (required for a study)"
@@ -199,7 +228,8 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
         data["env"] = args.env
     data["faults"] = []  # the source's test faults are not the evaluation's
     data = apply_overrides(data, list(args.overrides))
-    cfg = from_dict(data)  # validates --env, --seed, --set before anything else
+    data["controls"] = _controls(data.get("controls") or {}, args)
+    cfg = from_dict(data)  # validates --env, --seed, --set, the controls before anything else
     measure = args.measure or str(src.ga.fitness)
     try:
         spec = plan_spec(
@@ -213,6 +243,8 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             init_range=src.ga.init_range,
             source_run_id=info.run_id,
             population=cfg.name,
+            shifts=cfg.controls.shifts,
+            selection_seeds=cfg.controls.selection_seeds,
         )
     except PlanError as e:
         raise ConfigError(f"config error: {e}") from None
@@ -224,13 +256,28 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
     return Evaluation(cfg=cfg, spec=spec, source=source, manifest=None)
 
 
+def _controls(controls: Mapping[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+    """The config's controls section with the command line's options in place (what the
+    evaluate run records in its config)."""
+    out = dict(controls)
+    for option, field in _CONTROL_OPTIONS.items():
+        value = getattr(args, option, None)
+        if value is not None:
+            out[field] = value
+    return out
+
+
+# command line option (argparse dest) -> controls.<field>
+_CONTROL_OPTIONS = {"shifts": "shifts", "selection_seeds": "selection_seeds"}
+
+
 def _eval_name(source: str, population: str | None) -> str:
     """The default name of an evaluate run: `<source>-eval`, `<source>-<population>-eval`."""
     return f"{source}-eval" if population is None else f"{source}-{population}-eval"
 
 
 # options that define the plan: on --resume they must be absent or equal to the recorded ones
-_PLAN_OPTIONS = ("generation", "top", "seeds", "measure")
+_PLAN_OPTIONS = ("generation", "top", "seeds", "measure", "shifts", "selection_seeds")
 
 
 def plan_resume(args: argparse.Namespace, manifest: Mapping[str, Any]) -> Evaluation:
@@ -247,11 +294,13 @@ def plan_resume(args: argparse.Namespace, manifest: Mapping[str, Any]) -> Evalua
         "top": spec.top,
         "seeds": len(spec.seeds),
         "measure": spec.measure,
+        "shifts": list(spec.shifts),
+        "selection_seeds": len(spec.selection_seeds) if spec.shifts else None,
     }
     changed = [
-        f"--{k}"
+        f"--{k.replace('_', '-')}"
         for k in _PLAN_OPTIONS
-        if getattr(args, k) is not None and getattr(args, k) != recorded[k]
+        if getattr(args, k, None) is not None and getattr(args, k) != recorded[k]
     ]
     if args.env and args.env != config.get("env"):
         changed.append("--env")
@@ -337,8 +386,13 @@ def describe(ev: Evaluation) -> Sequence[str]:
         f"amr-ray: {'resuming' if ev.manifest else 'starting'} evaluation {ev.cfg.name!r} of run"
         f" {ev.source.get('name')!r} (run_id {s.source_run_id}) on {ev.cfg.env}: generation"
         f" {s.generation}, top {len(s.genomes)} by {s.measure}, {len(s.seeds)} fresh seeds"
-        f" x (AMR + shift per genome, baseline, random) = {s.trials} trials of"
-        f" {ev.cfg.agent.episodes} episodes",
+        f" x (AMR + shift per genome, baseline, random{', best shift' if s.shifts else ''})"
+        + (
+            f" + {len(s.shifts)} shifts x {len(s.selection_seeds)} selection seeds"
+            if s.shifts
+            else ""
+        )
+        + f" = {s.trials} trials of {ev.cfg.agent.episodes} episodes",
         *(
             f"amr-ray:   genome #{g.rank} {g.trial_id} ({s.measure} {g.value:.2f},"
             f" reward shift {g.reward_shift:+.4f}/step)"

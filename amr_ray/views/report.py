@@ -119,9 +119,13 @@ def statistics_sections(res: Results, *, seed: int = 0) -> dict[str, Any]:
     if compare.is_heldout(trials, manifest):
         evaluate = (manifest.get("config") or {}).get("evaluate") or {}
         comps = compare.heldout_comparisons(trials, seed=seed)
+        fitness = ((manifest.get("config") or {}).get("ga") or {}).get("fitness") or "score"
         out["heldout"] = {
             "source": evaluate.get("source") or {},
             "spec": evaluate.get("spec") or {},
+            "sweep": compare.sweep_summary(
+                trials, fitness if fitness in compare.MEASURE_COLUMNS else "score"
+            ),
             "genomes": compare.genome_ids(trials),
             "family": "Holm over every comparison of this table (t-test p; Wilcoxon likewise)",
             "comparisons": [_clean_dict(c.to_dict()) for c in comps],
@@ -408,6 +412,25 @@ def _genome_lines(spec: dict[str, Any]) -> list[str]:
     ]
 
 
+def _control_lines(h: dict[str, Any]) -> list[str]:
+    """The controls' own figures: the shift sweep's values on its selection seeds and the
+    value confirmed on the evaluation seeds."""
+    sw = h.get("sweep")
+    if not sw:
+        return []
+    per = ", ".join(
+        f"{v['shift']:+g}: {_f(v['mean'])}"
+        + (f" ({v['ok']}/{v['n']} ok)" if v["ok"] < v["n"] else "")
+        for v in sw["values"]
+    )
+    chosen = "pending" if sw["chosen"] is None else f"{sw['chosen']:+g}"
+    return [
+        f"shift sweep, mean {_measure_label(sw['measure'])} on {sw['selection_seeds']} selection"
+        f" seeds (not the evaluation seeds): {per}; best shift {chosen}, confirmed on the"
+        " evaluation seeds ('best shift' rows)"
+    ]
+
+
 def _min_n(comps: Sequence[dict[str, Any]]) -> int:
     return int(comps[0]["min_n"]) if comps else 5
 
@@ -420,7 +443,7 @@ def statistics_text(r: dict[str, Any]) -> tuple[list[str], list[str]]:
         comps = h["comparisons"]
         first.append("held-out evaluation (fresh seeds, not selection-biased): ")
         first[-1] += _spec_line(h["spec"], h["source"])
-        first += ["  " + x for x in _genome_lines(h["spec"])]
+        first += ["  " + x for x in _genome_lines(h["spec"]) + _control_lines(h)]
         first += ["  " + _STAT_HEAD] + ["  " + _stat_row(c) for c in comps]
         first.append("  " + _STAT_LEGEND.format(min_n=_min_n(comps)))
     for e in r.get("heldout_runs") or []:
@@ -553,7 +576,8 @@ def statistics_markdown(r: dict[str, Any], *, first: bool) -> list[str]:
         if h is not None:
             lines += ["", "**Held-out evaluation** (fresh seeds, not selection-biased): "]
             lines[-1] += _spec_line(h["spec"], h["source"])
-            lines += [""] + [f"- {x}" for x in _genome_lines(h["spec"])] + [""]
+            lines += [""] + [f"- {x}" for x in _genome_lines(h["spec"]) + _control_lines(h)]
+            lines += [""]
             lines += _md_table(h["comparisons"])
             lines += ["", _STAT_LEGEND.format(min_n=_min_n(h["comparisons"])) + ".", ""]
         for e in r.get("heldout_runs") or []:
