@@ -34,7 +34,9 @@ class _Section(BaseModel):
 
 class GAConfig(_Section):
     generations: int = Field(75, gt=0)
-    population: int = Field(10, gt=0)
+    # AMR agents per generation; 0 = a baseline-only population (a cell of a grid of
+    # readings: plain DDPG agents, baseline_per_generation of them, no GA).
+    population: int = Field(10, ge=0)
     parents: int = Field(5, gt=0)
     elites: int = Field(0, ge=0)
     mutation_rate: float = Field(0.25, ge=0.0, le=1.0)
@@ -45,10 +47,19 @@ class GAConfig(_Section):
     # "eval_final" = the mean return of the trial's last noise-free evaluation;
     # "eval_auc" = the mean over all its evaluation points (area under the evaluation curve).
     # The evaluation measures need agent.eval_every > 0.
-    fitness: Literal["score", "eval_final", "eval_auc"] = "score"
+    # "augmented" = the sum of the stored rewards r' = r*reward_scale + beta*A over the learning
+    # episodes: the accounting reading of Algorithm 1, which overwrites r_t <- r_t + A_t before
+    # the score is summed (SPEC §3b). Reports still show the raw score beside it.
+    fitness: Literal["score", "eval_final", "eval_auc", "augmented"] = "score"
 
     @model_validator(mode="after")
     def _counts(self) -> GAConfig:
+        if self.population == 0:
+            if self.baseline_per_generation < 1:
+                raise ValueError("population: 0 (baseline only) needs baseline_per_generation >= 1")
+            if self.elites:
+                raise ValueError("elites: must be 0 in a baseline-only population")
+            return self
         if self.parents > self.population:
             raise ValueError("parents: must be <= population")
         if self.parents < 2 and self.population > self.elites:
@@ -72,6 +83,12 @@ class GAConfig(_Section):
 class AgentConfig(_Section):
     episodes: int = Field(200, gt=0)
     max_episode_steps: int = Field(2000, gt=0)
+    # Episode length (SPEC §3b). "env": the env's own time limit, capped at max_episode_steps
+    # (the paper's text reading: Reacher runs 50-step episodes). A number N replaces the env's
+    # limit (gymnasium's max_episode_steps override): every episode runs N steps unless it
+    # terminates, as in the tutorial the paper descends from ("learning steps per episode were
+    # limited to a maximum of 2000"). Truncation by the limit is never terminal.
+    time_limit: Literal["env"] | int = "env"
     actor_hidden: int = Field(30, gt=0)
     critic_hidden: int = Field(50, gt=0)
     actor_lr: float = Field(0.001, gt=0.0)
@@ -80,9 +97,21 @@ class AgentConfig(_Section):
     tau: float = Field(0.01, gt=0.0, le=1.0)
     batch_size: int = Field(32, gt=0)
     buffer_size: int = Field(10_000, gt=0)
-    learning_starts: int = Field(1000, ge=1)
+    # Transitions in replay before the first update; "buffer_full" = buffer_size (the
+    # tutorial's reading: it learns only once its memory is full).
+    learning_starts: int | Literal["buffer_full"] = 1000
     noise_start: float = Field(3.0, ge=0.0)
     noise_end: float = Field(0.0, ge=0.0)
+    # Exploration noise schedule (SPEC §3b). "linear_episode": sigma falls linearly from
+    # noise_start (first episode) to noise_end (last), per episode (the paper's text reading).
+    # "exponential_update": sigma = max(noise_end, noise_start * noise_decay**u) with u the
+    # gradient updates made so far, so it decays from learning_starts on (the tutorial's
+    # `var *= .9995` after each learning step).
+    noise_schedule: Literal["linear_episode", "exponential_update"] = "linear_episode"
+    noise_decay: float = Field(0.9995, gt=0.0, le=1.0)
+    # Factor applied to the raw reward before the AMR sees it and before storage (SPEC §3b):
+    # the tutorial stores r / 10 (reward_scale 0.1). Scores stay raw r.
+    reward_scale: float = Field(1.0, gt=0.0)
     # Noise-free evaluation of the current actor (sigma 0, no replay writes, no updates) on
     # env seeds shared by every member and arm of the run: after every `eval_every` learning
     # episodes and after the last one; 0 = no evaluation.
@@ -90,10 +119,31 @@ class AgentConfig(_Section):
     # Episodes per evaluation point (the same env seeds at every point).
     eval_episodes: int = Field(5, ge=1)
 
+    @field_validator("learning_starts")
+    @classmethod
+    def _positive_start(cls, v: int | str) -> int | str:
+        if isinstance(v, int) and v < 1:
+            raise ValueError("must be >= 1 or 'buffer_full'")
+        return v
+
+    @field_validator("time_limit")
+    @classmethod
+    def _positive_limit(cls, v: int | str) -> int | str:
+        if isinstance(v, int) and v < 1:
+            raise ValueError("must be >= 1 or 'env'")
+        return v
+
+    @property
+    def learning_starts_n(self) -> int:
+        """learning_starts as a number of transitions ('buffer_full' -> buffer_size)."""
+        return self.buffer_size if self.learning_starts == "buffer_full" else self.learning_starts
+
     @model_validator(mode="after")
     def _replay_fits(self) -> AgentConfig:
+        if isinstance(self.time_limit, int) and self.time_limit > self.max_episode_steps:
+            raise ValueError("time_limit: must be <= max_episode_steps (the cap on every episode)")
         # replay never holds more than buffer_size: learning would never start
-        if self.learning_starts > self.buffer_size:
+        if self.learning_starts_n > self.buffer_size:
             raise ValueError("learning_starts: must be <= buffer_size (replay would never fill)")
         if self.batch_size > self.buffer_size:
             raise ValueError("batch_size: must be <= buffer_size")
@@ -216,7 +266,7 @@ class ExperimentConfig(_Section):
 
     @model_validator(mode="after")
     def _fitness_needs_evaluation(self) -> ExperimentConfig:
-        if self.ga.fitness != "score" and self.agent.eval_every == 0:
+        if self.ga.fitness in ("eval_final", "eval_auc") and self.agent.eval_every == 0:
             raise ValueError(
                 f"ga.fitness: {self.ga.fitness!r} needs noise-free evaluations"
                 " (agent.eval_every > 0)"

@@ -37,7 +37,8 @@ def _decode(path: Path) -> list[np.ndarray]:
 
 def _noise_free_returns(run, seeds: list[int], limit: int) -> list[float]:
     """The policy's returns without rendering, straight from the learner's act()."""
-    agent, env = run.agent, make_env(run.env_id, limit)
+    agent = run.agent
+    env = make_env(run.env_id, run.cfg.model_copy(update={"max_episode_steps": limit}))
     out = []
     for seed in seeds:
         obs, _ = env.reset(seed=seed)

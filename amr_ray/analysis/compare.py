@@ -27,7 +27,9 @@ import pandas as pd
 from amr_ray.analysis.stats import MIN_N, PairedComparison, paired_comparison, with_holm
 from amr_ray.evolution.genetics import FITNESS_FIELDS
 
-MEASURE_COLUMNS: dict[str, str] = FITNESS_FIELDS  # ga.fitness name -> trials/ column
+# ga.fitness name -> trials/ column. Comparisons are on raw returns only, whatever the GA
+# selected on: the augmented score contains the AMR's own output (SPEC §3b).
+MEASURE_COLUMNS: dict[str, str] = {m: c for m, c in FITNESS_FIELDS.items() if m != "augmented"}
 MEASURE_LABELS: dict[str, str] = {
     "score": "learning score",
     "eval_final": "final evaluation",

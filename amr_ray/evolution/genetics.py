@@ -117,6 +117,8 @@ FITNESS_FIELDS: dict[str, str] = {
     "score": "fitness",  # the paper's: sum of raw returns over the learning episodes
     "eval_final": "eval_final",  # mean return of the last noise-free evaluation
     "eval_auc": "eval_auc",  # mean over the evaluation points of their mean return
+    # sum of the stored rewards r' (r*reward_scale + beta*A): Algorithm 1's in-place r <- r + A
+    "augmented": "augmented_fitness",
 }
 
 
@@ -213,6 +215,12 @@ def trial_seeds(n: int, rng: np.random.Generator) -> list[int]:
     return [int(s) for s in rng.integers(0, SEED_BOUND, size=n)]
 
 
+def seed_count(ga: GAConfig) -> int:
+    """Trial seeds a generation draws: one per AMR member (baseline j takes member j's);
+    a baseline-only population (population 0, a grid cell) draws one per baseline."""
+    return ga.population if ga.population else ga.baseline_per_generation
+
+
 # --- generations -------------------------------------------------------------------------
 
 # (genome, parent_ids, mutated_genes) of one AMR member
@@ -252,14 +260,14 @@ def _members(ga: GAConfig, generation: int, seeds: list[int], amr: list[_Child])
 def baseline_members(ga: GAConfig, seed: int, generation: int) -> list[Member]:
     """The baselines of a generation, which depend on no fitness: only on the generation's
     trial seeds, the first draws of its generator. Equal to those `next_generation` makes."""
-    seeds = trial_seeds(ga.population, generation_rng(seed, generation))
+    seeds = trial_seeds(seed_count(ga), generation_rng(seed, generation))
     return [m for m in _members(ga, generation, seeds, []) if m.arm == "baseline"]
 
 
 def initial_generation(ga: GAConfig, seed: int) -> list[Member]:
     """Generation 0: P genomes uniform in [-init_range, init_range], then B baselines."""
     rng = generation_rng(seed, 0)
-    seeds = trial_seeds(ga.population, rng)
+    seeds = trial_seeds(seed_count(ga), rng)
     amr = [(random_genome(ga.init_range, rng), (), 0) for _ in range(ga.population)]
     return _members(ga, 0, seeds, amr)
 
@@ -279,7 +287,9 @@ def next_generation(
     if generation < 1 or any(m.generation != generation - 1 for m in previous):
         raise ValueError(f"next_generation: previous must be generation {generation - 1}")
     rng = generation_rng(seed, generation)
-    seeds = trial_seeds(ga.population, rng)
+    seeds = trial_seeds(seed_count(ga), rng)
+    if ga.population == 0:  # baseline only: nothing to breed
+        return _members(ga, generation, seeds, [])
 
     amr = [m for m in previous if m.arm == "amr" and m.genome is not None]
     f = np.array([as_fitness(fitness.get(m.key)) for m in amr], dtype=np.float64)

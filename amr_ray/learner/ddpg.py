@@ -5,13 +5,16 @@ Read this top to bottom against Algorithm 1 (and SPEC §1-§2):
     initialise actor mu, critic Q, targets mu' <- mu, Q' <- Q, replay R     DDPGAgent.__init__
     for episode e = 0 .. E-1:                                               AgentRun.run_episode
         sigma_e = noise_start + (noise_end - noise_start) * e / (E - 1)     noise_sigma
-        for each step t:
-            a = clip(mu(s) + N(0, sigma_e^2), low, high)                    DDPGAgent.act
+        for each step t (at most the time limit: the env's, or time_limit)  make_env
+            a = clip(mu(s) + N(0, sigma^2), low, high)                      DDPGAgent.act
+              (sigma = sigma_e; or, with noise_schedule exponential_update,
+               noise_start * noise_decay**updates)
             s', r, terminated, truncated = env.step(a)
-            x = [|delta|, r, H(s), H(s')] with the current networks         DDPGAgent.remember
-            r' = r + beta * A(x) (+ shift)    (A = 0 for the baseline; shift: 'shift' arm)
+            r_s = reward_scale * r                     (1 in the paper's text reading)
+            x = [|delta|, r_s, H(s), H(s')] with the current networks       DDPGAgent.remember
+            r' = r_s + beta * A(x) (+ shift)  (A = 0 for the baseline; shift: 'shift' arm)
             store (s, a, r', s', terminated) in R
-            once |R| >= learning_starts:                                    DDPGAgent.learn
+            once |R| >= learning_starts (or buffer_size: 'buffer_full'):    DDPGAgent.learn
                 sample 32 transitions uniformly with replacement
                 y = r' + gamma * (1 - terminated) * Q'(s', mu'(s'))
                 critic: Adam step on mean (y - Q(s, a))^2
@@ -49,18 +52,11 @@ from amr_ray.learner.evaluate import (
     evaluate,
 )
 from amr_ray.learner.measures import eval_auc, eval_final, point_means
+from amr_ray.learner.noise import noise_sigma
 from amr_ray.learner.replay import ReplayBuffer
 
 # Version of AgentRun.state_dict (a trial checkpoint). 1: unversioned (before evaluations).
 CHECKPOINT_VERSION = 2
-
-
-def noise_sigma(cfg: AgentConfig, episode: int) -> float:
-    """Exploration noise of an episode: linear from noise_start (first) to noise_end (last)."""
-    if cfg.episodes == 1:
-        return cfg.noise_start
-    frac = episode / (cfg.episodes - 1)
-    return cfg.noise_start + (cfg.noise_end - cfg.noise_start) * frac
 
 
 def init_mlp(rng: np.random.Generator, n_in: int, n_hidden: int, n_out: int) -> np.ndarray:
@@ -131,7 +127,9 @@ class DDPGAgent:
     def remember(
         self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool
     ) -> float:
-        """Store the transition with r' = r + beta * A + reward_shift in replay; returns A."""
+        """Store the transition with r' = r + beta * A + reward_shift in replay; returns A.
+
+        `r` is the reward as the agent sees it: the env's, times reward_scale."""
         aug = self.augment(s, a, r, s2, terminated)
         self.replay.add(s, a, self.stored_reward(r, aug), s2, terminated)
         return aug
@@ -142,7 +140,7 @@ class DDPGAgent:
 
     @property
     def ready(self) -> bool:
-        return len(self.replay) >= self.cfg.learning_starts
+        return len(self.replay) >= self.cfg.learning_starts_n
 
     def learn(self) -> tuple[float, float]:
         """One update on a uniform minibatch. Returns (critic_loss, actor_loss)."""
@@ -218,10 +216,18 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0]) % SEED_SPLIT
 
 
-def make_env(env_id: str, max_episode_steps: int) -> gym.Env:
-    spec = gym.spec(env_id)
-    limit = min(spec.max_episode_steps or max_episode_steps, max_episode_steps)
-    env = gym.make(env_id, max_episode_steps=limit, disable_env_checker=True)
+def episode_limit(env_id: str, cfg: AgentConfig) -> int:
+    """Steps after which an episode is truncated: the env's own limit capped at
+    max_episode_steps, or agent.time_limit in its place (SPEC §3b)."""
+    if cfg.time_limit != "env":
+        return min(int(cfg.time_limit), cfg.max_episode_steps)
+    own = gym.spec(env_id).max_episode_steps
+    return min(own or cfg.max_episode_steps, cfg.max_episode_steps)
+
+
+def make_env(env_id: str, cfg: AgentConfig) -> gym.Env:
+    # gym.make's max_episode_steps replaces the spec's TimeLimit (truncation, not termination)
+    env = gym.make(env_id, max_episode_steps=episode_limit(env_id, cfg), disable_env_checker=True)
     if not isinstance(env.action_space, gym.spaces.Box):
         raise ValueError(f"{env_id}: DDPG needs a Box action space, got {env.action_space}")
     return env
@@ -251,7 +257,7 @@ class AgentRun:
         self.cfg = cfg
         self.seed = seed
         self.eval_seed = int(eval_seed)
-        self.env = make_env(env_id, cfg.max_episode_steps)
+        self.env = make_env(env_id, cfg)
         space = self.env.action_space
         obs_dim = int(np.prod(self.env.observation_space.shape))
         g = None if genome is None else np.asarray(genome, dtype=np.float64)
@@ -273,20 +279,25 @@ class AgentRun:
         if self.done:
             raise RuntimeError("the run is over")
         t0 = time.perf_counter()
-        agent, env, e = self.agent, self.env, self.episode
-        sigma = noise_sigma(self.cfg, e)
+        cfg, agent, env, e = self.cfg, self.agent, self.env, self.episode
+        per_update = cfg.noise_schedule == "exponential_update"
+        sigma = first_sigma = noise_sigma(cfg, e, agent.updates)
+        scale = cfg.reward_scale
         obs, _ = env.reset(seed=episode_seed(self.seed, e))
         s = np.asarray(obs, dtype=np.float64).ravel()
         ret = aug_ret = abs_aug = closs = aloss = 0.0
         steps = updates = 0
         while True:
+            if per_update:
+                sigma = noise_sigma(cfg, e, agent.updates)
             a = agent.act(s, sigma)
             obs, r, terminated, truncated, _ = env.step(a)
             r = float(r)
+            r_s = r * scale  # what the agent sees (exact at 1.0); the score stays r
             s2 = np.asarray(obs, dtype=np.float64).ravel()
-            aug = agent.remember(s, a, r, s2, terminated)
+            aug = agent.remember(s, a, r_s, s2, terminated)
             ret += r
-            aug_ret += agent.stored_reward(r, aug)
+            aug_ret += agent.stored_reward(r_s, aug)
             abs_aug += abs(aug)
             steps += 1
             if agent.ready:
@@ -303,7 +314,7 @@ class AgentRun:
             ret=ret,
             augmented_return=aug_ret,
             steps=steps,
-            noise_sigma=sigma,
+            noise_sigma=first_sigma,  # the sigma of the episode's first step
             mean_abs_aug=abs_aug / steps,
             critic_loss=closs / updates if updates else nan,
             actor_loss=aloss / updates if updates else nan,
@@ -323,7 +334,7 @@ class AgentRun:
         """One noise-free evaluation point of the current actor (evaluate.py), recorded."""
         t0 = time.perf_counter()
         if self.eval_env is None:
-            self.eval_env = make_env(self.env_id, self.cfg.max_episode_steps)
+            self.eval_env = make_env(self.env_id, self.cfg)
         agent = self.agent
         point = self.evaluations[-1].eval_index + 1 if self.evaluations else 0
         recs = evaluate(

@@ -44,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=None, help="fresh trial seeds (default 20)")
     p.add_argument(
         "--measure",
-        choices=("score", "eval_final", "eval_auc"),
+        choices=("score", "eval_final", "eval_auc", "augmented"),
         default=None,
         help="what 'top' means (default: the source run's ga.fitness)",
     )
