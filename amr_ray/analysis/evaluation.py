@@ -159,16 +159,17 @@ def default_generation(trials: pd.DataFrame, complete: Sequence[int] | None = No
     return int(ok.generation.max())
 
 
-def reward_shift_of(row: Mapping[str, Any]) -> float:
-    """Mean beta*A per env step of a trial: (augmented_fitness - fitness) / env_steps."""
+def reward_shift_of(row: Mapping[str, Any], reward_scale: float = 1.0) -> float:
+    """Mean beta*A per env step of a trial: (augmented_fitness - reward_scale * fitness) /
+    env_steps (the stored reward is reward_scale * r + beta*A, the fitness sums raw r)."""
     fit, aug, steps = row.get("fitness"), row.get("augmented_fitness"), row.get("env_steps")
     if fit is None or aug is None or not steps or pd.isna(fit) or pd.isna(aug) or pd.isna(steps):
         raise PlanError(f"RESULTS: trial {row.get('trial_id')} has no augmented fitness")
-    return (float(aug) - float(fit)) / float(steps)
+    return (float(aug) - reward_scale * float(fit)) / float(steps)
 
 
 def pick_genomes(
-    trials: pd.DataFrame, generation: int, top: int, measure: str
+    trials: pd.DataFrame, generation: int, top: int, measure: str, reward_scale: float = 1.0
 ) -> list[SourceGenome]:
     """The top-K ok AMR trials of `generation` by `measure` (ties: lower trial id first)."""
     if measure not in MEASURES:
@@ -206,7 +207,7 @@ def pick_genomes(
                 member=int(row["member"]),
                 value=float(row["_value"]),
                 genome=genome,
-                reward_shift=reward_shift_of(row),
+                reward_shift=reward_shift_of(row, reward_scale),
             )
         )
         if len(out) == top:
@@ -224,6 +225,7 @@ def plan_spec(
     measure: str = "score",
     seed: int = 1,
     init_range: float = 1.0,
+    reward_scale: float = 1.0,
     source_run_id: str | None = None,
     population: str | None = None,
 ) -> EvaluationSpec:
@@ -231,7 +233,7 @@ def plan_spec(
     if trials.empty:
         raise PlanError("RESULTS: the source run has no trials")
     g = default_generation(trials, complete) if generation is None else int(generation)
-    genomes = pick_genomes(trials, g, top, measure)
+    genomes = pick_genomes(trials, g, top, measure, reward_scale)
     if source_run_id is None and "run_id" in trials.columns:
         ids = trials.run_id.dropna().unique()
         source_run_id = str(ids[0]) if len(ids) else None

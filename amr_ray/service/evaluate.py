@@ -211,6 +211,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             measure=measure,
             seed=cfg.seed,
             init_range=src.ga.init_range,
+            reward_scale=src.agent.reward_scale,
             source_run_id=info.run_id,
             population=cfg.name,
         )
