@@ -57,7 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=None, help="fresh trial seeds (default 20)")
     p.add_argument(
         "--measure",
-        choices=("score", "eval_final", "eval_auc"),
+        choices=("score", "eval_final", "eval_auc", "augmented"),
         default=None,
         help="what 'top' means (default: the source run's ga.fitness)",
     )
@@ -241,6 +241,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             measure=measure,
             seed=cfg.seed,
             init_range=src.ga.init_range,
+            reward_scale=src.agent.reward_scale,
             source_run_id=info.run_id,
             population=cfg.name,
             shifts=cfg.controls.shifts,
