@@ -164,6 +164,10 @@ class ControlsConfig(_Section):
     # confirmed on the evaluation's own seeds (empty: no sweep).
     shifts: list[float] = Field(default_factory=list)
     selection_seeds: int = Field(10, ge=1)
+    # Controls fitted to each genome's logged (source) trial: r' = (1 + k) r + c by least
+    # squares of beta*A on r; and its per-episode mean beta*A replayed as a shift.
+    affine: bool = False
+    realised: bool = False
 
     @field_validator("shifts")
     @classmethod

@@ -3,10 +3,18 @@ pure, over hand-made trials/ rows."""
 
 from __future__ import annotations
 
+import json
+
+import numpy as np
 import pandas as pd
 import pytest
 
 from amr_ray.analysis import compare
+from amr_ray.analysis import evaluation as ev
+from amr_ray.config import AgentConfig, AMRConfig
+from amr_ray.evolution.genetics import Member
+from amr_ray.learner.controls import RewardControl
+from amr_ray.learner.ddpg import AgentRun
 from amr_ray.views import report
 
 SEEDS = (11, 22, 33, 44, 55)
@@ -76,3 +84,167 @@ def test_sweep_summary_and_its_report_line() -> None:
     (line,) = report._control_lines({"sweep": sw})
     assert "-1: -89.00" in line and "+1: -94.50 (2/3 ok)" in line and "best shift -1" in line
     assert "3 selection seeds" in line
+
+
+# --- the affine fit and the realised offset (analysis/evaluation.py) ----------------------
+def synthetic_trial(
+    k: float, c: float, *, scale: float = 1.0, noise: float = 0.0, seed: int = 0
+) -> pd.DataFrame:
+    """episodes/ rows of a logged AMR trial whose genome gives beta*A = k * r_s + c (+ noise
+    independent of r) on every transition, r_s = scale * r the reward the agent saw; the
+    episodes differ in length and in their reward level (learning)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for e in range(12):
+        steps = 40 + 5 * e
+        r = rng.normal(-2.0 + 0.3 * e, 1.0, steps)  # raw env rewards
+        aug = k * scale * r + c + noise * rng.standard_normal(steps)
+        rows.append(
+            {
+                "trial_id": "g002-amr-03",
+                "episode": e,
+                "steps": steps,
+                "return": float(r.sum()),
+                "augmented_return": float((scale * r + aug).sum()),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+@pytest.mark.parametrize(
+    ("k", "c", "scale"), [(-0.4, -0.9, 1.0), (0.25, 0.3, 0.1), (0.0, -1.0, 1.0)]
+)
+def test_affine_fit_recovers_known_k_and_c(k: float, c: float, scale: float) -> None:
+    n, rho, a = ev.episode_means(synthetic_trial(k, c, scale=scale), scale)
+    got_k, got_c = ev.fit_affine(n, rho, a)
+    assert got_k == pytest.approx(k, abs=1e-9) and got_c == pytest.approx(c, abs=1e-9)
+    # with noise in A that r does not explain: still close (12 episodes of 40-95 steps)
+    n, rho, a = ev.episode_means(synthetic_trial(k, c, scale=scale, noise=0.5, seed=3), scale)
+    got_k, got_c = ev.fit_affine(n, rho, a)
+    assert got_k == pytest.approx(k, abs=0.15 / scale) and got_c == pytest.approx(c, abs=0.15)
+
+
+def test_affine_fit_weights_episodes_by_their_steps() -> None:
+    n = np.array([1.0, 1.0, 98.0])
+    rho, a = np.array([0.0, 1.0, 2.0]), np.array([0.0, 1.0, 0.0])
+    k, c = ev.fit_affine(n, rho, a)
+    mr = (0 * 1 + 1 * 1 + 2 * 98) / 100
+    ma = 1 / 100
+    cov = (1 * (0 - mr) * (0 - ma) + 1 * (1 - mr) * (1 - ma) + 98 * (2 - mr) * (0 - ma)) / 100
+    var = (1 * mr**2 + (1 - mr) ** 2 + 98 * (2 - mr) ** 2) / 100
+    assert k == pytest.approx(cov / var) and c == pytest.approx(ma - cov / var * mr)
+    assert ev.fit_affine(n, np.ones(3), a) == (0.0, pytest.approx(ma))  # no spread in r
+
+
+def _logged_spec(controls=("affine", "realised"), run_episodes=10, **kw):
+    from tests.test_evaluation_plan import source_trials
+
+    spec = ev.plan_spec(source_trials(), top=1, seeds=3, seed=2)
+    logged = synthetic_trial(-0.4, -0.9).assign(trial_id=spec.genomes[0].trial_id)
+    return ev.with_logged_controls(spec, logged, controls, run_episodes=run_episodes, **kw), logged
+
+
+def test_logged_controls_become_members() -> None:
+    spec, logged = _logged_spec()
+    g = spec.genomes[0]
+    assert spec.controls == ("affine", "realised") and spec.trials == 4 * 3 + 2 * 3
+    assert g.affine_gain == pytest.approx(-0.4) and g.affine_shift == pytest.approx(-0.9)
+    # the realised offset: the mean beta*A of each of the run's 10 episodes, in order
+    expected = (logged.augmented_return - logged["return"]) / logged.steps
+    assert g.offsets == pytest.approx(tuple(expected[:10]))
+    members = ev.build_members(spec)
+    affine = [m for m in members if m.arm == "affine"]
+    realised = [m for m in members if m.arm == "realised"]
+    assert [m.seed for m in affine] == [m.seed for m in realised] == list(spec.seeds)
+    assert all(m.genome is None and m.source_trial_id == g.trial_id for m in affine + realised)
+    assert all((m.reward_gain, m.reward_shift) == (g.affine_gain, g.affine_shift) for m in affine)
+    assert all(m.episode_shifts == g.offsets and m.reward_shift == 0.0 for m in realised)
+    assert ev.EvaluationSpec.from_dict(json.loads(json.dumps(spec.to_dict()))) == spec
+    for m in affine + realised:
+        assert Member.from_dict(json.loads(json.dumps(m.to_dict()))) == m
+    only, _ = _logged_spec(controls=("realised",))
+    assert only.controls == ("realised",) and only.genomes[0].affine_gain is None
+
+
+def test_logged_controls_refuse_what_they_cannot_fit() -> None:
+    with pytest.raises(ev.PlanError, match=r"agent\.episodes"):
+        _logged_spec(controls=("realised",), run_episodes=13)  # the log has 12
+    spec, logged = _logged_spec(controls=())
+    with pytest.raises(ev.PlanError, match="no episodes"):
+        ev.with_logged_controls(spec, logged.iloc[0:0], ["affine"], run_episodes=5)
+    with pytest.raises(ev.PlanError, match="gaps"):
+        ev.with_logged_controls(
+            spec, logged.assign(trial_id=spec.genomes[0].trial_id).drop(index=3), ["affine"],
+            run_episodes=5,
+        )  # fmt: skip
+    with pytest.raises(ev.PlanError, match="unknown"):
+        ev.with_logged_controls(spec, logged, ["freeze"], run_episodes=5)
+
+
+# --- the learner's hook (learner/controls.py) ----------------------------------------------
+def test_reward_control_transforms_what_replay_stores_and_scores_stay_raw() -> None:
+    cfg = AgentConfig(episodes=3, max_episode_steps=20, learning_starts=10_000, eval_every=0)
+    base = AgentRun("Pendulum-v1", cfg, AMRConfig(), None, 7)
+    shifts = (0.5, -1.0, 2.0)
+    ctl = RewardControl(gain=-0.25, episode_shifts=shifts)
+    run = AgentRun("Pendulum-v1", cfg, AMRConfig(), None, 7, reward_shift=0.1, control=ctl)
+    rb, rc = list(base), list(run)
+    per_episode = np.repeat(shifts, 20)
+    np.testing.assert_allclose(
+        run.agent.replay.rewards[:60].ravel(),
+        0.75 * base.agent.replay.rewards[:60].ravel() + per_episode + 0.1,
+        rtol=0,
+        atol=1e-12,
+    )
+    for b, r, c in zip(rb, rc, shifts, strict=True):
+        assert r.ret == b.ret  # the score is raw
+        assert r.augmented_return == pytest.approx(0.75 * b.ret + (c + 0.1) * r.steps)
+    # a control that cannot cover the run, and a checkpoint of another control
+    with pytest.raises(ValueError, match=r"agent\.episodes"):
+        AgentRun("Pendulum-v1", cfg, AMRConfig(), None, 7, control=RewardControl(0, (1.0,)))
+    with pytest.raises(ValueError, match="control"):
+        AgentRun("Pendulum-v1", cfg, AMRConfig(), None, 7).load_state_dict(run.state_dict())
+    other = AgentRun("Pendulum-v1", cfg, AMRConfig(), None, 7, reward_shift=0.1, control=ctl)
+    other.load_state_dict(run.state_dict())  # its own control: fine
+
+
+def test_a_member_carries_its_control_to_the_trial() -> None:
+    assert RewardControl.of_member({"arm": "baseline", "reward_shift": 0.0}) is None
+    assert RewardControl.of_member({"arm": "shift", "reward_shift": -1.0}) is None
+    assert RewardControl.of_member({"reward_gain": 0.5}) == RewardControl(gain=0.5)
+    assert RewardControl.of_member({"episode_shifts": [1, 2]}) == RewardControl(0.0, (1.0, 2.0))
+    with pytest.raises(ValueError, match="finite"):
+        RewardControl(gain=float("nan"))
+
+
+def test_trials_rows_record_the_controls() -> None:
+    from amr_ray.results.writer import trial_row
+
+    for arm, extra, shift, gain in (
+        ("affine", {"reward_gain": -0.4, "reward_shift": -0.9}, -0.9, -0.4),
+        ("realised", {"episode_shifts": [-1.0, -0.5, 0.0]}, -0.5, None),
+        ("amr", {"reward_gain": 0.0}, None, None),
+    ):
+        member = {"key": f"g000-{arm}-00", "generation": 0, "member": 0, "arm": arm, **extra}
+        row = trial_row({"member": member, "run_id": "r"}, {}, [], status="ok")
+        assert row["reward_shift"] == shift and row["reward_gain"] == gain
+
+
+def test_logged_control_contrasts_pair_per_genome() -> None:
+    t = heldout_trials()
+    rows = [
+        _row(arm, 10 * k + s, seed, -100.0 + 3 * s + d + k, source=g)
+        for k, g in enumerate((GENOME, "g002-amr-01"))
+        for arm, d in (("affine", 1.0), ("realised", 7.0))
+        for s, seed in enumerate(SEEDS)
+    ]
+    rows += [_row("amr", 10 + s, seed, -100.0 + 3 * s, source="g002-amr-01") for s, seed in
+             enumerate(SEEDS)]  # fmt: skip
+    comps = compare.heldout_comparisons(pd.concat([t, pd.DataFrame(rows)]), n_resamples=99)
+    by = {(c.labels["genome"], c.labels["arm"], c.labels["against"]): c for c in comps}
+    assert by[(GENOME, "affine", "baseline")].mean_diff == pytest.approx(1.0)
+    assert by[("g002-amr-01", "affine", "baseline")].mean_diff == pytest.approx(2.0)
+    assert by[(GENOME, "amr", "realised")].mean_diff == pytest.approx(12 - 7)
+    assert by[("g002-amr-01", "amr", "realised")].mean_diff == pytest.approx(-8)
+    assert by[(GENOME, "amr", "affine")].labels["contrast"] == "AMR - affine"
+    assert all(by[(g, a, b)].n == len(SEEDS) for g, a, b in by if g is not None)

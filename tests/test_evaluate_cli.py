@@ -151,3 +151,40 @@ def test_bad_sweeps_exit_2_with_one_line(
 def test_a_list_that_is_not_numbers_is_an_argparse_error() -> None:
     with pytest.raises(SystemExit):
         _args("x", "--shifts", "-1,a")
+
+
+def test_logged_controls_are_fitted_to_the_source_trials(source: Path, tmp_path: Path) -> None:
+    from amr_ray.analysis.evaluation import episode_means, fit_affine
+    from amr_ray.results.query import Results
+
+    ev = evaluate.resolve(
+        _args(str(source), "--top", "2", "--seeds", "3", "--affine", "--realised")
+    )
+    spec = ev.spec
+    assert spec.controls == ("affine", "realised") and spec.trials == 4 * 2 * 3 + 2 * 3
+    assert ev.cfg.controls.affine and ev.cfg.controls.realised
+    res = Results.open(str(source))
+    try:
+        for g in spec.genomes:
+            rows = res.episodes(trial_ids=[g.trial_id])
+            assert (g.affine_gain, g.affine_shift) == fit_affine(*episode_means(rows))
+            assert len(g.offsets) == ev.cfg.agent.episodes == 5
+    finally:
+        res.close()
+    listed = evaluate.resolve(_args(str(source), "--seeds", "3", "--set", "controls.realised=true"))
+    assert listed.spec.controls == ("realised",)
+    with pytest.raises(ConfigError, match=r"agent\.episodes"):  # the source trials have 5
+        evaluate.resolve(_args(str(source), "--realised", "--set", "agent.episodes=6"))
+    evaluate._write_manifest(ev)
+    assert evaluate.resolve(_args(str(source), "--resume", "--affine")).spec == spec
+    other = evaluate.resolve(_args(str(source), "--name", "plain", "--seeds", "3"))
+    assert other.spec.controls == ()
+    evaluate._write_manifest(other)
+    with pytest.raises(ConfigError, match="--affine"):
+        evaluate.resolve(_args(str(source), "--resume", "--name", "plain", "--storage",
+                               str(tmp_path), "--affine"))  # fmt: skip
+
+
+def test_an_augmented_source_is_evaluated_on_raw_fitness(source: Path) -> None:
+    ev = evaluate.resolve(_args(str(source), "--set", "ga.fitness=augmented", "--shifts", "1,2"))
+    assert ev.cfg.ga.fitness == "score"  # the sweep must not choose on r' (it holds the shift)

@@ -14,7 +14,9 @@ return, `eval_auc` = the mean over all evaluation points (area under the evaluat
 - In an `amr-ray evaluate` run ("held-out"): per source genome, on fresh seeds, pairs by seed:
   AMR - baseline, shift - baseline, AMR - shift (shaping beyond the constant shift), AMR -
   random (the evolved genome vs a random draw), AMR - best shift (of a sweep, on the
-  confirmation seeds only), and once for the run random - baseline and best shift - baseline.
+  confirmation seeds only), AMR - affine and affine - baseline (r' = (1 + k) r + c fitted to
+  the genome), AMR - realised offset and realised offset - baseline (its per-episode offset
+  replayed), and once for the run random - baseline and best shift - baseline.
   A contrast with no rows (a control the run did not have) is left out.
 """
 
@@ -44,6 +46,10 @@ GENOME_CONTRASTS: tuple[tuple[str, str], ...] = (
     ("amr", "shift"),
     ("amr", "random"),
     ("amr", "bestshift"),
+    ("amr", "affine"),
+    ("affine", "baseline"),
+    ("amr", "realised"),
+    ("realised", "baseline"),
 )
 RUN_CONTRASTS: tuple[tuple[str, str], ...] = (("random", "baseline"), ("bestshift", "baseline"))
 ARM_LABELS = {
@@ -53,6 +59,8 @@ ARM_LABELS = {
     "shift": "shift",
     "sweep": "shift sweep",
     "bestshift": "best shift",
+    "affine": "affine",
+    "realised": "realised offset",
 }
 SELECTION_BIAS_NOTE = (
     "selection-biased: the GA selected these genomes on the same noisy runs, and the "

@@ -20,6 +20,18 @@ used, and lays out one generation of members, all on those N seeds:
               every sweep trial has a fitness, and the choice reads the sweep's trials and
               nothing else: the AMR - best shift comparison uses only the N (confirmation)
               seeds, none of which took part in choosing the value.
+- 'affine':   plain DDPG with r' = (1 + k_k) r + c_k per genome and seed (member k*N + s),
+              (k, c) fitted to genome k's logged trial (`fit_affine`);
+- 'realised': plain DDPG with r' = r + o_k[e] per genome and seed (member k*N + s), o_k[e] =
+              genome k's mean beta*A in episode e of its logged trial: its offset as it
+              actually varied over learning, replayed.
+
+The logged trial of a genome is its source trial: its episodes/ rows (return, augmented
+return, steps) are what the GA run logged anyway, so these controls cost no extra run. The
+price: they are per-episode sums, so the affine fit sees how the episode's mean beta*A
+moved with its mean reward over learning, not the covariance of A with r within an episode
+(that would need a logging pass keeping sum r^2 and sum r*A per episode). Both read r as the
+agent saw it (reward_scale * r, the scale of the source run).
 
 Every row records where its genome came from (`source_run_id`, `source_trial_id`). Seeds and
 random genomes come from generators seeded by the evaluate seed only, so the same source and
@@ -31,7 +43,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -49,7 +61,8 @@ from amr_ray.evolution.genetics import (
 )
 
 MEASURES = FITNESS_FIELDS  # ga.fitness name -> trials/ column
-EVAL_ARMS = ("amr", "baseline", "random", "shift", "sweep", "bestshift")
+EVAL_ARMS = ("amr", "baseline", "random", "shift", "sweep", "bestshift", "affine", "realised")
+LOGGED_CONTROLS = ("affine", "realised")  # the controls fitted to a genome's logged trial
 STATE_VERSION = 1
 
 
@@ -67,10 +80,15 @@ class SourceGenome:
     value: float  # the measure's value in the source trial
     genome: tuple[float, ...]
     reward_shift: float  # mean beta*A per env step in the source trial
+    # fitted to the source trial (`with_logged_controls`); None / () when not asked for
+    affine_gain: float | None = None  # k of r' = (1 + k) r + c
+    affine_shift: float | None = None  # c
+    offsets: tuple[float, ...] = ()  # mean beta*A of each episode (the realised offset)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["genome"] = list(self.genome)
+        d["offsets"] = list(self.offsets)
         return d
 
     @classmethod
@@ -82,6 +100,9 @@ class SourceGenome:
             value=float(d["value"]),
             genome=tuple(float(g) for g in d["genome"]),
             reward_shift=float(d["reward_shift"]),
+            affine_gain=None if d.get("affine_gain") is None else float(d["affine_gain"]),
+            affine_shift=None if d.get("affine_shift") is None else float(d["affine_shift"]),
+            offsets=tuple(float(v) for v in d.get("offsets") or ()),
         )
 
 
@@ -100,6 +121,7 @@ class EvaluationSpec:
     population: str | None = None
     shifts: tuple[float, ...] = ()  # the sweep's constant shifts (empty: no sweep)
     selection_seeds: tuple[int, ...] = ()  # the sweep's M seeds, disjoint from `seeds`
+    controls: tuple[str, ...] = ()  # of LOGGED_CONTROLS, in that order
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -114,6 +136,7 @@ class EvaluationSpec:
             "population": self.population,
             "shifts": list(self.shifts),
             "selection_seeds": list(self.selection_seeds),
+            "controls": list(self.controls),
         }
 
     @classmethod
@@ -130,15 +153,16 @@ class EvaluationSpec:
             population=None if d.get("population") is None else str(d["population"]),
             shifts=tuple(float(c) for c in d.get("shifts") or ()),
             selection_seeds=tuple(int(s) for s in d.get("selection_seeds") or ()),
+            controls=tuple(str(c) for c in d.get("controls") or ()),
         )
 
     @property
     def trials(self) -> int:
         """Trials of the plan: K*N amr + N baseline + N random + K*N shift, and with a sweep
-        V*M sweep + N bestshift."""
+        V*M sweep + N bestshift, and K*N per logged control."""
         k, n = len(self.genomes), len(self.seeds)
         sweep = len(self.shifts) * len(self.selection_seeds) + (n if self.shifts else 0)
-        return 2 * k * n + 2 * n + sweep
+        return (2 + len(self.controls)) * k * n + 2 * n + sweep
 
 
 # -- choosing ----------------------------------------------------------------------------
@@ -352,9 +376,78 @@ def best_shift(spec: EvaluationSpec, fitness: Mapping[str, float]) -> float | No
     return spec.shifts[-max(by_value)[2]]
 
 
+# -- controls fitted to a logged trial ----------------------------------------------------
+def episode_means(
+    episodes: pd.DataFrame, reward_scale: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(n_e, rho_e, a_e) per episode of one logged trial, in episode order: its steps, its
+    mean reward as the agent saw it (reward_scale * return / steps) and its mean beta*A
+    ((augmented_return - reward_scale * return) / steps; a GA trial has no other shift)."""
+    e = episodes.sort_values("episode")
+    n = e.steps.to_numpy(float)
+    r = reward_scale * e["return"].to_numpy(float)
+    aug = e.augmented_return.to_numpy(float)
+    return n, r / n, (aug - r) / n
+
+
+def fit_affine(n: np.ndarray, rho: np.ndarray, a: np.ndarray) -> tuple[float, float]:
+    """(k, c) of the least squares fit a_e ~ k * rho_e + c over episodes, each weighted by its
+    steps n_e: the per-transition fit of beta*A on r when each transition's r and beta*A are
+    replaced by their episode's means. With no spread in rho: k = 0, c = the weighted mean."""
+    w = np.asarray(n, float) / float(np.sum(n))
+    rho, a = np.asarray(rho, float), np.asarray(a, float)
+    mr, ma = float(w @ rho), float(w @ a)
+    var = float(w @ (rho - mr) ** 2)
+    if not var > 1e-12 * max(1.0, mr * mr):
+        return 0.0, ma
+    k = float(w @ ((rho - mr) * (a - ma))) / var
+    return k, ma - k * mr
+
+
+def with_logged_controls(
+    spec: EvaluationSpec,
+    episodes: pd.DataFrame,
+    controls: Sequence[str],
+    *,
+    run_episodes: int,
+    reward_scale: float = 1.0,
+) -> EvaluationSpec:
+    """`spec` with the controls fitted to each genome's source trial (its rows in `episodes`,
+    the source run's episodes/ rows): the affine fit and the realised offsets of the first
+    `run_episodes` episodes (the evaluate run's agent.episodes)."""
+    unknown = [c for c in controls if c not in LOGGED_CONTROLS]
+    if unknown:
+        raise PlanError(f"controls: unknown {unknown}, expected some of {list(LOGGED_CONTROLS)}")
+    wanted = tuple(c for c in LOGGED_CONTROLS if c in controls)
+    if not wanted:
+        return spec
+    genomes = []
+    for g in spec.genomes:
+        rows = episodes[episodes.trial_id == g.trial_id]
+        if rows.empty:
+            raise PlanError(f"RESULTS: trial {g.trial_id} has no episodes/ rows to fit on")
+        if sorted(rows.episode) != list(range(len(rows))):
+            raise PlanError(f"RESULTS: trial {g.trial_id}: its episodes/ rows have gaps")
+        n, rho, a = episode_means(rows, reward_scale)
+        if not np.all(np.isfinite(rho)) or not np.all(np.isfinite(a)):
+            raise PlanError(f"RESULTS: trial {g.trial_id}: non-finite episode returns")
+        k, c = fit_affine(n, rho, a) if "affine" in wanted else (None, None)
+        offsets: tuple[float, ...] = ()
+        if "realised" in wanted:
+            if len(a) < run_episodes:
+                raise PlanError(
+                    f"agent.episodes: {run_episodes}, but the realised offset of {g.trial_id}"
+                    f" has {len(a)} episodes"
+                )
+            offsets = tuple(float(x) for x in a[:run_episodes])
+        genomes.append(replace(g, affine_gain=k, affine_shift=c, offsets=offsets))
+    return replace(spec, genomes=tuple(genomes), controls=wanted)
+
+
 def build_members(spec: EvaluationSpec) -> list[Member]:
     """The members of the plan that depend on no fitness: sweep (v, s) first (the best
-    shift waits for them), amr (k, s), baseline (s), random (s), shift (k, s)."""
+    shift waits for them), amr (k, s), baseline (s), random (s), shift (k, s), then each
+    logged control (k, s)."""
     n = len(spec.seeds)
     common = _common(spec)
     out: list[Member] = sweep_members(spec)
@@ -411,6 +504,24 @@ def build_members(spec: EvaluationSpec) -> list[Member]:
                     **common,
                 )
             )
+    for control in spec.controls:
+        for g in spec.genomes:
+            for s, trial_seed in enumerate(spec.seeds):
+                j = g.rank * n + s
+                out.append(
+                    Member(
+                        key=member_key(0, control, j),
+                        member=j,
+                        arm=control,  # type: ignore[arg-type]  # one of LOGGED_CONTROLS
+                        genome=None,
+                        seed=trial_seed,
+                        source_trial_id=g.trial_id,
+                        reward_shift=(g.affine_shift or 0.0) if control == "affine" else 0.0,
+                        reward_gain=(g.affine_gain or 0.0) if control == "affine" else 0.0,
+                        episode_shifts=g.offsets if control == "realised" else (),
+                        **common,
+                    )
+                )
     return out
 
 

@@ -35,9 +35,10 @@ EPS = 1e-8  # the eps of the crossover weights w_i = f_i - min_j f_j + eps
 SEED_BOUND = 2**31  # trial seeds are ints in [0, 2**31)
 
 # 'random' (a random genome drawn like generation 0), 'shift' (plain DDPG with a constant
-# reward shift), 'sweep' and 'bestshift' (a sweep of shifts and its chosen value) are the
+# reward shift), 'sweep' and 'bestshift' (a sweep of shifts and its chosen value), 'affine'
+# (r' = (1 + k) r + c) and 'realised' (a genome's per-episode offset replayed) are the
 # controls of an `amr-ray evaluate` run (analysis/evaluation.py).
-Arm = Literal["amr", "baseline", "random", "shift", "sweep", "bestshift"]
+Arm = Literal["amr", "baseline", "random", "shift", "sweep", "bestshift", "affine", "realised"]
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -65,7 +66,9 @@ class Member:
     population: str | None = None  # None: the run's only population (the experiment name)
     source_run_id: str | None = None  # evaluate runs: the run and trial the genome came from
     source_trial_id: str | None = None
-    reward_shift: float = 0.0  # 'shift', 'sweep', 'bestshift': r' = r + reward_shift
+    reward_shift: float = 0.0  # 'shift', 'sweep', 'bestshift', 'affine': r' = r + reward_shift
+    reward_gain: float = 0.0  # 'affine': r' = (1 + reward_gain) r + reward_shift
+    episode_shifts: tuple[float, ...] = ()  # 'realised': r' = r + episode_shifts[episode]
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -81,6 +84,8 @@ class Member:
             "source_run_id": self.source_run_id,
             "source_trial_id": self.source_trial_id,
             "reward_shift": self.reward_shift,
+            "reward_gain": self.reward_gain,
+            "episode_shifts": list(self.episode_shifts),
         }
 
     @classmethod
@@ -101,6 +106,8 @@ class Member:
                 None if d.get("source_trial_id") is None else str(d["source_trial_id"])
             ),
             reward_shift=float(d.get("reward_shift") or 0.0),
+            reward_gain=float(d.get("reward_gain") or 0.0),
+            episode_shifts=tuple(float(v) for v in d.get("episode_shifts") or ()),
         )
 
 

@@ -43,6 +43,7 @@ import numpy as np
 from amr_ray.config import AgentConfig, AMRConfig
 from amr_ray.learner import kernels
 from amr_ray.learner.amr import GENOME_SIZE, check_genome, transition_augmentation
+from amr_ray.learner.controls import RewardControl
 from amr_ray.learner.evaluate import (
     SEED_SPLIT,
     EvalRecord,
@@ -83,10 +84,13 @@ class DDPGAgent:
         genome: np.ndarray | None,
         rng: np.random.Generator,
         reward_shift: float = 0.0,
+        control: RewardControl | None = None,
     ) -> None:
         self.cfg = cfg
         self.beta = amr.beta
         self.reward_shift = float(reward_shift)  # constant added to r' (the 'shift' arm)
+        self.control = control  # an evaluate control's transform of r (learner/controls.py)
+        self.control_episode = 0  # the episode the control's transitions belong to
         self.genome = None if genome is None else check_genome(genome)
         self.rng = rng
         self.low = np.ascontiguousarray(low, dtype=np.float64)
@@ -135,7 +139,10 @@ class DDPGAgent:
         return aug
 
     def stored_reward(self, r: float, aug: float) -> float:
-        """r' = r + beta * A + reward_shift: what replay holds and the agent learns from."""
+        """r' = r + beta * A + reward_shift: what replay holds and the agent learns from
+        (r transformed first by a control: (1 + k) r + shift_e)."""
+        if self.control is not None:
+            r = self.control.reward(r, self.control_episode)
         return r + self.beta * aug + self.reward_shift
 
     @property
@@ -252,6 +259,7 @@ class AgentRun:
         *,
         eval_seed: int = 0,
         reward_shift: float = 0.0,
+        control: RewardControl | None = None,
     ) -> None:
         self.env_id = env_id
         self.cfg = cfg
@@ -262,7 +270,11 @@ class AgentRun:
         obs_dim = int(np.prod(self.env.observation_space.shape))
         g = None if genome is None else np.asarray(genome, dtype=np.float64)
         rng = np.random.default_rng(seed)
-        self.agent = DDPGAgent(obs_dim, space.low, space.high, cfg, amr, g, rng, reward_shift)
+        if control is not None:
+            control.check_episodes(cfg.episodes)
+        self.agent = DDPGAgent(
+            obs_dim, space.low, space.high, cfg, amr, g, rng, reward_shift, control
+        )
         self.episode = 0
         self.env_steps = 0
         self.status = "ok"
@@ -280,6 +292,7 @@ class AgentRun:
             raise RuntimeError("the run is over")
         t0 = time.perf_counter()
         cfg, agent, env, e = self.cfg, self.agent, self.env, self.episode
+        agent.control_episode = e
         per_update = cfg.noise_schedule == "exponential_update"
         sigma = first_sigma = noise_sigma(cfg, e, agent.updates)
         scale = cfg.reward_scale
@@ -403,6 +416,7 @@ class AgentRun:
             "critic_hidden": self.cfg.critic_hidden,
             "genome_size": 0 if agent.genome is None else GENOME_SIZE,
             "reward_shift": agent.reward_shift,
+            "control": None if agent.control is None else agent.control.to_dict(),
         }
 
     def state_dict(self) -> dict[str, Any]:
@@ -419,7 +433,8 @@ class AgentRun:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a checkpoint; a ValueError names everything in which it is not this agent's
-        (version, env, seeds, shapes, genome size, reward shift) and nothing is changed."""
+        (version, env, seeds, shapes, genome size, reward shift, control) and nothing is
+        changed."""
         want = self._identity()
         got = {**{k: state[k] for k in want if k in state}, "version": state.get("version", 1)}
         diff = [f"{k} {got[k]!r} (expected {v!r})" for k, v in want.items() if got.get(k, v) != v]

@@ -33,9 +33,10 @@ RUN_MANIFEST: Final = "run.json"
 STATUS: Final = "status.json"
 
 # all but the first two: the controls of `amr-ray evaluate` (analysis/evaluation.py)
-ARMS: Final = ("amr", "baseline", "random", "shift", "sweep", "bestshift")
-# arms whose trials run plain DDPG with a constant reward shift (the reward_shift column)
-SHIFT_ARMS: Final = ("shift", "sweep", "bestshift")
+ARMS: Final = ("amr", "baseline", "random", "shift", "sweep", "bestshift", "affine", "realised")
+# arms whose trials run plain DDPG with a constant reward shift (the reward_shift column;
+# 'affine': its c, and reward_gain its k)
+SHIFT_ARMS: Final = ("shift", "sweep", "bestshift", "affine")
 STATUSES: Final = ("ok", "error", "nan")
 GENOME_LENGTH: Final = 25
 
@@ -77,7 +78,9 @@ TRIALS_SCHEMA: Final = pa.schema(
         ("population", pa.string()),  # never null; a single-population run: its name
         ("source_run_id", pa.string()),  # `amr-ray evaluate`: the run the genome came from
         ("source_trial_id", pa.string()),  # ... and its trial; null in a GA run
-        ("reward_shift", pa.float64()),  # null unless arm in SHIFT_ARMS
+        # null unless arm in SHIFT_ARMS; 'realised': the mean of its per-episode shifts
+        ("reward_shift", pa.float64()),
+        ("reward_gain", pa.float64()),  # k of r' = (1 + k) r + c; null unless arm = 'affine'
     ]
 )
 

@@ -165,7 +165,14 @@ def _floats(x: Any) -> list[float] | None:
 
 
 def _reward_shift(member: Mapping[str, Any]) -> float | None:
+    if member.get("arm") == "realised":  # a shift per episode: their mean
+        shifts = [float(v) for v in member.get("episode_shifts") or ()]
+        return _float(math.fsum(shifts) / len(shifts)) if shifts else None
     return _float(member.get("reward_shift")) if member.get("arm") in SHIFT_ARMS else None
+
+
+def _reward_gain(member: Mapping[str, Any]) -> float | None:
+    return _float(member.get("reward_gain")) if member.get("arm") == "affine" else None
 
 
 def agent_row(config: Mapping[str, Any], actor: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -257,6 +264,7 @@ def trial_row(
         "source_run_id": _str(m.get("source_run_id")),
         "source_trial_id": _str(m.get("source_trial_id")),
         "reward_shift": _reward_shift(m),
+        "reward_gain": _reward_gain(m),
         "learn_started_at": _float(last.get("learn_started_at")),
         "received_at": _float(last.get("received_at")),
         "worker_pid": _int(last.get("worker_pid")),

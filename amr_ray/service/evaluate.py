@@ -2,7 +2,7 @@
 
     amr-ray evaluate RESULTS [--generation N] [--top K] [--seeds N] [--measure M] [--env ENV]
                              [--seed S] [--storage URI] [--name NAME] [--resume] [--local]
-                             [--shifts C1,C2,... [--selection-seeds M]]
+                             [--shifts C1,C2,... [--selection-seeds M]] [--affine] [--realised]
                              [--set key.path=value ...]
 
 The top-K genomes of one generation of the source run (default: its last complete one) by a
@@ -11,7 +11,8 @@ N trial seeds the source never used, each seed also with a baseline, a random ge
 like generation 0) and, per genome, a constant reward shift equal to the mean beta*A that
 genome produced in its source trial (`analysis/evaluation.py` has the plan). `--shifts`
 adds a sweep of constant shifts, chosen on M selection seeds of its own and confirmed on the
-N seeds. `--env` runs them on another environment (transfer).
+N seeds; `--affine` and `--realised` add controls fitted to each genome's source trial.
+`--env` runs them on another environment (transfer).
 
 It is an ordinary amr-ray experiment, made by the same machinery as `amr-ray run`: one agent
 per trial on one CPU, every trial in the results store exactly once, resumable (`--resume`,
@@ -74,6 +75,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         help="the sweep's selection seeds (default: controls.selection_seeds, 10)",
+    )
+    p.add_argument(
+        "--affine",
+        action="store_const",
+        const=True,
+        default=None,
+        help="add r' = (1 + k) r + c per genome, (k, c) fitted to its source trial",
+    )
+    p.add_argument(
+        "--realised",
+        action="store_const",
+        const=True,
+        default=None,
+        help="add each genome's per-episode mean beta*A (source trial) replayed as a shift",
     )
     # argparse reads a value like "-3,-2" as an option unless it looks like a negative number
     p._negative_number_matcher = _NEGATIVE_LIST
@@ -192,6 +207,17 @@ def _source(
     return info, config, trials, complete
 
 
+def _source_episodes(results: str, population: str | None, trial_ids: list[str]) -> Any:
+    """The source run's episodes/ rows of these trials (the logged trials of the genomes)."""
+    from amr_ray.results.query import Results
+
+    res = Results.open(results, population=population)
+    try:
+        return res.episodes(trial_ids=trial_ids)
+    finally:
+        res.close()
+
+
 def _sized(data: dict[str, Any], spec: Any) -> dict[str, Any]:
     """The GA section of an evaluate run: one generation of exactly the plan's trials."""
     n = len(spec.seeds)
@@ -203,6 +229,10 @@ def _sized(data: dict[str, Any], spec: Any) -> dict[str, Any]:
         parents=2,
         elites=0,
     )
+    # the plan's fitness (what the shift sweep chooses on) is raw: an arm's augmented score
+    # holds its own shift, so 'augmented' would choose the largest shift
+    if ga.get("fitness") == "augmented":
+        ga["fitness"] = "score"
     return {**data, "ga": ga}
 
 
@@ -212,7 +242,12 @@ def _absolute(storage: str) -> str:
 
 def plan_new(args: argparse.Namespace) -> Evaluation:
     """A new evaluation of the run at `args.results` (ConfigError: one line)."""
-    from amr_ray.analysis.evaluation import PlanError, plan_spec
+    from amr_ray.analysis.evaluation import (
+        LOGGED_CONTROLS,
+        PlanError,
+        plan_spec,
+        with_logged_controls,
+    )
 
     population = getattr(args, "population", None)
     info, src_config, trials, complete = _source(args.results, population)
@@ -247,6 +282,15 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             shifts=cfg.controls.shifts,
             selection_seeds=cfg.controls.selection_seeds,
         )
+        logged = [c for c in LOGGED_CONTROLS if getattr(cfg.controls, c)]
+        if logged:
+            spec = with_logged_controls(
+                spec,
+                _source_episodes(info.uri, population, [g.trial_id for g in spec.genomes]),
+                logged,
+                run_episodes=cfg.agent.episodes,
+                reward_scale=src.agent.reward_scale,
+            )
     except PlanError as e:
         raise ConfigError(f"config error: {e}") from None
     cfg = from_dict(_sized(to_dict(cfg), spec))
@@ -269,7 +313,12 @@ def _controls(controls: Mapping[str, Any], args: argparse.Namespace) -> dict[str
 
 
 # command line option (argparse dest) -> controls.<field>
-_CONTROL_OPTIONS = {"shifts": "shifts", "selection_seeds": "selection_seeds"}
+_CONTROL_OPTIONS = {
+    "shifts": "shifts",
+    "selection_seeds": "selection_seeds",
+    "affine": "affine",
+    "realised": "realised",
+}
 
 
 def _eval_name(source: str, population: str | None) -> str:
@@ -278,7 +327,9 @@ def _eval_name(source: str, population: str | None) -> str:
 
 
 # options that define the plan: on --resume they must be absent or equal to the recorded ones
-_PLAN_OPTIONS = ("generation", "top", "seeds", "measure", "shifts", "selection_seeds")
+_PLAN_OPTIONS = (
+    "generation", "top", "seeds", "measure", "shifts", "selection_seeds", "affine", "realised",
+)  # fmt: skip
 
 
 def plan_resume(args: argparse.Namespace, manifest: Mapping[str, Any]) -> Evaluation:
@@ -297,6 +348,7 @@ def plan_resume(args: argparse.Namespace, manifest: Mapping[str, Any]) -> Evalua
         "measure": spec.measure,
         "shifts": list(spec.shifts),
         "selection_seeds": len(spec.selection_seeds) if spec.shifts else None,
+        **{c: c in spec.controls for c in ("affine", "realised")},
     }
     changed = [
         f"--{k.replace('_', '-')}"
@@ -387,7 +439,8 @@ def describe(ev: Evaluation) -> Sequence[str]:
         f"amr-ray: {'resuming' if ev.manifest else 'starting'} evaluation {ev.cfg.name!r} of run"
         f" {ev.source.get('name')!r} (run_id {s.source_run_id}) on {ev.cfg.env}: generation"
         f" {s.generation}, top {len(s.genomes)} by {s.measure}, {len(s.seeds)} fresh seeds"
-        f" x (AMR + shift per genome, baseline, random{', best shift' if s.shifts else ''})"
+        f" x (AMR + shift{''.join(' + ' + c for c in s.controls)} per genome, baseline,"
+        f" random{', best shift' if s.shifts else ''})"
         + (
             f" + {len(s.shifts)} shifts x {len(s.selection_seeds)} selection seeds"
             if s.shifts
@@ -396,7 +449,13 @@ def describe(ev: Evaluation) -> Sequence[str]:
         + f" = {s.trials} trials of {ev.cfg.agent.episodes} episodes",
         *(
             f"amr-ray:   genome #{g.rank} {g.trial_id} ({s.measure} {g.value:.2f},"
-            f" reward shift {g.reward_shift:+.4f}/step)"
+            f" reward shift {g.reward_shift:+.4f}/step"
+            + (
+                f", affine k {g.affine_gain:+.4f} c {g.affine_shift:+.4f}"
+                if g.affine_gain is not None and g.affine_shift is not None
+                else ""
+            )
+            + ")"
             for g in s.genomes
         ),
     ]

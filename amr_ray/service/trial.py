@@ -31,6 +31,7 @@ from typing import Any
 from ray import tune
 
 from amr_ray.config import ExperimentConfig, FaultRule, from_dict
+from amr_ray.learner.controls import RewardControl
 from amr_ray.learner.ddpg import AgentRun
 from amr_ray.service.checkpoints import Checkpoints, checkpoints_uri
 from amr_ray.threads import single_thread
@@ -103,6 +104,7 @@ def _new_run(exp: ExperimentConfig, member: dict[str, Any]) -> AgentRun:
     return AgentRun(
         exp.env, exp.agent, exp.amr, member["genome"], member["seed"],
         eval_seed=exp.seed, reward_shift=float(member.get("reward_shift") or 0.0),
+        control=RewardControl.of_member(member),
     )  # fmt: skip
 
 

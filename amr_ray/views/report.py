@@ -407,9 +407,23 @@ def _spec_line(spec: dict[str, Any], source: dict[str, Any] | None) -> str:
 def _genome_lines(spec: dict[str, Any]) -> list[str]:
     return [
         f"genome #{g['rank']} {g['trial_id']}: source {spec.get('measure')} {g['value']:.2f},"
-        f" reward shift {g['reward_shift']:+.4f} per step"
+        f" reward shift {g['reward_shift']:+.4f} per step" + _fitted(g)
         for g in spec.get("genomes") or []
     ]
+
+
+def _fitted(g: dict[str, Any]) -> str:
+    """The controls fitted to a genome's source trial (affine k, c; realised offsets)."""
+    out = ""
+    if g.get("affine_gain") is not None:
+        out += f"; affine r' = (1 {g['affine_gain']:+.4f}) r {g['affine_shift']:+.4f}"
+    offsets = g.get("offsets") or []
+    if offsets:
+        out += (
+            f"; realised offset per episode {min(offsets):+.4f} .. {max(offsets):+.4f}"
+            f" (first {offsets[0]:+.4f}, last {offsets[-1]:+.4f})"
+        )
+    return out
 
 
 def _control_lines(h: dict[str, Any]) -> list[str]:
