@@ -154,6 +154,18 @@ class AMRConfig(_Section):
     beta: float = 1.0
     # Which entropy feature: softmax entropy of the raw observation (SPEC §2).
     entropy: Literal["softmax"] = "softmax"
+    # Features (names delta, r, hs, hs2 = |delta|, r, H(s), H(s'), or indices 0-3) that the
+    # AMR network gets as their running mean over the trial's transitions so far, the current
+    # one included, instead of their value: how much of the effect each input carries. Read
+    # as indices, sorted. Empty (the paper): none.
+    freeze: list[int | str] = Field(default_factory=list)
+
+    @field_validator("freeze")
+    @classmethod
+    def _features(cls, v: list[int | str]) -> list[int | str]:
+        from amr_ray.learner.features import feature_index
+
+        return sorted({feature_index(f) for f in v})
 
 
 class ControlsConfig(_Section):
@@ -164,6 +176,9 @@ class ControlsConfig(_Section):
     # confirmed on the evaluation's own seeds (empty: no sweep).
     shifts: list[float] = Field(default_factory=list)
     selection_seeds: int = Field(10, ge=1)
+    # One arm per feature listed (names or indices, as amr.freeze): each genome with that
+    # feature frozen at its running mean.
+    freeze: list[int | str] = Field(default_factory=list)
     # Controls fitted to each genome's logged (source) trial: r' = (1 + k) r + c by least
     # squares of beta*A on r; and its per-episode mean beta*A replayed as a shift.
     affine: bool = False
@@ -177,6 +192,13 @@ class ControlsConfig(_Section):
         if len(set(v)) != len(v):
             raise ValueError("values must be distinct")
         return v
+
+    @field_validator("freeze")
+    @classmethod
+    def _features(cls, v: list[int | str]) -> list[int | str]:
+        from amr_ray.learner.features import feature_index
+
+        return sorted({feature_index(f) for f in v})
 
 
 class RayConfig(_Section):

@@ -13,7 +13,7 @@ from amr_ray.analysis import compare
 from amr_ray.analysis import evaluation as ev
 from amr_ray.config import AgentConfig, AMRConfig
 from amr_ray.evolution.genetics import Member
-from amr_ray.learner.controls import RewardControl
+from amr_ray.learner.controls import FeatureFreeze, RewardControl
 from amr_ray.learner.ddpg import AgentRun
 from amr_ray.views import report
 
@@ -248,3 +248,126 @@ def test_logged_control_contrasts_pair_per_genome() -> None:
     assert by[("g002-amr-01", "amr", "realised")].mean_diff == pytest.approx(-8)
     assert by[(GENOME, "amr", "affine")].labels["contrast"] == "AMR - affine"
     assert all(by[(g, a, b)].n == len(SEEDS) for g, a, b in by if g is not None)
+
+
+# --- amr.freeze (learner/controls.py FeatureFreeze) ----------------------------------------
+def test_a_frozen_feature_is_its_running_mean_including_the_current_one() -> None:
+    f = FeatureFreeze([1, 3])
+    xs = np.array([[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0], [0.5, -8.0, 1.5, 0.0]])
+    got = np.array([f.features(x) for x in xs])
+    np.testing.assert_array_equal(got[:, [0, 2]], xs[:, [0, 2]])  # the others as they are
+    np.testing.assert_allclose(got[:, 1], [2.0, 4.0, 0.0])  # running means of 2, 6, -8
+    np.testing.assert_allclose(got[:, 3], [4.0, 6.0, 4.0])
+    assert f.count == 3 and list(f.sums) == list(xs.sum(axis=0))
+
+
+FREEZE_CFG = AgentConfig(episodes=2, max_episode_steps=40, learning_starts=10_000, eval_every=0)
+FREEZE_GENOME = np.random.default_rng(5).uniform(-1, 1, 25)
+
+
+def test_a_frozen_run_feeds_the_network_the_running_mean() -> None:
+    """Without learning the networks stay as initialised and every arm sees the same
+    transitions, so the A stored by the frozen run can be recomputed by hand."""
+    from amr_ray.learner import kernels
+    from amr_ray.learner.amr import augmentation, features
+
+    base = AgentRun("Pendulum-v1", FREEZE_CFG, AMRConfig(), None, 9)
+    frozen = AgentRun("Pendulum-v1", FREEZE_CFG, AMRConfig(freeze=["r"]), FREEZE_GENOME, 9)
+    list(base), list(frozen)
+    ag, rb = frozen.agent, base.agent.replay
+    n = len(rb)
+    assert n == 80 and ag.frozen is not None and ag.frozen.count == n
+    xs = np.array([
+        features(
+            kernels.td_error(ag.actor_target, ag.critic, ag.critic_target, rb.obs[t],
+                             rb.actions[t], float(rb.rewards[t, 0]), rb.next_obs[t],
+                             float(rb.terminated[t, 0]), FREEZE_CFG.actor_hidden,
+                             FREEZE_CFG.critic_hidden, ag.low, ag.high, FREEZE_CFG.gamma),
+            float(rb.rewards[t, 0]), rb.obs[t], rb.next_obs[t],
+        )
+        for t in range(n)
+    ])  # fmt: skip
+    fed = xs.copy()
+    fed[:, 1] = np.cumsum(xs[:, 1]) / np.arange(1, n + 1)
+    expected = [augmentation(FREEZE_GENOME, x) for x in fed]
+    np.testing.assert_allclose(
+        ag.replay.rewards[:n, 0] - rb.rewards[:n, 0], expected, rtol=0, atol=1e-9
+    )
+    plain = AgentRun("Pendulum-v1", FREEZE_CFG, AMRConfig(), FREEZE_GENOME, 9)
+    list(plain)
+    assert not np.allclose(plain.agent.replay.rewards[:n], ag.replay.rewards[:n])  # it bites
+
+
+def test_without_freeze_a_run_is_bit_identical() -> None:
+    """freeze empty takes the fused kernel as before; and the frozen path with nothing frozen
+    computes the very same bits (so a frozen arm differs in the frozen inputs only)."""
+    cfg = AgentConfig(episodes=3, max_episode_steps=50, learning_starts=64, buffer_size=500,
+                      eval_every=0)  # fmt: skip
+    runs = []
+    for amr, hook in ((AMRConfig(), False), (AMRConfig(freeze=[]), False), (AMRConfig(), True)):
+        run = AgentRun("Pendulum-v1", cfg, amr, FREEZE_GENOME, 4)
+        assert run.agent.frozen is None
+        if hook:
+            run.agent.frozen = FeatureFreeze([])
+        list(run)
+        runs.append(run)
+    for run in runs[1:]:
+        np.testing.assert_array_equal(run.agent.replay.rewards, runs[0].agent.replay.rewards)
+        np.testing.assert_array_equal(run.agent.actor, runs[0].agent.actor)
+        np.testing.assert_array_equal(run.agent.critic, runs[0].agent.critic)
+        assert run.result().fitness == runs[0].result().fitness
+
+
+def test_a_frozen_run_restores_its_running_means_from_a_checkpoint() -> None:
+    amr = AMRConfig(freeze=[0, 2])
+    full = AgentRun("Pendulum-v1", FREEZE_CFG, amr, FREEZE_GENOME, 3)
+    list(full)
+    part = AgentRun("Pendulum-v1", FREEZE_CFG, amr, FREEZE_GENOME, 3)
+    part.run_episode()
+    state = part.state_dict()
+    resumed = AgentRun("Pendulum-v1", FREEZE_CFG, amr, FREEZE_GENOME, 3)
+    resumed.load_state_dict(state)
+    list(resumed)
+    np.testing.assert_array_equal(resumed.agent.replay.rewards, full.agent.replay.rewards)
+    assert resumed.agent.frozen.count == full.agent.frozen.count == 80
+    with pytest.raises(ValueError, match="freeze"):
+        AgentRun(
+            "Pendulum-v1", FREEZE_CFG, AMRConfig(freeze=[1]), FREEZE_GENOME, 3
+        ).load_state_dict(state)
+
+
+def test_freeze_arms_in_the_plan_and_the_store() -> None:
+    from amr_ray.evolution.genetics import Arm
+    from amr_ray.learner.amr import N_FEATURES
+    from amr_ray.learner.features import FEATURE_NAMES
+    from amr_ray.results.schema import ARMS, parse_member_key
+    from tests.test_evaluation_plan import source_trials
+
+    assert len(FEATURE_NAMES) == N_FEATURES  # the names are amr.py's features, in order
+    assert set(ARMS) == set(Arm.__args__) == set(ev.EVAL_ARMS)  # one arm list, three views
+    spec = ev.plan_spec(source_trials(), top=2, seeds=3, seed=2, freeze=["hs2", 1, "r"])
+    assert spec.freeze == (1, 3) and spec.trials == 4 * 2 * 3 + 2 * 3
+    frozen = [m for m in ev.build_members(spec) if m.freeze]
+    assert sorted({m.arm for m in frozen}) == ["freeze_hs2", "freeze_r"]
+    for m in frozen:
+        g = spec.genomes[m.member // 3]
+        assert m.genome == g.genome and m.source_trial_id == g.trial_id
+        assert m.seed == spec.seeds[m.member % 3] and m.freeze == (
+            (1,) if m.arm == "freeze_r" else (3,)
+        )
+        assert parse_member_key(m.key) == (0, m.arm, m.member)
+    assert ev.EvaluationSpec.from_dict(json.loads(json.dumps(spec.to_dict()))) == spec
+    with pytest.raises(ev.PlanError, match="--freeze"):
+        ev.plan_spec(source_trials(), freeze=["entropy"])
+
+
+def test_a_freeze_member_runs_with_its_own_amr_freeze() -> None:
+    from amr_ray.config import from_dict
+    from amr_ray.service.trial import _new_run
+
+    exp = from_dict({"env": "Pendulum-v1", "agent": {"episodes": 1, "max_episode_steps": 5}})
+    member = {"genome": list(FREEZE_GENOME), "seed": 1, "freeze": [2]}
+    run = _new_run(exp, member)
+    assert run.agent.frozen is not None and list(run.agent.frozen.frozen) == [2]
+    assert _new_run(exp, {**member, "freeze": []}).agent.frozen is None
+    run.close()

@@ -188,3 +188,17 @@ def test_logged_controls_are_fitted_to_the_source_trials(source: Path, tmp_path:
 def test_an_augmented_source_is_evaluated_on_raw_fitness(source: Path) -> None:
     ev = evaluate.resolve(_args(str(source), "--set", "ga.fitness=augmented", "--shifts", "1,2"))
     assert ev.cfg.ga.fitness == "score"  # the sweep must not choose on r' (it holds the shift)
+
+
+def test_freeze_arms_from_the_command_line(source: Path, tmp_path: Path) -> None:
+    ev = evaluate.resolve(_args(str(source), "--top", "1", "--seeds", "3", "--freeze", "hs2,0"))
+    assert ev.spec.freeze == (0, 3) and ev.cfg.controls.freeze == [0, 3]
+    assert ev.cfg.amr.freeze == []  # the AMR arm itself is the source's
+    every = evaluate.resolve(_args(str(source), "--name", "all4", "--freeze", "all"))
+    assert every.spec.freeze == (0, 1, 2, 3)
+    with pytest.raises(SystemExit):
+        _args(str(source), "--freeze", "entropy")
+    evaluate._write_manifest(ev)
+    assert evaluate.resolve(_args(str(source), "--resume", "--freeze", "delta,hs2")).spec == ev.spec
+    with pytest.raises(ConfigError, match="--freeze"):
+        evaluate.resolve(_args(str(source), "--resume", "--freeze", "r"))

@@ -91,7 +91,7 @@ def test_contract_config_barrier_and_finish() -> None:
         assert set(cfg["member"]) == {
             "key", "generation", "member", "arm", "genome", "seed", "parent_ids",
             "mutated_genes", "population", "source_run_id", "source_trial_id", "reward_shift",
-            "reward_gain", "episode_shifts",
+            "reward_gain", "episode_shifts", "freeze",
         }  # fmt: skip
         assert len(cfg["member"]["genome"]) == 25
         json.dumps(cfg, allow_nan=False)

@@ -16,7 +16,8 @@ return, `eval_auc` = the mean over all evaluation points (area under the evaluat
   random (the evolved genome vs a random draw), AMR - best shift (of a sweep, on the
   confirmation seeds only), AMR - affine and affine - baseline (r' = (1 + k) r + c fitted to
   the genome), AMR - realised offset and realised offset - baseline (its per-episode offset
-  replayed), and once for the run random - baseline and best shift - baseline.
+  replayed), AMR - <input> frozen (what that AMR input's variation carries), and once for
+  the run random - baseline and best shift - baseline.
   A contrast with no rows (a control the run did not have) is left out.
 """
 
@@ -28,8 +29,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from amr_ray.analysis.evaluation import FREEZE_ARMS
 from amr_ray.analysis.stats import MIN_N, PairedComparison, paired_comparison, with_holm
 from amr_ray.evolution.genetics import FITNESS_FIELDS
+from amr_ray.learner.features import FEATURE_LABELS
 
 # ga.fitness name -> trials/ column. Comparisons are on raw returns only, whatever the GA
 # selected on: the augmented score contains the AMR's own output (SPEC §3b).
@@ -50,6 +53,7 @@ GENOME_CONTRASTS: tuple[tuple[str, str], ...] = (
     ("affine", "baseline"),
     ("amr", "realised"),
     ("realised", "baseline"),
+    *(("amr", arm) for arm in FREEZE_ARMS),
 )
 RUN_CONTRASTS: tuple[tuple[str, str], ...] = (("random", "baseline"), ("bestshift", "baseline"))
 ARM_LABELS = {
@@ -61,6 +65,7 @@ ARM_LABELS = {
     "bestshift": "best shift",
     "affine": "affine",
     "realised": "realised offset",
+    **{arm: f"{label} frozen" for arm, label in zip(FREEZE_ARMS, FEATURE_LABELS, strict=True)},
 }
 SELECTION_BIAS_NOTE = (
     "selection-biased: the GA selected these genomes on the same noisy runs, and the "

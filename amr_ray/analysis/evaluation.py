@@ -25,6 +25,9 @@ used, and lays out one generation of members, all on those N seeds:
 - 'realised': plain DDPG with r' = r + o_k[e] per genome and seed (member k*N + s), o_k[e] =
               genome k's mean beta*A in episode e of its logged trial: its offset as it
               actually varied over learning, replayed.
+- 'freeze_<f>': genome k with AMR input f (amr.freeze, learner/features.py) at its running
+              mean within the trial, per genome and seed (member k*N + s): AMR - freeze_f is
+              what input f's variation carries of genome k's effect.
 
 The logged trial of a genome is its source trial: its episodes/ rows (return, augmented
 return, steps) are what the GA run logged anyway, so these controls cost no extra run. The
@@ -59,10 +62,14 @@ from amr_ray.evolution.genetics import (
     member_key,
     random_genome,
 )
+from amr_ray.learner.features import FEATURE_NAMES, feature_index
 
 MEASURES = FITNESS_FIELDS  # ga.fitness name -> trials/ column
-EVAL_ARMS = ("amr", "baseline", "random", "shift", "sweep", "bestshift", "affine", "realised")
 LOGGED_CONTROLS = ("affine", "realised")  # the controls fitted to a genome's logged trial
+FREEZE_ARMS = tuple(f"freeze_{name}" for name in FEATURE_NAMES)
+EVAL_ARMS = (
+    "amr", "baseline", "random", "shift", "sweep", "bestshift", *LOGGED_CONTROLS, *FREEZE_ARMS,
+)  # fmt: skip
 STATE_VERSION = 1
 
 
@@ -122,6 +129,7 @@ class EvaluationSpec:
     shifts: tuple[float, ...] = ()  # the sweep's constant shifts (empty: no sweep)
     selection_seeds: tuple[int, ...] = ()  # the sweep's M seeds, disjoint from `seeds`
     controls: tuple[str, ...] = ()  # of LOGGED_CONTROLS, in that order
+    freeze: tuple[int, ...] = ()  # AMR inputs with a freeze arm each (sorted indices)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -137,6 +145,7 @@ class EvaluationSpec:
             "shifts": list(self.shifts),
             "selection_seeds": list(self.selection_seeds),
             "controls": list(self.controls),
+            "freeze": list(self.freeze),
         }
 
     @classmethod
@@ -154,15 +163,16 @@ class EvaluationSpec:
             shifts=tuple(float(c) for c in d.get("shifts") or ()),
             selection_seeds=tuple(int(s) for s in d.get("selection_seeds") or ()),
             controls=tuple(str(c) for c in d.get("controls") or ()),
+            freeze=tuple(int(i) for i in d.get("freeze") or ()),
         )
 
     @property
     def trials(self) -> int:
         """Trials of the plan: K*N amr + N baseline + N random + K*N shift, and with a sweep
-        V*M sweep + N bestshift, and K*N per logged control."""
+        V*M sweep + N bestshift, and K*N per logged control and per frozen input."""
         k, n = len(self.genomes), len(self.seeds)
         sweep = len(self.shifts) * len(self.selection_seeds) + (n if self.shifts else 0)
-        return (2 + len(self.controls)) * k * n + 2 * n + sweep
+        return (2 + len(self.controls) + len(self.freeze)) * k * n + 2 * n + sweep
 
 
 # -- choosing ----------------------------------------------------------------------------
@@ -282,11 +292,16 @@ def plan_spec(
     population: str | None = None,
     shifts: Sequence[float] = (),
     selection_seeds: int = 10,
+    freeze: Sequence[int | str] = (),
 ) -> EvaluationSpec:
     """The spec of a held-out re-run of `trials` (one run's trials/ rows)."""
     if trials.empty:
         raise PlanError("RESULTS: the source run has no trials")
     values = check_shifts(shifts, selection_seeds)
+    try:
+        frozen = tuple(sorted({feature_index(f) for f in freeze}))
+    except ValueError as e:
+        raise PlanError(f"--freeze: {e}") from None
     m = selection_seeds if values else 0
     g = default_generation(trials, complete) if generation is None else int(generation)
     genomes = pick_genomes(trials, g, top, measure, reward_scale)
@@ -311,6 +326,7 @@ def plan_spec(
         population=population,
         shifts=values,
         selection_seeds=tuple(drawn[seeds:]),
+        freeze=frozen,
     )
 
 
@@ -447,7 +463,7 @@ def with_logged_controls(
 def build_members(spec: EvaluationSpec) -> list[Member]:
     """The members of the plan that depend on no fitness: sweep (v, s) first (the best
     shift waits for them), amr (k, s), baseline (s), random (s), shift (k, s), then each
-    logged control (k, s)."""
+    logged control (k, s), then each frozen input (k, s)."""
     n = len(spec.seeds)
     common = _common(spec)
     out: list[Member] = sweep_members(spec)
@@ -519,6 +535,22 @@ def build_members(spec: EvaluationSpec) -> list[Member]:
                         reward_shift=(g.affine_shift or 0.0) if control == "affine" else 0.0,
                         reward_gain=(g.affine_gain or 0.0) if control == "affine" else 0.0,
                         episode_shifts=g.offsets if control == "realised" else (),
+                        **common,
+                    )
+                )
+    for i in spec.freeze:
+        for g in spec.genomes:
+            for s, trial_seed in enumerate(spec.seeds):
+                j = g.rank * n + s
+                out.append(
+                    Member(
+                        key=member_key(0, FREEZE_ARMS[i], j),
+                        member=j,
+                        arm=FREEZE_ARMS[i],  # type: ignore[arg-type]  # genetics.Arm has them
+                        genome=g.genome,
+                        seed=trial_seed,
+                        source_trial_id=g.trial_id,
+                        freeze=(i,),
                         **common,
                     )
                 )

@@ -36,9 +36,13 @@ SEED_BOUND = 2**31  # trial seeds are ints in [0, 2**31)
 
 # 'random' (a random genome drawn like generation 0), 'shift' (plain DDPG with a constant
 # reward shift), 'sweep' and 'bestshift' (a sweep of shifts and its chosen value), 'affine'
-# (r' = (1 + k) r + c) and 'realised' (a genome's per-episode offset replayed) are the
-# controls of an `amr-ray evaluate` run (analysis/evaluation.py).
-Arm = Literal["amr", "baseline", "random", "shift", "sweep", "bestshift", "affine", "realised"]
+# (r' = (1 + k) r + c), 'realised' (a genome's per-episode offset replayed) and
+# 'freeze_<feature>' (a genome with that input at its running mean, learner/features.py) are
+# the controls of an `amr-ray evaluate` run (analysis/evaluation.py).
+Arm = Literal[
+    "amr", "baseline", "random", "shift", "sweep", "bestshift", "affine", "realised",
+    "freeze_delta", "freeze_r", "freeze_hs", "freeze_hs2",
+]  # fmt: skip
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -69,6 +73,7 @@ class Member:
     reward_shift: float = 0.0  # 'shift', 'sweep', 'bestshift', 'affine': r' = r + reward_shift
     reward_gain: float = 0.0  # 'affine': r' = (1 + reward_gain) r + reward_shift
     episode_shifts: tuple[float, ...] = ()  # 'realised': r' = r + episode_shifts[episode]
+    freeze: tuple[int, ...] = ()  # 'freeze_*': the AMR's inputs at their running mean
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -86,6 +91,7 @@ class Member:
             "reward_shift": self.reward_shift,
             "reward_gain": self.reward_gain,
             "episode_shifts": list(self.episode_shifts),
+            "freeze": list(self.freeze),
         }
 
     @classmethod
@@ -108,6 +114,7 @@ class Member:
             reward_shift=float(d.get("reward_shift") or 0.0),
             reward_gain=float(d.get("reward_gain") or 0.0),
             episode_shifts=tuple(float(v) for v in d.get("episode_shifts") or ()),
+            freeze=tuple(int(i) for i in d.get("freeze") or ()),
         )
 
 

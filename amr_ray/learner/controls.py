@@ -1,6 +1,9 @@
-"""Reward controls of `amr-ray evaluate` (issue 16): what plain DDPG learns from in place of
-the reward it sees, so that an evolved AMR can be compared with a transform of the reward
-that has no state or transition in it.
+"""Controls of `amr-ray evaluate` (issue 16) inside the learner, as hooks `DDPGAgent` takes:
+without one, its arithmetic is untouched.
+
+`RewardControl`: what plain DDPG learns from in place of the reward it sees, so that an
+evolved AMR can be compared with a transform of the reward that has no state or transition
+in it:
 
     r' = (1 + gain) * r + shift_e        (then + beta*A + reward_shift as always)
 
@@ -9,8 +12,10 @@ that has no state or transition in it.
 - the realised offset: `episode_shifts[e]` = the genome's mean beta*A in episode e of its
   logged trial, replayed as a time-varying shift.
 
-`r` is the reward as the agent sees it (the env's times agent.reward_scale). The object is
-handed to `DDPGAgent` as a hook: without one, the agent's arithmetic is untouched.
+`r` is the reward as the agent sees it (the env's times agent.reward_scale).
+
+`FeatureFreeze` (amr.freeze): AMR inputs replaced by their running mean within the trial, so
+that each input's share of an AMR's effect can be measured.
 """
 
 from __future__ import annotations
@@ -19,6 +24,11 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
+
+from amr_ray.learner import kernels
+from amr_ray.learner.amr import N_FEATURES, augmentation, features
 
 
 @dataclass(frozen=True)
@@ -55,3 +65,54 @@ class RewardControl:
         if gain == 0.0 and not shifts:
             return None
         return cls(gain=gain, episode_shifts=shifts)
+
+
+class FeatureFreeze:
+    """amr.freeze: the AMR network gets features `frozen` (indices of x = [|delta|, r, H(s),
+    H(s')]) as their running mean over the trial's transitions so far, the current one
+    included (so the first transition sees its own value), and the others as they are. The
+    sums run over every transition the agent observed, in order; they are part of the
+    agent's state (checkpoints)."""
+
+    def __init__(self, frozen: list[int] | tuple[int, ...]) -> None:
+        self.frozen = np.asarray(sorted(set(frozen)), dtype=np.intp)
+        self.sums = np.zeros(N_FEATURES)
+        self.count = 0
+
+    def features(self, x: np.ndarray) -> np.ndarray:
+        """Record x (the transition's real features) and return what the network gets."""
+        self.count += 1
+        self.sums += x
+        out = x.copy()
+        out[self.frozen] = self.sums[self.frozen] / self.count
+        return out
+
+    def augmentation(
+        self,
+        genome: np.ndarray,
+        nets: tuple[np.ndarray, np.ndarray, np.ndarray],
+        s: np.ndarray,
+        a: np.ndarray,
+        r: float,
+        s2: np.ndarray,
+        terminated: bool,
+        ha: int,
+        hc: int,
+        low: np.ndarray,
+        high: np.ndarray,
+        gamma: float,
+    ) -> float:
+        """A of one transition with the frozen features: amr.transition_augmentation in its
+        parts (the same compiled TD error, features and network)."""
+        actor_t, critic, critic_t = nets
+        delta = kernels.td_error(
+            actor_t, critic, critic_t, s, a, r, s2, float(terminated), ha, hc, low, high, gamma
+        )
+        return float(augmentation(genome, self.features(features(delta, r, s, s2))))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"sums": self.sums.copy(), "count": self.count}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.sums[:] = state["sums"]
+        self.count = int(state["count"])

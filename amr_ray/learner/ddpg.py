@@ -43,7 +43,7 @@ import numpy as np
 from amr_ray.config import AgentConfig, AMRConfig
 from amr_ray.learner import kernels
 from amr_ray.learner.amr import GENOME_SIZE, check_genome, transition_augmentation
-from amr_ray.learner.controls import RewardControl
+from amr_ray.learner.controls import FeatureFreeze, RewardControl
 from amr_ray.learner.evaluate import (
     SEED_SPLIT,
     EvalRecord,
@@ -92,6 +92,8 @@ class DDPGAgent:
         self.control = control  # an evaluate control's transform of r (learner/controls.py)
         self.control_episode = 0  # the episode the control's transitions belong to
         self.genome = None if genome is None else check_genome(genome)
+        # amr.freeze: inputs of the AMR at their running mean (learner/controls.py)
+        self.frozen = FeatureFreeze(amr.freeze) if amr.freeze and genome is not None else None
         self.rng = rng
         self.low = np.ascontiguousarray(low, dtype=np.float64)
         self.high = np.ascontiguousarray(high, dtype=np.float64)
@@ -122,6 +124,12 @@ class DDPGAgent:
         if self.genome is None:
             return 0.0
         cfg = self.cfg
+        if self.frozen is not None:
+            return self.frozen.augmentation(
+                self.genome, (self.actor_target, self.critic, self.critic_target),
+                s, a, r, s2, terminated,
+                cfg.actor_hidden, cfg.critic_hidden, self.low, self.high, cfg.gamma,
+            )  # fmt: skip
         return transition_augmentation(
             self.genome, self.actor_target, self.critic, self.critic_target,
             s, a, r, s2, float(terminated),
@@ -176,6 +184,7 @@ class DDPGAgent:
             "updates": self.updates,
             "replay": self.replay.state_dict(),
             "rng": self.rng.bit_generator.state,
+            **({"frozen": self.frozen.state_dict()} if self.frozen is not None else {}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -186,6 +195,8 @@ class DDPGAgent:
         self.updates = int(state["updates"])
         self.replay.load_state_dict(state["replay"])
         self.rng.bit_generator.state = state["rng"]
+        if self.frozen is not None:
+            self.frozen.load_state_dict(state["frozen"])
 
 
 @dataclass(frozen=True)
@@ -417,6 +428,7 @@ class AgentRun:
             "genome_size": 0 if agent.genome is None else GENOME_SIZE,
             "reward_shift": agent.reward_shift,
             "control": None if agent.control is None else agent.control.to_dict(),
+            "freeze": [] if agent.frozen is None else agent.frozen.frozen.tolist(),
         }
 
     def state_dict(self) -> dict[str, Any]:

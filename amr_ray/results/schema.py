@@ -22,6 +22,8 @@ from typing import Final
 
 import pyarrow as pa
 
+from amr_ray.learner.features import FEATURE_NAMES
+
 SCHEMA_VERSION: Final = 1
 
 TRIALS: Final = "trials"
@@ -33,7 +35,11 @@ RUN_MANIFEST: Final = "run.json"
 STATUS: Final = "status.json"
 
 # all but the first two: the controls of `amr-ray evaluate` (analysis/evaluation.py)
-ARMS: Final = ("amr", "baseline", "random", "shift", "sweep", "bestshift", "affine", "realised")
+FREEZE_ARMS: Final = tuple(f"freeze_{name}" for name in FEATURE_NAMES)  # one per AMR input
+ARMS: Final = (
+    "amr", "baseline", "random", "shift", "sweep", "bestshift", "affine", "realised",
+    *FREEZE_ARMS,
+)  # fmt: skip
 # arms whose trials run plain DDPG with a constant reward shift (the reward_shift column;
 # 'affine': its c, and reward_gain its k)
 SHIFT_ARMS: Final = ("shift", "sweep", "bestshift", "affine")

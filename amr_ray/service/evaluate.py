@@ -3,6 +3,7 @@
     amr-ray evaluate RESULTS [--generation N] [--top K] [--seeds N] [--measure M] [--env ENV]
                              [--seed S] [--storage URI] [--name NAME] [--resume] [--local]
                              [--shifts C1,C2,... [--selection-seeds M]] [--affine] [--realised]
+                             [--freeze F1,F2,...|all]
                              [--set key.path=value ...]
 
 The top-K genomes of one generation of the source run (default: its last complete one) by a
@@ -11,7 +12,8 @@ N trial seeds the source never used, each seed also with a baseline, a random ge
 like generation 0) and, per genome, a constant reward shift equal to the mean beta*A that
 genome produced in its source trial (`analysis/evaluation.py` has the plan). `--shifts`
 adds a sweep of constant shifts, chosen on M selection seeds of its own and confirmed on the
-N seeds; `--affine` and `--realised` add controls fitted to each genome's source trial.
+N seeds; `--affine` and `--realised` add controls fitted to each genome's source trial;
+`--freeze` an arm per AMR input with that input at its running mean.
 `--env` runs them on another environment (transfer).
 
 It is an ordinary amr-ray experiment, made by the same machinery as `amr-ray run`: one agent
@@ -40,6 +42,19 @@ from amr_ray.results.schema import RUN_MANIFEST, TRIALS, results_uri
 EVALUATE_KEY = "evaluate"  # run.json: config.evaluate = {source, spec}
 DEFAULT_TOP, DEFAULT_SEEDS = 3, 20
 _NEGATIVE_LIST = re.compile(r"^-\.?\d[\d.,eE+-]*$")
+
+
+def _features(text: str) -> list[int]:
+    """`r,hs` -> [1, 2]; `all` -> every AMR input (learner/features.py)."""
+    from amr_ray.learner.features import FEATURE_NAMES, feature_index
+
+    if text.strip() == "all":
+        return list(range(len(FEATURE_NAMES)))
+    try:
+        items = [x.strip() for x in text.split(",") if x.strip()]
+        return sorted({feature_index(int(x) if x.isdigit() else x) for x in items})
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _floats(text: str) -> list[float]:
@@ -89,6 +104,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         const=True,
         default=None,
         help="add each genome's per-episode mean beta*A (source trial) replayed as a shift",
+    )
+    p.add_argument(
+        "--freeze",
+        type=_features,
+        default=None,
+        metavar="F1,F2,...",
+        help="an arm per AMR input (delta, r, hs, hs2 or 0-3; 'all'): each genome with that"
+        " input at its running mean (default: controls.freeze)",
     )
     # argparse reads a value like "-3,-2" as an option unless it looks like a negative number
     p._negative_number_matcher = _NEGATIVE_LIST
@@ -281,6 +304,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             population=cfg.name,
             shifts=cfg.controls.shifts,
             selection_seeds=cfg.controls.selection_seeds,
+            freeze=cfg.controls.freeze,
         )
         logged = [c for c in LOGGED_CONTROLS if getattr(cfg.controls, c)]
         if logged:
@@ -318,6 +342,7 @@ _CONTROL_OPTIONS = {
     "selection_seeds": "selection_seeds",
     "affine": "affine",
     "realised": "realised",
+    "freeze": "freeze",
 }
 
 
@@ -329,6 +354,7 @@ def _eval_name(source: str, population: str | None) -> str:
 # options that define the plan: on --resume they must be absent or equal to the recorded ones
 _PLAN_OPTIONS = (
     "generation", "top", "seeds", "measure", "shifts", "selection_seeds", "affine", "realised",
+    "freeze",
 )  # fmt: skip
 
 
@@ -349,6 +375,7 @@ def plan_resume(args: argparse.Namespace, manifest: Mapping[str, Any]) -> Evalua
         "shifts": list(spec.shifts),
         "selection_seeds": len(spec.selection_seeds) if spec.shifts else None,
         **{c: c in spec.controls for c in ("affine", "realised")},
+        "freeze": list(spec.freeze),
     }
     changed = [
         f"--{k.replace('_', '-')}"
@@ -434,12 +461,16 @@ def _with_storage(ev: Evaluation, storage: str) -> Evaluation:
 
 
 def describe(ev: Evaluation) -> Sequence[str]:
+    from amr_ray.analysis.evaluation import FREEZE_ARMS
+
     s = ev.spec
+    frozen = [FREEZE_ARMS[i] for i in s.freeze]
     return [
         f"amr-ray: {'resuming' if ev.manifest else 'starting'} evaluation {ev.cfg.name!r} of run"
         f" {ev.source.get('name')!r} (run_id {s.source_run_id}) on {ev.cfg.env}: generation"
         f" {s.generation}, top {len(s.genomes)} by {s.measure}, {len(s.seeds)} fresh seeds"
-        f" x (AMR + shift{''.join(' + ' + c for c in s.controls)} per genome, baseline,"
+        f" x (AMR + shift{''.join(' + ' + c for c in (*s.controls, *frozen))} per genome,"
+        " baseline,"
         f" random{', best shift' if s.shifts else ''})"
         + (
             f" + {len(s.shifts)} shifts x {len(s.selection_seeds)} selection seeds"

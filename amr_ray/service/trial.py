@@ -101,8 +101,11 @@ def _population_experiment(exp: ExperimentConfig, member: dict[str, Any]) -> Exp
 
 
 def _new_run(exp: ExperimentConfig, member: dict[str, Any]) -> AgentRun:
+    amr = exp.amr
+    if member.get("freeze"):  # an evaluate freeze arm: its own amr.freeze
+        amr = amr.model_copy(update={"freeze": [int(i) for i in member["freeze"]]})
     return AgentRun(
-        exp.env, exp.agent, exp.amr, member["genome"], member["seed"],
+        exp.env, exp.agent, amr, member["genome"], member["seed"],
         eval_seed=exp.seed, reward_shift=float(member.get("reward_shift") or 0.0),
         control=RewardControl.of_member(member),
     )  # fmt: skip
