@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 import pytest
@@ -371,3 +372,73 @@ def test_a_freeze_member_runs_with_its_own_amr_freeze() -> None:
     assert run.agent.frozen is not None and list(run.agent.frozen.frozen) == [2]
     assert _new_run(exp, {**member, "freeze": []}).agent.frozen is None
     run.close()
+
+
+# --- learning diagnostics of the evaluation episodes (learner/evaluate.py) -----------------
+class _Rewards(gym.Wrapper):
+    """Records each episode's first observation, rewards and actions."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.episodes = []
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        self.episodes.append({"s0": np.asarray(obs, np.float64), "r": [], "a": []})
+        return obs, info
+
+    def step(self, action):
+        obs, r, *rest = self.env.step(action)
+        self.episodes[-1]["r"].append(float(r))
+        self.episodes[-1]["a"].append(np.array(action))
+        return obs, r, *rest
+
+
+def test_evaluation_records_q0_discounted_return_and_saturation() -> None:
+    from amr_ray.learner import kernels
+    from amr_ray.learner.evaluate import evaluate
+
+    cfg = AgentConfig(episodes=3, max_episode_steps=50, learning_starts=64, buffer_size=500,
+                      eval_every=0, reward_scale=0.5)  # fmt: skip
+    run = AgentRun("Pendulum-v1", cfg, AMRConfig(), FREEZE_GENOME, 2)
+    list(run)
+    recs = run.evaluate()
+    ag = run.agent
+    env = _Rewards(gym.make("Pendulum-v1", max_episode_steps=50))
+    again = evaluate(
+        env, ag.actor, cfg.actor_hidden, ag.low, ag.high, [r.env_seed for r in recs],
+        eval_index=0, after_episode=3, critic=ag.critic, critic_hidden=cfg.critic_hidden,
+        gamma=cfg.gamma, reward_scale=0.5,
+    )  # fmt: skip
+    assert again == recs  # the learner's own records are these
+    for rec, ep in zip(recs, env.episodes, strict=True):
+        a0 = kernels.act(ag.actor, ep["s0"], cfg.actor_hidden, ag.low, ag.high)
+        x = np.concatenate([ep["s0"], a0])[None, :]
+        assert rec.q0 == kernels.critic_forward(ag.critic, x, cfg.critic_hidden)[2][0, 0]
+        expected = sum(0.9**t * 0.5 * r for t, r in enumerate(ep["r"]))
+        assert rec.discounted_return == pytest.approx(expected, rel=1e-12)
+        acts = np.array(ep["a"])  # Pendulum: one action in [-2, 2]
+        assert rec.saturation == pytest.approx(np.mean(np.abs(acts / 2.0) > 0.98))
+    # an actor pinned at its bound saturates fully, one at the middle not at all
+    pinned, middle = ag.actor.copy(), np.zeros_like(ag.actor)
+    pinned[-1] = 50.0  # the output bias: tanh(50) = 1
+    for actor, share in ((pinned, 1.0), (middle, 0.0)):
+        (rec,) = evaluate(env, actor, cfg.actor_hidden, ag.low, ag.high, [recs[0].env_seed],
+                          eval_index=0, after_episode=3)  # fmt: skip
+        assert rec.saturation == share and np.isnan(rec.q0)  # no critic given: no q0
+
+
+def test_evaluation_rows_carry_the_diagnostics() -> None:
+    from amr_ray.results.schema import EVALUATION_COLUMNS
+    from amr_ray.results.writer import evaluation_rows
+
+    config = {"run_id": "r", "member": {"key": "g000-amr-00", "generation": 0, "member": 0,
+                                        "arm": "amr"}}  # fmt: skip
+    rec = {"eval_index": 0, "after_episode": 2, "eval_episode": 0, "env_seed": 2**31,
+           "return": -5.0, "steps": 50, "q0": -3.0, "discounted_return": -4.0,
+           "saturation": 0.25}  # fmt: skip
+    old = {k: v for k, v in rec.items() if k not in ("q0", "discounted_return", "saturation")}
+    new_row, old_row = evaluation_rows(config, [rec, {**old, "eval_episode": 1}])
+    assert (new_row["q0"], new_row["discounted_return"], new_row["saturation"]) == (-3, -4, 0.25)
+    assert old_row["q0"] is None and old_row["saturation"] is None  # records from before
+    assert {"q0", "discounted_return", "saturation"} <= set(EVALUATION_COLUMNS)

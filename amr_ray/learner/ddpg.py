@@ -365,6 +365,8 @@ class AgentRun:
             self.eval_env, agent.actor, self.cfg.actor_hidden, agent.low, agent.high,
             eval_seeds(self.eval_seed, self.cfg.eval_episodes),
             eval_index=point, after_episode=self.episode,
+            critic=agent.critic, critic_hidden=self.cfg.critic_hidden, gamma=self.cfg.gamma,
+            reward_scale=self.cfg.reward_scale,
         )  # fmt: skip
         self.evaluations.extend(recs)
         self.eval_s += time.perf_counter() - t0

@@ -11,10 +11,22 @@ every member and arm of a run is evaluated on the same episodes (they pair), and
 list is used at every evaluation point (the curve compares like with like). Training
 episode seeds are < 2**31 (`ddpg.episode_seed`), evaluation seeds >= 2**31: disjoint by
 construction.
+
+Learning diagnostics of each evaluation episode (issue 16; they tell optimism from shaping):
+- `q0`: the critic's Q(s0, mu(s0)) at the episode's first state, and `discounted_return`:
+  sum_t gamma^t * reward_scale * r_t of the episode (the reward as the agent sees it, without
+  beta*A or any shift). q0 - discounted_return is the critic's over (+) or under (-)
+  estimate of the noise-free policy's return; a learned offset (a shift c, a mean beta*A)
+  shows in it as about c / (1 - gamma). The episode ends at the time limit, which the critic
+  does not see as terminal: the truncated tail is gamma^T of the rest (0.9^50 ~ 0.005).
+- `saturation`: the share of action components within 1% of the action range of a bound
+  (|tanh| > 0.98 in the actor's output layer), over the episode's steps.
+NaN where not computed (no critic given, or records from before them).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Self
@@ -79,6 +91,9 @@ class EvalRecord(ReturnRecord):
     env_seed: int
     ret: float  # raw return, sigma 0
     steps: int
+    q0: float = math.nan  # critic's Q(s0, mu(s0))
+    discounted_return: float = math.nan  # sum_t gamma^t reward_scale r_t
+    saturation: float = math.nan  # share of action components at a bound
 
 
 def run_policy(
@@ -90,17 +105,52 @@ def run_policy(
     seed: int,
 ) -> tuple[float, int]:
     """One episode of a = clip(mu(s), low, high) from env.reset(seed=seed): (return, steps)."""
+    ep = policy_episode(env, actor, actor_hidden, low, high, seed)
+    return ep.ret, ep.steps
+
+
+@dataclass(frozen=True)
+class PolicyEpisode:
+    s0: np.ndarray  # the first observation
+    ret: float  # raw return
+    steps: int
+    discounted_return: float  # sum_t gamma^t * reward_scale * r_t
+    saturation: float  # share of action components within 1% of the range of a bound
+
+
+SATURATED = 0.98  # |tanh| beyond it: within 1% of the action range of a bound
+
+
+def policy_episode(
+    env: gym.Env,
+    actor: np.ndarray,
+    actor_hidden: int,
+    low: np.ndarray,
+    high: np.ndarray,
+    seed: int,
+    *,
+    gamma: float = 1.0,
+    reward_scale: float = 1.0,
+) -> PolicyEpisode:
+    """One episode of a = clip(mu(s), low, high) from env.reset(seed=seed), with its
+    discounted return and its actor saturation."""
     zero = np.zeros(low.shape[0])  # sigma = 0: the noise term of DDPGAgent.act, drawn as 0
+    half, mid = (high - low) / 2.0, (high + low) / 2.0
     obs, _ = env.reset(seed=seed)
-    s = np.asarray(obs, dtype=np.float64).ravel()
-    ret, steps = 0.0, 0
+    s0 = s = np.asarray(obs, dtype=np.float64).ravel()
+    ret = disc = 0.0
+    discount = 1.0
+    steps = saturated = 0
     while True:
         a = kernels.explore(actor, s, zero, actor_hidden, low, high)
+        saturated += int(np.count_nonzero(np.abs((a - mid) / half) > SATURATED))
         obs, r, terminated, truncated, _ = env.step(a)
         ret += float(r)
+        disc += discount * reward_scale * float(r)
+        discount *= gamma
         steps += 1
         if terminated or truncated:
-            return ret, steps
+            return PolicyEpisode(s0, ret, steps, disc, saturated / (steps * low.shape[0]))
         s = np.asarray(obs, dtype=np.float64).ravel()
 
 
@@ -114,11 +164,27 @@ def evaluate(
     *,
     eval_index: int,
     after_episode: int,
+    critic: np.ndarray | None = None,
+    critic_hidden: int = 0,
+    gamma: float = 1.0,
+    reward_scale: float = 1.0,
 ) -> list[EvalRecord]:
-    """One evaluation point: the actor (a copy: nothing here can touch the learner) on `seeds`."""
+    """One evaluation point: the actor (a copy: nothing here can touch the learner) on `seeds`;
+    with the critic, also the learning diagnostics (q0; see the module's docstring)."""
     frozen = actor.copy()
     out = []
     for i, seed in enumerate(seeds):
-        ret, steps = run_policy(env, frozen, actor_hidden, low, high, seed)
-        out.append(EvalRecord(eval_index, after_episode, i, int(seed), ret, steps))
+        ep = policy_episode(
+            env, frozen, actor_hidden, low, high, seed, gamma=gamma, reward_scale=reward_scale
+        )
+        q0 = math.nan
+        if critic is not None:
+            a0 = kernels.act(frozen, ep.s0, actor_hidden, low, high)
+            x = np.concatenate([ep.s0, a0]).reshape(1, -1)
+            q0 = float(kernels.critic_forward(critic, x, critic_hidden)[2][0, 0])
+        rec = EvalRecord(
+            eval_index, after_episode, i, int(seed), ep.ret, ep.steps,
+            q0, ep.discounted_return, ep.saturation,
+        )  # fmt: skip
+        out.append(rec)
     return out

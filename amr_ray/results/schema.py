@@ -125,6 +125,11 @@ EVALUATIONS_SCHEMA: Final = pa.schema(
         ("return", pa.float64()),  # raw return with sigma 0
         ("steps", pa.int64()),
         ("schema_version", pa.int64()),
+        # learning diagnostics (learner/evaluate.py; null in stores from before them): the
+        # critic's Q(s0, mu(s0)), sum_t gamma^t reward_scale r_t, the actor's saturation
+        ("q0", pa.float64()),
+        ("discounted_return", pa.float64()),
+        ("saturation", pa.float64()),
     ]
 )
 
@@ -170,6 +175,9 @@ EVALUATION_RECORD_FIELDS: Final = (
     "env_seed",
     "return",
     "steps",
+    "q0",
+    "discounted_return",
+    "saturation",
 )
 # The fields of a trial's `actor` (agents/ columns it fills).
 ACTOR_FIELDS: Final = ("obs_dim", "act_dim", "actor_hidden", "action_low", "action_high", "actor")

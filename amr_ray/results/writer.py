@@ -155,6 +155,9 @@ def evaluation_rows(
             "env_seed": _int(e.get("env_seed")),
             "return": _float(e.get("return")),
             "steps": _int(e.get("steps")),
+            "q0": _float(e.get("q0")),
+            "discounted_return": _float(e.get("discounted_return")),
+            "saturation": _float(e.get("saturation")),
         }
         for e in _sorted_evaluations(evaluations)
     ]
