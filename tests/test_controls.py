@@ -442,3 +442,46 @@ def test_evaluation_rows_carry_the_diagnostics() -> None:
     assert (new_row["q0"], new_row["discounted_return"], new_row["saturation"]) == (-3, -4, 0.25)
     assert old_row["q0"] is None and old_row["saturation"] is None  # records from before
     assert {"q0", "discounted_return", "saturation"} <= set(EVALUATION_COLUMNS)
+
+
+def test_final_diagnostics_per_arm_from_the_store(tmp_path) -> None:
+    from amr_ray.results.heldout import final_diagnostics
+    from amr_ray.results.query import Results
+    from amr_ray.results.schema import results_uri
+    from amr_ray.results.writer import write_trial
+    from tests._results_data import experiment
+
+    uri = results_uri(str(tmp_path), "diag")
+    exp = experiment("diag", generations=1, population=2, baseline=2, episodes=2)
+    # q0 - G at the last point (index 1) is what counts; the first point is ignored
+    for arm, j, source, last_bias, sat in (
+        ("amr", 0, GENOME, 3.0, 0.5), ("amr", 1, GENOME, 5.0, 0.0),
+        ("baseline", 0, None, -1.0, 0.25), ("baseline", 1, None, -2.0, 0.25),
+    ):  # fmt: skip
+        member = {"key": f"g000-{arm}-{j:02d}", "generation": 0, "member": j, "arm": arm,
+                  "genome": [0.0] * 25 if arm == "amr" else None, "seed": j, "parent_ids": [],
+                  "mutated_genes": 0, "source_trial_id": source}  # fmt: skip
+        evals = [
+            {"eval_index": i, "after_episode": i + 1, "eval_episode": e, "env_seed": 2**31 + e,
+             "return": -1.0, "steps": 50, "q0": (last_bias if i else 99.0) + e,
+             "discounted_return": float(e), "saturation": sat if i else 1.0}
+            for i in range(2) for e in range(2)
+        ]  # fmt: skip
+        history = [{"episode": e, "return": -1.0, "augmented_return": -1.0, "steps": 50,
+                    "noise_sigma": 0.0, "mean_abs_aug": 0.0, "critic_loss": 1.0,
+                    "actor_loss": 1.0, "wall_s": 0.0} for e in range(2)]  # fmt: skip
+        last = {"status": "ok", "env_steps": 100, "trial_done": True, "history": history,
+                "evaluations": evals}  # fmt: skip
+        write_trial(uri, {"experiment": exp, "run_id": "diag-run", "member": member}, last)
+    res = Results.open(uri)
+    try:
+        d = final_diagnostics(res).set_index("arm")
+    finally:
+        res.close()
+    assert d.loc["amr", "genome"] == GENOME and pd.isna(d.loc["baseline", "genome"])
+    assert d.loc["amr", "q_bias"] == pytest.approx(4.0) and d.loc["amr", "n"] == 2
+    assert d.loc["amr", "q_bias_se"] == pytest.approx(1.0)  # sd sqrt(2) over sqrt(2) trials
+    assert d.loc["baseline", "q_bias"] == pytest.approx(-1.5)
+    assert d.loc["amr", "saturation"] == pytest.approx(0.25)
+    (line,) = report._diagnostic_lines(report._records(d.reset_index()))
+    assert "AMR g002-amr-03 +4.00 (se 1.00) sat 0.25" in line and "baseline -1.50" in line

@@ -2,7 +2,9 @@
 
 - `evaluation_curves(res)`: per arm (and source genome) and evaluation point, the mean over
   trials of each trial's point mean, with its standard error;
-- `heldout_runs_of(runs, run_id)`: the `amr-ray evaluate` runs, among `runs`, of a source run.
+- `heldout_runs_of(runs, run_id)`: the `amr-ray evaluate` runs, among `runs`, of a source run;
+- `final_diagnostics(res)`: per arm (and source genome), the learning diagnostics of the
+  trials' last evaluation point: critic over-estimate q0 - discounted return, saturation.
 """
 
 from __future__ import annotations
@@ -55,6 +57,42 @@ def evaluation_curves(res: Results) -> pd.DataFrame:
             }
         )
     return pd.DataFrame(rows, columns=CURVE_COLUMNS)
+
+
+DIAGNOSTIC_COLUMNS = ["arm", "genome", "n", "q_bias", "q_bias_se", "saturation"]
+
+
+def final_diagnostics(res: Results) -> pd.DataFrame:
+    """Per (arm, genome) over ok trials: the mean of each trial's last evaluation point's mean
+    q0 - discounted_return (`q_bias`, with its standard error over trials) and saturation.
+    Empty for stores without the diagnostics."""
+    pts = res.evaluations()
+    if pts.empty or "q0" not in pts.columns or pts.q0.isna().all():
+        return pd.DataFrame(columns=DIAGNOSTIC_COLUMNS)
+    pts = pts[pts.q0.notna()].assign(q_bias=lambda d: d.q0 - d.discounted_return)
+    last = pts[pts.eval_index == pts.groupby("trial_id").eval_index.transform("max")]
+    per_trial = last.groupby(["trial_id", "arm"], as_index=False).agg(
+        q_bias=("q_bias", "mean"), saturation=("saturation", "mean")
+    )
+    trials = res.trials(statuses=["ok"])
+    if "source_trial_id" not in trials:
+        trials = trials.assign(source_trial_id=None)
+    src = trials[["trial_id", "source_trial_id"]].rename(columns={"source_trial_id": "genome"})
+    per_trial = per_trial.merge(src, on="trial_id")  # ok trials only
+    rows = []
+    for (arm, genome), g in per_trial.groupby(["arm", "genome"], dropna=False, sort=True):
+        q = g.q_bias.to_numpy(float)
+        rows.append(
+            {
+                "arm": arm,
+                "genome": None if pd.isna(genome) else str(genome),
+                "n": int(q.size),
+                "q_bias": float(q.mean()),
+                "q_bias_se": float(q.std(ddof=1) / np.sqrt(q.size)) if q.size > 1 else None,
+                "saturation": float(g.saturation.mean()),
+            }
+        )
+    return pd.DataFrame(rows, columns=DIAGNOSTIC_COLUMNS)
 
 
 def source_of(info: RunInfo) -> dict[str, Any] | None:

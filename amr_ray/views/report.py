@@ -17,6 +17,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any, TextIO
 
+from amr_ray.results.heldout import final_diagnostics
 from amr_ray.results.query import (
     STUDY_METRICS,
     FileCache,
@@ -126,6 +127,7 @@ def statistics_sections(res: Results, *, seed: int = 0) -> dict[str, Any]:
             "sweep": compare.sweep_summary(
                 trials, fitness if fitness in compare.MEASURE_COLUMNS else "score"
             ),
+            "diagnostics": _records(final_diagnostics(res)),
             "genomes": compare.genome_ids(trials),
             "family": "Holm over every comparison of this table (t-test p; Wilcoxon likewise)",
             "comparisons": [_clean_dict(c.to_dict()) for c in comps],
@@ -429,9 +431,10 @@ def _fitted(g: dict[str, Any]) -> str:
 def _control_lines(h: dict[str, Any]) -> list[str]:
     """The controls' own figures: the shift sweep's values on its selection seeds and the
     value confirmed on the evaluation seeds."""
+    out = _diagnostic_lines(h.get("diagnostics") or [])
     sw = h.get("sweep")
     if not sw:
-        return []
+        return out
     per = ", ".join(
         f"{v['shift']:+g}: {_f(v['mean'])}"
         + (f" ({v['ok']}/{v['n']} ok)" if v["ok"] < v["n"] else "")
@@ -441,7 +444,29 @@ def _control_lines(h: dict[str, Any]) -> list[str]:
     return [
         f"shift sweep, mean {_measure_label(sw['measure'])} on {sw['selection_seeds']} selection"
         f" seeds (not the evaluation seeds): {per}; best shift {chosen}, confirmed on the"
-        " evaluation seeds ('best shift' rows)"
+        " evaluation seeds ('best shift' rows)",
+        *out,
+    ]
+
+
+def _diagnostic_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """The critic's over-estimate and the actor's saturation at the last evaluation point,
+    per arm (and genome): optimism (a large q0 - G) tells a shift's effect from shaping."""
+    from amr_ray.analysis.compare import ARM_LABELS
+
+    if not rows:
+        return []
+    parts = [
+        f"{ARM_LABELS.get(r['arm'], r['arm'])}"
+        + (f" {r['genome']}" if r.get("genome") else "")
+        + f" {r['q_bias']:+.2f}"
+        + (f" (se {r['q_bias_se']:.2f})" if r.get("q_bias_se") is not None else "")
+        + f" sat {r['saturation']:.2f}"
+        for r in rows
+    ]
+    return [
+        "learning diagnostics at the last evaluation point, mean over trials of Q(s0, mu(s0))"
+        " - sum gamma^t r_s and the actor's saturation: " + "; ".join(parts)
     ]
 
 
