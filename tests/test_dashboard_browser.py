@@ -149,6 +149,9 @@ def test_dashboard_renders_and_filters(browser: object, server: int, store: Path
     assert rendered.count() >= 3
     # the fitness chart (SVG): AMR and baseline series over the generations
     expect(page.get_by_text("baseline (pooled)")).to_be_visible()
+    # the room check (SPEC §3b) stands above the comparisons: Reacher has a noise ceiling
+    expect(page.get_by_text("Room check", exact=False).first).to_be_visible()
+    expect(page.get_by_text("noise ceiling: the best learning score", exact=False)).to_be_visible()
     labels = charts.first.locator("svg text").evaluate_all("ts => ts.map(t => t.textContent)")
     assert {"AMR", "baseline", "AMR best", "generation"} <= set(labels), labels
     assert {"0", "1", "2"} <= set(labels)  # generation ticks

@@ -110,18 +110,26 @@ class RoomCheck:
         )
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RoomCheck:
+        ci = d.get("baseline_final_ci")
+        return cls(**{**d, "baseline_final_ci": None if ci is None else tuple(ci)})
+
     def lines(self) -> list[str]:
         """The check as printed: one line per measure, then the warnings."""
         out = [f"room check ({self.env_id}, {self.episodes} x {self.episode_steps}-step episodes):"]
         if self.ceiling_score is None:
             out.append("  noise ceiling: none (the reward has no known upper bound)")
         elif self.ceiling_pct is None:
-            out.append(f"  noise ceiling: learning score <= {self.ceiling_score:.1f}")
+            out.append(
+                "  noise ceiling: the best learning score the noise allows is"
+                f" {self.ceiling_score:.1f}"
+            )
         else:
             out.append(
-                f"  noise ceiling: learning score <= {self.ceiling_score:.1f} against the"
-                f" baseline's {self.baseline_score:.1f} (n={self.baseline_n}): at most"
-                f" {self.ceiling_pct:+.1f}% for any agent"
+                f"  noise ceiling: the best learning score the noise allows is"
+                f" {self.ceiling_score:.1f}, against the baseline's {self.baseline_score:.1f}"
+                f" (n={self.baseline_n}): a gain of at most {self.ceiling_pct:+.1f}%"
             )
         if self.baseline_final is None:
             out.append("  learning check: no noise-free evaluation of the baselines")

@@ -26,6 +26,7 @@ from amr_ray.results.query import (
 )
 from amr_ray.results.schema import STATUSES
 from amr_ray.views.dashboard_agents import agents_section
+from amr_ray.views.room import room_dict, room_lines
 
 REFRESH_S = 5.0
 MAX_CURVE_TRIALS = 120  # learning-curve lines drawn at once
@@ -77,6 +78,7 @@ def _load_run(uri: str, fp: tuple[Any, ...], population: str | None = None) -> d
             "pooled": res.baseline_pooled(),
             "improvement": {k: (v.to_dict() if v else None) for k, v in imp.items()},
             "paired": paired.to_dict() if paired else None,
+            "room": room_dict(res),
             **_evaluation_data(res),
         }
     finally:
@@ -211,6 +213,19 @@ def progress_section(info: RunInfo, data: dict[str, Any]) -> None:
         st.progress(min(1.0, p["written"] / p["total"]))
     updated = f"status updated {p['updated_at']} · " if p["updated_at"] else ""
     st.caption(f"{updated}loaded {time.strftime('%H:%M:%S')} · results {info.uri}")
+
+
+def room_section(data: dict[str, Any]) -> None:
+    """SPEC §3b: what effect this run can show at all, before any comparison."""
+    lines = room_lines(data.get("room"))
+    if not lines:
+        return
+    head, *rest = lines
+    body = "\n".join(f"- {x.strip()}" for x in rest if not x.strip().startswith("WARNING"))
+    st.markdown(f"**Room check** — {head.removeprefix('room check ').rstrip(':')}\n\n{body}")
+    for w in rest:
+        if w.strip().startswith("WARNING"):
+            st.warning(w.strip().removeprefix("WARNING: "))
 
 
 def fitness_section(data: dict[str, Any]) -> None:
@@ -637,6 +652,7 @@ def run_view(info: RunInfo, population: str | None = None) -> None:
     for line in data.get("damaged", []):
         st.warning(f"Skipped (damaged, foreign or stray): `{line}`")
     progress_section(info, data)
+    room_section(data)
     if data["empty"]:
         st.info("This run has no trial results yet.")
         return

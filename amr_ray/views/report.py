@@ -26,6 +26,7 @@ from amr_ray.results.query import (
     store_exists,
     study_summary,
 )
+from amr_ray.views.room import room_dict, room_lines
 
 # The paper's reported improvement of AMR over the baseline after 75 generations (§5).
 PAPER_IMPROVEMENT_PCT: dict[str, float] = {"Reacher": 35.4, "Ant": 18.9}
@@ -94,6 +95,7 @@ def build_run_report(res: Results, *, n_boot: int = 10_000, seed: int = 0) -> di
             "last": paired_last.to_dict() if paired_last else None,
         },
         "paper": paper_reference(info.env_id or _first_env(res)),
+        "room": room_dict(res),  # SPEC §3b: printed before any comparison
         "figures": [],
         **statistics_sections(res, seed=seed),
     }
@@ -447,6 +449,7 @@ def render_text(reports: Sequence[dict[str, Any]]) -> str:
         lines += [f"== {env} ==", ""]
         for r in runs:
             lines.append(f"{_run_title(r)} (run_id {r['run_id']}): {r['results']}")
+            lines += ["  " + x for x in room_lines(r.get("room"))]
             lines += ["  " + x for x in _header(r)]
             first, in_run = statistics_text(r)
             lines += ["  " + x for x in first]
@@ -491,6 +494,9 @@ def render_markdown(reports: Sequence[dict[str, Any]]) -> str:
             if r.get("population"):
                 title = f"Population `{r['population']}` of study `{r['name']}`"
             lines += [f"### {title}", "", f"Results: `{r['results']}`", ""]
+            room = room_lines(r.get("room"))
+            if room:
+                lines += [f"**{room[0]}**", "", *[f"- {x.strip()}" for x in room[1:]], ""]
             lines += [f"- {x}" for x in _header(r)]
             lines += statistics_markdown(r, first=True)
             if r.get("heldout") is not None:  # an evaluate run: no GA generations to show

@@ -1,0 +1,111 @@
+"""The room check (issue 15, SPEC §3b): the noise ceiling against brute force, the learning
+check's references, and the warnings."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from amr_ray.analysis.room import (
+    CANNOT_SHOW,
+    RoomCheck,
+    clipped_square_mean,
+    noise_control_cost,
+    room_check,
+    step_sigmas,
+)
+from amr_ray.config import AgentConfig, AMRConfig
+from amr_ray.learner.ddpg import AgentRun
+from amr_ray.learner.references import control_cost, control_model, references
+
+
+@pytest.mark.parametrize(("sigma", "low", "high"), [(0.3, -1, 1), (1.0, -1, 1), (3.0, -1, 1),
+                                                    (2.0, -2.0, 0.5)])  # fmt: skip
+def test_clipped_square_mean_matches_monte_carlo(sigma, low, high):
+    x = np.random.default_rng(0).normal(0.0, sigma, 2_000_000)
+    mc = np.mean(np.clip(x, low, high) ** 2)
+    assert clipped_square_mean(sigma, low, high) == pytest.approx(mc, abs=3e-3)
+    assert clipped_square_mean(0.0, low, high) == 0.0
+
+
+def test_noise_ceiling_matches_a_brute_force_zero_mean_agent_in_reacher():
+    """A zero-mean-action agent under the run's noise, stepped in Reacher-v5 itself: its
+    summed control reward equals minus the computed noise cost (within Monte-Carlo error)."""
+    cfg = AgentConfig(episodes=4, eval_every=0)  # sigma 3, 2, 1, 0 over 50-step episodes
+    sigmas = step_sigmas(cfg, [50] * 4)
+    assert list(sigmas[::50]) == [3.0, 2.0, 1.0, 0.0] and len(sigmas) == 200
+    weight, low, high = control_model("Reacher-v5", cfg)
+    assert weight == 1.0
+    expected = -noise_control_cost(sigmas, low, high, weight)
+    env = gym.make("Reacher-v5")
+    rng = np.random.default_rng(1)
+    totals = []
+    for rep in range(40):
+        total = 0.0
+        for e in range(4):
+            env.reset(seed=rep * 10 + e)
+            for t in range(50):
+                a = np.clip(rng.normal(0.0, sigmas[e * 50 + t], 2), low, high)
+                _, _, _, _, info = env.step(a)
+                total += float(info["reward_ctrl"])
+        totals.append(total)
+    se = np.std(totals, ddof=1) / np.sqrt(len(totals))
+    assert abs(np.mean(totals) - expected) < 4 * se + 1e-6
+    assert expected == pytest.approx(-(50 * 2) * sum(
+        clipped_square_mean(s, -1, 1) for s in (3.0, 2.0, 1.0, 0.0)))  # fmt: skip
+
+
+def test_step_sigmas_replay_the_learners_exponential_schedule():
+    cfg = AgentConfig(
+        episodes=3, max_episode_steps=100, learning_starts=120, eval_every=0,
+        noise_schedule="exponential_update", noise_decay=0.97,
+    )  # fmt: skip
+    run = AgentRun("Pendulum-v1", cfg, AMRConfig(), None, seed=0)
+    used: list[float] = []
+    act = run.agent.act
+    run.agent.act = lambda s, sigma: (used.append(sigma), act(s, sigma))[1]
+    list(run)
+    assert np.array_equal(np.asarray(used), step_sigmas(cfg, [100, 100, 100]))
+
+
+def test_room_check_warns_when_the_ceiling_is_below_the_papers_effect():
+    cfg = AgentConfig(episodes=200)
+    check = room_check(
+        "Reacher-v5", cfg, episode_steps=50, baseline_scores=[-13_000.0, -13_200.0],
+        baseline_finals=[-12.0, -13.0, -12.5], control=(1.0, [-1.0, -1.0], [1.0, 1.0]),
+        zero_action=-11.8, random_policy=-43.0,
+    )  # fmt: skip
+    assert check.ceiling_score == pytest.approx(-noise_control_cost(
+        step_sigmas(cfg, [50] * 200), [-1, -1], [1, 1], 1.0))  # fmt: skip
+    assert check.ceiling_pct == pytest.approx(100 * (check.ceiling_score + 13_100.0) / 13_100.0)
+    assert 0 < check.ceiling_pct < 35.4
+    assert len(check.warnings) == 2 and all(CANNOT_SHOW in w for w in check.warnings)
+    assert "+35.4%" in check.warnings[0] and "does not learn" in check.warnings[1]
+    text = "\n".join(check.lines())
+    assert "noise ceiling" in text and "learning check" in text and "WARNING" in text
+    assert RoomCheck.from_dict(check.to_dict()) == check
+
+
+def test_room_check_has_no_ceiling_where_the_reward_is_unbounded():
+    assert control_cost(gym.make("HalfCheetah-v5")) is None
+    check = room_check(
+        "HalfCheetah-v5", AgentConfig(), episode_steps=1000, baseline_scores=[100.0],
+        baseline_finals=[50.0, 60.0], control=None, zero_action=-0.5, random_policy=-280.0,
+    )  # fmt: skip
+    assert check.ceiling_score is None and check.ceiling_pct is None
+    assert check.warnings == []  # it learns, and the paper gives no number for HalfCheetah
+    assert "none" in check.lines()[1]
+
+
+def test_references_run_on_the_runs_evaluation_seeds_with_its_time_limit():
+    from amr_ray.learner.evaluate import eval_seeds
+
+    cfg = AgentConfig(eval_episodes=3, time_limit=200)
+    refs = references("Reacher-v5", cfg, 5)
+    assert refs.seeds == eval_seeds(5, 3) and refs.episode_steps == 200
+    env = gym.make("Reacher-v5", max_episode_steps=200)
+    env.reset(seed=refs.seeds[0])
+    ret = sum(float(env.step(np.zeros(2))[1]) for _ in range(200))
+    assert refs.zero_action[0] == pytest.approx(ret, rel=1e-12)
+    assert refs.random_mean < refs.zero_mean  # random torques cost control reward
