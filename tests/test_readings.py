@@ -207,3 +207,12 @@ def test_every_readings_preset_loads_and_names_its_change():
     grid = load_config(root / "grid_reacher.yaml")
     assert [p.name for p in grid.populations] == ["text", "t2000-linear", "tutorial", "tutorial-r1"]
     assert grid.ga.population == 0
+
+
+def test_console_summary_of_a_baseline_only_generation_names_no_amr():
+    from amr_ray.service.progress import summary_line
+
+    assert summary_line("cell gen 1/1", [], [-10.0, -20.0], 0) == (
+        "== cell gen 1/1: baseline mean -15.0 (n=2)"
+    )
+    assert "AMR best" in summary_line("g", [1.0], [2.0], 0)

@@ -14,6 +14,8 @@ from ray.tune import Callback
 
 def summary_line(what: str, amr: list[float], base: list[float], failed: int) -> str:
     """One generation's console summary: AMR best and mean, baseline mean, AMR vs baseline."""
+    if not amr and base and not failed:  # a baseline-only population (a grid cell)
+        return f"== {what}: baseline mean {_mean(base):.1f} (n={len(base)})"
     line = (
         f"== {what}: AMR best {max(amr, default=math.nan):.1f} mean {_mean(amr):.1f} (n={len(amr)})"
     )
