@@ -109,3 +109,31 @@ def test_references_run_on_the_runs_evaluation_seeds_with_its_time_limit():
     ret = sum(float(env.step(np.zeros(2))[1]) for _ in range(200))
     assert refs.zero_action[0] == pytest.approx(ret, rel=1e-12)
     assert refs.random_mean < refs.zero_mean  # random torques cost control reward
+
+
+def test_report_prints_the_room_check_before_any_comparison(tmp_path):
+    import io
+    import json
+
+    from _results_data import write_run
+
+    from amr_ray.views import report
+
+    write_run(str(tmp_path), generations=2, population=2, baseline=2, episodes=5)
+    write_run(str(tmp_path), name="ant-test", env="Ant-v5", generations=1, population=2,
+              baseline=1, episodes=5)  # fmt: skip
+    buf = io.StringIO()
+    assert report.run_report(str(tmp_path), None, "text", stdout=buf) == 0
+    text = buf.getvalue()
+    reacher = text[text.index("run reacher-test") :]
+    assert reacher.index("room check (Reacher-v5, 5 x 50-step episodes):") < reacher.index(
+        "paired (all generations"
+    )
+    cost = noise_control_cost(step_sigmas(AgentConfig(episodes=5), [50] * 5), [-1, -1], [1, 1], 1)
+    assert f"the best learning score the noise allows is {-cost:.1f}" in reacher
+    assert "noise ceiling: none (the reward has no known upper bound)" in text  # Ant
+    buf = io.StringIO()
+    assert report.run_report(str(tmp_path), None, "json", stdout=buf) == 0
+    rooms = {r["name"]: r["room"] for r in json.loads(buf.getvalue())["runs"]}
+    assert rooms["reacher-test"]["ceiling_score"] == pytest.approx(-cost)
+    assert rooms["ant-test"]["ceiling_score"] is None
