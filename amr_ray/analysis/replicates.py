@@ -1,0 +1,93 @@
+"""GA replicates as the unit of inference (issue 16): pure, no Ray, no I/O.
+
+"Evolving an AMR helps" is a claim about the GA, so its evidence is R independent GA runs
+(replicates) of one protocol, each with its own held-out evaluation. Per replicate r the
+held-out stage gives, on each of its fresh seeds s, the AMR agents' scores (one per top-K
+genome) and the control's score on the same seed. From those:
+
+- the seed-level difference d_rs = mean over the K genomes of (AMR_ks - control_s);
+- the replicate's gain g_r = mean over its seeds of d_rs (and in % of |mean control_r|);
+- across replicates: the interquartile mean IQM(g_1..g_R) (`stats.iqm`), with rliable's
+  stratified bootstrap CI (strata = replicates: each replicate's seeds are resampled within
+  that replicate, g_r recomputed, then the IQM; percentile interval), and P(gain > 0) = the
+  share of bootstrap IQMs above 0, beside the plain count of replicates whose gain is > 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy import stats as sps
+
+from amr_ray.analysis.stats import CI_LEVEL, iqm
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ReplicateHeldout:
+    """One replicate's held-out scores: amr[k][s] for genome k on seed s, control[s]."""
+
+    name: str
+    amr: Sequence[Sequence[float]]
+    control: Sequence[float]
+
+    def seed_differences(self) -> FloatArray:
+        a = np.asarray(self.amr, dtype=np.float64)
+        c = np.asarray(self.control, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != c.size or c.size == 0:
+            raise ValueError(f"{self.name}: amr must be K x S with S = len(control) > 0")
+        return a.mean(axis=0) - c
+
+
+@dataclass(frozen=True)
+class AcrossReplicates:
+    gains: dict[str, float]  # g_r by replicate
+    gains_pct: dict[str, float | None]  # g_r in % of |mean control_r|
+    iqm: float
+    ci_low: float
+    ci_high: float
+    p_gain_positive: float  # share of bootstrap IQMs > 0
+    positive: int  # replicates with g_r > 0
+    n_replicates: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def across_replicates(
+    replicates: Sequence[ReplicateHeldout],
+    rng: np.random.Generator,
+    *,
+    level: float = CI_LEVEL,
+    n_resamples: int = 2_000,
+) -> AcrossReplicates:
+    """The study-level summary of the held-out gains of R replicates (module docstring)."""
+    if not replicates:
+        raise ValueError("across_replicates: no replicate")
+    diffs = [r.seed_differences() for r in replicates]
+    gains = np.array([d.mean() for d in diffs])
+    boot = np.column_stack(
+        [d[rng.integers(0, d.size, size=(n_resamples, d.size))].mean(axis=1) for d in diffs]
+    )
+    iqms = sps.trim_mean(boot, proportiontocut=0.25, axis=1)
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.percentile(iqms, [100 * alpha, 100 * (1 - alpha)])
+    pct: dict[str, float | None] = {}
+    for r, g in zip(replicates, gains, strict=True):
+        ref = float(np.mean(r.control))
+        pct[r.name] = None if ref == 0 else 100.0 * float(g) / abs(ref)
+    return AcrossReplicates(
+        gains={r.name: float(g) for r, g in zip(replicates, gains, strict=True)},
+        gains_pct=pct,
+        iqm=iqm(gains),
+        ci_low=float(lo),
+        ci_high=float(hi),
+        p_gain_positive=float(np.mean(iqms > 0)),
+        positive=int((gains > 0).sum()),
+        n_replicates=len(replicates),
+    )
