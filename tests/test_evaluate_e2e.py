@@ -188,3 +188,63 @@ def test_evaluate_as_a_ray_job(evaluated: Path, tmp_path: Path) -> None:
     for key in ("g000-amr-00", "g000-amr-01", "g000-baseline-00", "g000-baseline-01"):
         row = trials.set_index("trial_id").loc[key]
         assert row.fitness == pytest.approx(clean.loc[key, "fitness"], rel=1e-12)
+
+
+CONTROLS = ["--shifts=-1,1", "--selection-seeds", "2", "--affine", "--realised", "--freeze", "r"]
+# top 1 x 2 seeds: amr, shift, affine, realised, freeze_r (2 each), baseline, random (2 each),
+# a sweep of 2 shifts x 2 selection seeds and the best shift on the 2 seeds
+CONTROL_ARMS = {"amr": 2, "shift": 2, "affine": 2, "realised": 2, "freeze_r": 2,
+                "baseline": 2, "random": 2, "sweep": 4, "bestshift": 2}  # fmt: skip
+
+
+def test_evaluate_with_every_control_survives_sigkill_and_resume(
+    evaluated: Path, tmp_path: Path
+) -> None:
+    """The controls through Tune: the best shift's trials join once the sweep is done; a
+    driver killed after they ran (one AMR trial held) resumes without re-running any."""
+    release = tmp_path / "release"
+    hold = (f"faults=[{{generation: 0, member: 1, arm: amr, at_episode: 3,"
+            f" hold_until: '{release}'}}]")  # fmt: skip
+    total = sum(CONTROL_ARMS.values())
+    args = ["evaluate", str(evaluated / "smoke" / "results"), "--top", "1", "--seeds", "2",
+            *CONTROLS, "--local", "--name", "controls", *sets(["ray.checkpoint_s=0", hold])]  # fmt: skip
+    results = evaluated / "controls" / "results"
+    log = tmp_path / "first.log"
+    with ray_tmpdir() as tmp:
+        driver = start_amr(*args, tmp=tmp, log=log)
+        reached = Path(f"{release}.reached")
+        _wait_for(lambda: reached.exists() and count_files(results, "trials") == total - 1,
+                  driver, log, "g000-amr-01 held, all others written")  # fmt: skip
+        driver.kill()
+        driver.wait(timeout=30)
+        reap_session(driver.pid)
+        release.write_text("go")
+        p = run_amr(*args, "--resume", tmp=tmp)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert f"{total - 1} already in the store" in p.stdout
+    assert "g000-bestshift" not in p.stdout and "g000-sweep" not in p.stdout  # none re-run
+    trials = table(results, "trials")
+    assert len(trials) == total and trials.trial_id.is_unique and (trials.status == "ok").all()
+    assert trials.arm.value_counts().to_dict() == CONTROL_ARMS
+    spec = json.loads((results / "run.json").read_text())["config"]["evaluate"]["spec"]
+    g = spec["genomes"][0]
+    by = {a: t for a, t in trials.groupby("arm")}
+    # the best shift: chosen from the sweep's rows alone, on the evaluation seeds
+    sweep = by["sweep"].groupby("reward_shift").fitness.mean()
+    assert set(by["bestshift"].reward_shift) == {sweep.idxmax()}
+    assert sorted(by["bestshift"].seed) == sorted(spec["seeds"])
+    assert not set(by["sweep"].seed) & set(spec["seeds"])
+    assert (by["affine"].reward_gain == g["affine_gain"]).all()
+    assert (by["affine"].reward_shift == g["affine_shift"]).all()
+    assert by["realised"].reward_shift.to_numpy() == pytest.approx(np.mean(g["offsets"]))
+    assert (by["freeze_r"].source_trial_id == g["trial_id"]).all()
+    assert trials[trials.arm == "amr"].reward_gain.isna().all()
+    evals = table(results, "evaluations")
+    assert evals.q0.notna().all() and evals.saturation.between(0, 1).all()
+    assert set(evals.trial_id) == set(trials.trial_id)
+    buf = io.StringIO()
+    assert report.run_report(str(results), None, "text", stdout=buf) == 0
+    text = buf.getvalue()
+    for needle in ("AMR - best shift", "AMR - affine", "AMR - realised offset", "AMR - r frozen",
+                   "shift sweep", "learning diagnostics"):  # fmt: skip
+        assert needle in text, needle
