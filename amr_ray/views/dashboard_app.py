@@ -421,6 +421,7 @@ def trials_section(data: dict[str, Any], run_key: str) -> None:
         "eval_auc",
         "source_trial_id",
         "reward_shift",
+        "reward_gain",
     ]
     view = view[[c for c in cols if c in view.columns]].copy()
     view["error"] = view.error.map(
