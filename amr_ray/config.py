@@ -81,6 +81,15 @@ class GAConfig(_Section):
 
 
 class AgentConfig(_Section):
+    # The learner: "ddpg" (the paper's, Lillicrap et al. 2015) or "td3" (Fujimoto et al.
+    # 2018: twin critics and the min of their targets, the actor and the targets updated
+    # every `policy_delay` critic updates, target policy smoothing with N(0, target_noise^2)
+    # clipped to +-target_noise_clip, both in units of half the action range). The AMR is the
+    # same for both; its TD-error feature uses critic 1 and its target.
+    algorithm: Literal["ddpg", "td3"] = "ddpg"
+    policy_delay: int = Field(2, ge=1)
+    target_noise: float = Field(0.2, ge=0.0)
+    target_noise_clip: float = Field(0.5, ge=0.0)
     episodes: int = Field(200, gt=0)
     max_episode_steps: int = Field(2000, gt=0)
     # Episode length (SPEC §3b). "env": the env's own time limit, capped at max_episode_steps

@@ -19,7 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 SOURCES = ("jit.py", "kernels.py", "amr.py")  # every module of this package with compiled code
-KERNELS = 4  # entry points a trial compiles (precompile.TRIAL_KERNELS): one index file each
+KERNELS = 5  # entry points a trial compiles (precompile.TRIAL_KERNELS): one index file each
 
 
 @functools.cache

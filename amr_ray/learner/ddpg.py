@@ -20,6 +20,8 @@ Read this top to bottom against Algorithm 1 (and SPEC §1-§2):
                 critic: Adam step on mean (y - Q(s, a))^2
                 actor:  Adam step on -mean Q(s, mu(s))
                 Q' <- tau Q + (1 - tau) Q',  mu' <- tau mu + (1 - tau) mu'
+              (agent.algorithm td3: twin critics, y with min(Q1', Q2') at the smoothed
+               target action, the actor and targets every policy_delay updates)
         every `eval_every` episodes and after the last:                     AgentRun.evaluate
             noise-free evaluation of mu on the run's evaluation seeds       (evaluate.py)
     fitness = sum over episodes of the raw return (never r')
@@ -97,13 +99,20 @@ class DDPGAgent:
         self.critic = init_mlp(rng, obs_dim + act_dim, cfg.critic_hidden, 1)
         self.actor_target = self.actor.copy()
         self.critic_target = self.critic.copy()
+        nets = ["actor", "critic"]
+        if cfg.algorithm == "td3":  # the second critic, drawn after the first (fixed order)
+            self.critic2 = init_mlp(rng, obs_dim + act_dim, cfg.critic_hidden, 1)
+            self.critic2_target = self.critic2.copy()
+            nets.append("critic2")
+        self.nets = tuple(nets)
         # Adam's first (m) and second (v) moment estimates of each network
         self.adam = {
             f"{moment}_{net}": np.zeros_like(getattr(self, net))
-            for net in ("actor", "critic")
+            for net in self.nets
             for moment in ("m", "v")
         }
         self.updates = 0
+        self.actor_updates = 0  # TD3's delayed policy updates (DDPG: = updates)
         self.first_update_wall: float | None = None  # time.time() when the first update ended
         self.replay = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
 
@@ -142,41 +151,70 @@ class DDPGAgent:
     def ready(self) -> bool:
         return len(self.replay) >= self.cfg.learning_starts_n
 
-    def learn(self) -> tuple[float, float]:
-        """One update on a uniform minibatch. Returns (critic_loss, actor_loss)."""
+    def learn(self) -> tuple[float, float | None]:
+        """One update on a uniform minibatch. Returns (critic_loss, actor_loss); the actor
+        loss is None when the actor was not updated (TD3's delayed policy updates)."""
         cfg, rb = self.cfg, self.replay
         idx = rb.sample_indices(self.rng, cfg.batch_size)
         self.updates += 1
-        losses = kernels.replay_update(
-            self.actor, self.critic, self.actor_target, self.critic_target,
-            self.adam["m_actor"], self.adam["v_actor"],
-            self.adam["m_critic"], self.adam["v_critic"], self.updates,
-            rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.terminated, idx,
-            cfg.actor_hidden, cfg.critic_hidden, self.low, self.high,
-            cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr,
-        )  # fmt: skip
+        if cfg.algorithm == "td3":
+            losses = self._td3_update(idx)
+        else:
+            self.actor_updates += 1
+            losses = kernels.replay_update(
+                self.actor, self.critic, self.actor_target, self.critic_target,
+                self.adam["m_actor"], self.adam["v_actor"],
+                self.adam["m_critic"], self.adam["v_critic"], self.updates,
+                rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.terminated, idx,
+                cfg.actor_hidden, cfg.critic_hidden, self.low, self.high,
+                cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr,
+            )  # fmt: skip
         if self.first_update_wall is None:
             self.first_update_wall = time.time()
         return losses
 
+    def _td3_update(self, idx: np.ndarray) -> tuple[float, float | None]:
+        cfg, rb = self.cfg, self.replay
+        # target policy smoothing, drawn after the minibatch: clip(N(0, sd^2), -c, c) in
+        # units of half the action range (Fujimoto et al.'s policy_noise * max_action)
+        half = 0.5 * (self.high - self.low)
+        eps = self.rng.standard_normal((cfg.batch_size, self.act_dim)) * cfg.target_noise
+        smoothing = np.clip(eps, -cfg.target_noise_clip, cfg.target_noise_clip) * half
+        update_actor = self.updates % cfg.policy_delay == 0
+        if update_actor:
+            self.actor_updates += 1
+        a = self.adam
+        critic_loss, actor_loss = kernels.td3_update(
+            self.actor, self.critic, self.critic2,
+            self.actor_target, self.critic_target, self.critic2_target,
+            a["m_actor"], a["v_actor"], a["m_critic"], a["v_critic"],
+            a["m_critic2"], a["v_critic2"], self.updates, max(self.actor_updates, 1),
+            rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.terminated, idx, smoothing,
+            cfg.actor_hidden, cfg.critic_hidden, self.low, self.high,
+            cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr, update_actor,
+        )  # fmt: skip
+        return critic_loss, (actor_loss if update_actor else None)
+
+    def _param_names(self) -> tuple[str, ...]:
+        return tuple(n for net in self.nets for n in (net, f"{net}_target"))
+
     def state_dict(self) -> dict[str, Any]:
         return {
-            "actor": self.actor.copy(),
-            "critic": self.critic.copy(),
-            "actor_target": self.actor_target.copy(),
-            "critic_target": self.critic_target.copy(),
+            **{name: getattr(self, name).copy() for name in self._param_names()},
             "adam": {k: v.copy() for k, v in self.adam.items()},
             "updates": self.updates,
+            "actor_updates": self.actor_updates,
             "replay": self.replay.state_dict(),
             "rng": self.rng.bit_generator.state,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        for name in ("actor", "critic", "actor_target", "critic_target"):
+        for name in self._param_names():
             getattr(self, name)[:] = state[name]
         for k, v in state["adam"].items():
             self.adam[k][:] = v
         self.updates = int(state["updates"])
+        self.actor_updates = int(state.get("actor_updates", self.updates))
         self.replay.load_state_dict(state["replay"])
         self.rng.bit_generator.state = state["rng"]
 
@@ -286,7 +324,7 @@ class AgentRun:
         obs, _ = env.reset(seed=episode_seed(self.seed, e))
         s = np.asarray(obs, dtype=np.float64).ravel()
         ret = aug_ret = abs_aug = closs = aloss = 0.0
-        steps = updates = 0
+        steps = updates = actor_updates = 0
         while True:
             if per_update:
                 sigma = noise_sigma(cfg, e, agent.updates)
@@ -303,8 +341,10 @@ class AgentRun:
             if agent.ready:
                 c, ac = agent.learn()
                 closs += c
-                aloss += ac
                 updates += 1
+                if ac is not None:
+                    aloss += ac
+                    actor_updates += 1
             if terminated or truncated:
                 break
             s = s2
@@ -317,13 +357,14 @@ class AgentRun:
             noise_sigma=first_sigma,  # the sigma of the episode's first step
             mean_abs_aug=abs_aug / steps,
             critic_loss=closs / updates if updates else nan,
-            actor_loss=aloss / updates if updates else nan,
+            actor_loss=aloss / actor_updates if actor_updates else nan,
             wall_s=time.perf_counter() - t0,
         )
         self.episode += 1
         self.env_steps += steps
         self.history.append(rec)
-        losses = (rec.critic_loss, rec.actor_loss) if updates else ()
+        losses = (rec.critic_loss,) if updates else ()
+        losses += (rec.actor_loss,) if actor_updates else ()
         if not all(math.isfinite(v) for v in (ret, aug_ret, abs_aug, *losses)):
             self.status = "nan"  # diverged: stop here, the GA counts it as failed
         elif eval_due(self.episode, self.cfg.episodes, self.cfg.eval_every):
@@ -403,6 +444,7 @@ class AgentRun:
             "critic_hidden": self.cfg.critic_hidden,
             "genome_size": 0 if agent.genome is None else GENOME_SIZE,
             "reward_shift": agent.reward_shift,
+            "algorithm": self.cfg.algorithm,
         }
 
     def state_dict(self) -> dict[str, Any]:

@@ -392,3 +392,63 @@ def ddpg_update(
         s, a, r, s2, terminated, np.arange(s.shape[0]),
         ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
     )  # fmt: skip
+
+
+@entry
+def td3_update(
+    actor, critic1, critic2, actor_t, critic1_t, critic2_t,
+    m_actor, v_actor, m_critic1, v_critic1, m_critic2, v_critic2, critic_step, actor_step,
+    obs, actions, rewards, next_obs, terminated, idx, smoothing,
+    ha, hc, low, high, gamma, tau, actor_lr, critic_lr, update_actor,
+):  # fmt: skip
+    """One TD3 update (Fujimoto et al. 2018, Algorithm 1) on the replay rows `idx`.
+
+    Target policy smoothing: a~ = clip(mu'(s') + smoothing, low, high), with `smoothing`
+    (B, act) the clipped Gaussian noise the caller drew; clipped double Q:
+    y = r' + gamma (1 - terminated) min(Q1'(s', a~), Q2'(s', a~)); both critics take an Adam
+    step on mean (y - Qi(s, a))^2 (step `critic_step`). Delayed policy updates: only when
+    `update_actor`, the actor takes an Adam step on -mean Q1(s, mu(s)) (step `actor_step`,
+    with the critics just updated) and all three targets are soft-updated.
+    Returns (critic_loss, actor_loss): the two critics' mean loss, and NaN for the actor
+    when it was not updated.
+    """
+    n = idx.shape[0]
+    s = np.empty((n, obs.shape[1]))
+    a = np.empty((n, actions.shape[1]))
+    s2 = np.empty((n, next_obs.shape[1]))
+    for i in range(n):
+        for p in range(obs.shape[1]):
+            s[i, p] = obs[idx[i], p]
+            s2[i, p] = next_obs[idx[i], p]
+        for k in range(actions.shape[1]):
+            a[i, k] = actions[idx[i], k]
+
+    a2 = _actor_forward(actor_t, s2, ha, low, high)[3]
+    for i in range(n):
+        for k in range(a2.shape[1]):
+            x = a2[i, k] + smoothing[i, k]
+            a2[i, k] = low[k] if x < low[k] else (high[k] if x > high[k] else x)
+    q1t = _critic_forward(critic1_t, s2, a2, hc)[2]
+    q2t = _critic_forward(critic2_t, s2, a2, hc)[2]
+    y = np.empty((n, 1))
+    for i in range(n):
+        qmin = q1t[i, 0] if q1t[i, 0] < q2t[i, 0] else q2t[i, 0]
+        y[i, 0] = rewards[idx[i], 0] + gamma * (1.0 - terminated[idx[i], 0]) * qmin
+    z, h, q = _critic_forward(critic1, s, a, hc)
+    g1, loss1 = _critic_backward(critic1, s, a, z, h, q, y, hc)
+    _adam_step(critic1, g1, m_critic1, v_critic1, critic_step, critic_lr)
+    z, h, q = _critic_forward(critic2, s, a, hc)
+    g2, loss2 = _critic_backward(critic2, s, a, z, h, q, y, hc)
+    _adam_step(critic2, g2, m_critic2, v_critic2, critic_step, critic_lr)
+    actor_loss = np.nan
+    if update_actor:
+        z1, h1, u, mu = _actor_forward(actor, s, ha, low, high)
+        zc, _, qc = _critic_forward(critic1, s, mu, hc)
+        g_actor, actor_loss = _actor_backward(
+            actor, critic1, s, z1, h1, u, zc, qc, ha, hc, low, high
+        )
+        _adam_step(actor, g_actor, m_actor, v_actor, actor_step, actor_lr)
+        _soft_update(critic1_t, critic1, tau)
+        _soft_update(critic2_t, critic2, tau)
+        _soft_update(actor_t, actor, tau)
+    return 0.5 * (loss1 + loss2), actor_loss

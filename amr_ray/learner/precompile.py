@@ -24,7 +24,13 @@ import numpy as np
 from amr_ray.learner import amr, compile_cache, kernels
 from amr_ray.learner.jit import cache_dir
 
-TRIAL_KERNELS = (kernels.explore, kernels.act, amr.transition_augmentation, kernels.replay_update)
+TRIAL_KERNELS = (
+    kernels.explore,
+    kernels.act,
+    amr.transition_augmentation,
+    kernels.replay_update,
+    kernels.td3_update,  # agent.algorithm: td3
+)
 
 
 def compile_all() -> float:
@@ -47,6 +53,11 @@ def compile_all() -> float:
     kernels.replay_update(
         actor.copy(), critic.copy(), actor.copy(), critic.copy(), *moments, 1,
         *rows, idx, ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3,
+    )  # fmt: skip
+    kernels.td3_update(
+        actor.copy(), critic.copy(), critic.copy(), actor.copy(), critic.copy(), critic.copy(),
+        *moments, *moments[2:], 1, 1, *rows, idx, np.zeros((4, n_act)),
+        ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3, True,
     )  # fmt: skip
     return time.perf_counter() - t0
 

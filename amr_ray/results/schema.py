@@ -75,6 +75,7 @@ TRIALS_SCHEMA: Final = pa.schema(
         ("source_run_id", pa.string()),  # `amr-ray evaluate`: the run the genome came from
         ("source_trial_id", pa.string()),  # ... and its trial; null in a GA run
         ("reward_shift", pa.float64()),  # null unless arm = 'shift'
+        ("algorithm", pa.string()),  # agent.algorithm: ddpg | td3 (null in older stores)
     ]
 )
 

@@ -256,6 +256,11 @@ def trial_row(
         "source_run_id": _str(m.get("source_run_id")),
         "source_trial_id": _str(m.get("source_trial_id")),
         "reward_shift": _reward_shift(m),
+        # the learner as the trial reported it (a study population's own agent section),
+        # else the run's agent section
+        "algorithm": _str(
+            last.get("algorithm") or (experiment.get("agent") or {}).get("algorithm") or "ddpg"
+        ),
         "learn_started_at": _float(last.get("learn_started_at")),
         "received_at": _float(last.get("received_at")),
         "worker_pid": _int(last.get("worker_pid")),

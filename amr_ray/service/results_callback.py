@@ -97,7 +97,7 @@ class ResultsCallback(Callback):
         "actor_loss", "episode_wall_s", "augmented_fitness", "env_steps", "learner_s",
         "trial_wall_s", "trial_started_at", "learn_started_at", "resumed_from_episode",
         "checkpoints_written", "reported_at", "peak_rss_mb", "worker_pid", "node_id",
-        "received_at", "eval_return", *PAYLOAD_FIELDS,
+        "received_at", "eval_return", "algorithm", *PAYLOAD_FIELDS,
     )  # fmt: skip
 
     @property

@@ -159,6 +159,7 @@ def amr_trial(config: dict[str, Any], experiment: dict[str, Any] | None = None) 
             **episode,
             "fitness": res.fitness,
             "augmented_fitness": res.augmented_fitness,
+            "algorithm": exp.agent.algorithm,  # the learner, recorded in the trials/ row
             "env_steps": res.env_steps,
             "learner_s": run.learner_s,  # learning episodes + evaluations
             "trial_wall_s": time.perf_counter() - t0,
