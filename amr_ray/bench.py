@@ -11,6 +11,10 @@ see both, or `python benchmarks/cold_start.py`.
 The noise-free evaluations (agent.eval_every, agent.eval_episodes; the config's defaults
 unless --eval-every/--eval-episodes) run as in a trial and are timed apart: eval_s, eval_steps,
 eval_steps_per_s and eval_share (eval_s / run_s); steps_per_s counts learning episodes only.
+
+--profile adds `profile`: the steady-state episodes' time per env step split into simulator,
+act, AMR features, replay write, update and other (amr_ray/step_profile.py says what each
+holds). Its timing costs each step ~1 us (five timed calls), which steps_per_s then includes.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import os
 import resource
 import sys
 import time
+from typing import Any
 
 import numpy as np
 
@@ -46,7 +51,8 @@ def bench(
     seed: int = 0,
     eval_every: int | None = None,
     eval_episodes: int | None = None,
-) -> dict[str, float | int | str]:
+    profile: bool = False,
+) -> dict[str, Any]:
     from amr_ray.config import AgentConfig, AMRConfig
     from amr_ray.learner.ddpg import AgentRun
 
@@ -61,12 +67,19 @@ def bench(
     )
     genome = np.random.default_rng(seed).uniform(-1.0, 1.0, 25)
     run = AgentRun(env_id, cfg, AMRConfig(), genome, seed)
+    timer = None
+    if profile:
+        from amr_ray.step_profile import StepProfile
+
+        timer = StepProfile(run)
     t_start = process_start_time()
     steady_steps = 0
     steady_s = 0.0
     t_run = time.time()
     while not run.done and run.env_steps < steps:
         learning_before = run.agent.updates > 0
+        if timer is not None and learning_before and not steady_steps:
+            timer.reset()  # the profile covers the steady-state episodes, as steps_per_s does
         rec = run.run_episode()
         if learning_before:  # the episode in which learning (and compiling) began is out
             steady_steps += rec.steps
@@ -74,7 +87,7 @@ def bench(
     run.close()
     eval_steps = sum(r.steps for r in run.evaluations)
     run_s = time.time() - t_run
-    return {
+    out: dict[str, Any] = {
         "env": env_id,
         "steps": run.env_steps,
         "steps_per_s": steady_steps / steady_s if steady_s else float("nan"),
@@ -91,12 +104,22 @@ def bench(
         "eval_steps_per_s": eval_steps / run.eval_s if run.eval_s else None,
         "eval_share": run.eval_s / run_s if run_s else None,
     }
+    if timer is not None:
+        out["profile"] = timer.summary(steady_steps, steady_s) if steady_steps else None
+    return out
 
 
-def strict_json(out: dict[str, float | int | str]) -> dict[str, float | int | str | None]:
+def strict_json(out: dict[str, Any]) -> dict[str, Any]:
     """Non-finite figures (no learning step within --steps: no steady state, no warm-up
-    end) become null, so that `--json` is JSON (which has no NaN)."""
-    return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in out.items()}
+    end) become null, so that `--json` is JSON (which has no NaN); nested objects too."""
+    return {
+        k: strict_json(v)
+        if isinstance(v, dict)
+        else None
+        if isinstance(v, float) and not math.isfinite(v)
+        else v
+        for k, v in out.items()
+    }
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -112,6 +135,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         help="agent.eval_episodes (default: the config's)",
+    )
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="also print the time per env step split into simulator, act, AMR features, "
+        "replay write, update and other",
     )
 
 
@@ -129,10 +158,16 @@ def run(args: argparse.Namespace) -> int:
     ):
         print("bench: --eval-every must be >= 0 and --eval-episodes >= 1", file=sys.stderr)
         return 2
-    out = bench(args.env, args.steps, args.seed, args.eval_every, args.eval_episodes)
+    out = bench(args.env, args.steps, args.seed, args.eval_every, args.eval_episodes, args.profile)
     if args.json:
         print(json.dumps(strict_json(out), allow_nan=False))
-    else:
-        for k, v in out.items():
-            print(f"{k:>12}: {v:.3f}" if isinstance(v, float) else f"{k:>12}: {v}")
+        return 0
+    profile = out.pop("profile", None)
+    for k, v in out.items():
+        print(f"{k:>12}: {v:.3f}" if isinstance(v, float) else f"{k:>12}: {v}")
+    if args.profile:
+        from amr_ray.step_profile import format_profile
+
+        lines = format_profile(profile) if profile else [f"{'profile':>12}: none (no learning)"]
+        print("\n".join(lines))
     return 0

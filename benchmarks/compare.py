@@ -1,9 +1,15 @@
-"""Side-by-side benchmark: ``amr-ray bench`` vs the plain eager-PyTorch DDPG.
+"""Side-by-side benchmark: ``amr-ray bench`` vs the plain eager-PyTorch DDPG vs the raw simulator.
 
     python benchmarks/compare.py                      # default envs, 3000 steps each
     python benchmarks/compare.py --envs Reacher-v5,Ant-v5 --steps 5000 --json
-    python benchmarks/compare.py --skip-ours          # only the plain torch side
+    python benchmarks/compare.py --skip-ours          # only the plain torch side (and raw)
     python benchmarks/compare.py --ours-cmd "python -m amr_ray"
+
+The raw column is the limit: the same env stepped with random actions drawn ahead of time,
+no learning (``raw_simulator.py``), in the same run and on the same core as the two learners,
+so that each learner's share of it (``ours/raw``, ``plain/raw``) is printed per environment
+rather than computed by hand from figures taken at other times (the share depends on the
+host and on its load, so it is only comparable within one run).
 
 Every measurement is a separate subprocess, run one after the other (never two at once),
 pinned to one core with ``taskset -c CPU`` when taskset exists, with OMP/MKL threads set to 1.
@@ -43,6 +49,10 @@ def default_ours_cmd() -> str:
 
 def default_plain_cmd() -> str:
     return f"{shlex.quote(sys.executable)} {shlex.quote(str(HERE / 'plain_torch_ddpg.py'))}"
+
+
+def default_raw_cmd() -> str:
+    return f"{shlex.quote(sys.executable)} {shlex.quote(str(HERE / 'raw_simulator.py'))}"
 
 
 def run_child(cmd: list[str], timeout: float, workdir: Path) -> dict:
@@ -153,7 +163,9 @@ def fmt(v, spec: str = ".1f", suffix: str = "") -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description="amr-ray bench vs plain torch DDPG, one core each")
+    p = argparse.ArgumentParser(
+        description="amr-ray bench vs plain torch DDPG vs the raw simulator, one core each"
+    )
     p.add_argument("--envs", default=DEFAULT_ENVS, help=f"comma-separated (default {DEFAULT_ENVS})")
     p.add_argument("--steps", type=int, default=3000, help="env steps per table run")
     p.add_argument("--repeats", type=int, default=1, help="runs per cell; the median is shown")
@@ -168,7 +180,13 @@ def main(argv=None) -> int:
     )
     p.add_argument("--plain-cmd", default=None, help="command prefix for the plain torch side")
     p.add_argument("--skip-ours", action="store_true", help="run the plain torch side only")
-    p.add_argument("--skip-plain", action="store_true", help="run our side only")
+    p.add_argument("--skip-plain", action="store_true", help="skip the plain torch side")
+    p.add_argument(
+        "--raw-cmd",
+        default=None,
+        help="command prefix for the raw simulator (default: python benchmarks/raw_simulator.py)",
+    )
+    p.add_argument("--skip-raw", action="store_true", help="skip the raw simulator column")
     p.add_argument("--cpu", default="0", help="core for taskset -c (default 0); '' disables")
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds per subprocess")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -183,6 +201,7 @@ def main(argv=None) -> int:
     sides = {
         "ours": None if args.skip_ours else shlex.split(args.ours_cmd or default_ours_cmd()),
         "plain": None if args.skip_plain else shlex.split(args.plain_cmd or default_plain_cmd()),
+        "raw": None if args.skip_raw else shlex.split(args.raw_cmd or default_raw_cmd()),
     }
 
     def bench(side: str, env_id: str, steps: int) -> dict:
@@ -200,15 +219,21 @@ def main(argv=None) -> int:
 
     rows = []
     for env_id in envs:
+        raw = bench("raw", env_id, args.steps)
         ours = bench("ours", env_id, args.steps)
         plain = bench("plain", env_id, args.steps)
+        rate = {side: s.get("steps_per_s") for side, s in (("ours", ours), ("plain", plain))}
         rows.append(
             {
                 "env": env_id,
                 "steps": args.steps,
+                "raw": raw,
                 "ours": ours,
                 "plain": plain,
-                "steps_per_s_ratio": ratio(ours.get("steps_per_s"), plain.get("steps_per_s")),
+                "steps_per_s_ratio": ratio(rate["ours"], rate["plain"]),
+                # the learners' shares of the raw simulator's rate, measured in this run
+                "ours_share_of_raw": ratio(rate["ours"], raw.get("steps_per_s")),
+                "plain_share_of_raw": ratio(rate["plain"], raw.get("steps_per_s")),
             }
         )
 
@@ -245,15 +270,16 @@ def main(argv=None) -> int:
     failed = [
         s
         for r in [*rows, *([whole] if whole else [])]
-        for s in (r["ours"], r["plain"])
-        if not s.get("skipped") and not s["ok"]
+        for s in (r.get("raw"), r["ours"], r["plain"])
+        if s is not None and not s.get("skipped") and not s["ok"]
     ]
     return 1 if failed else 0
 
 
 def print_table(result: dict) -> None:
     head = (
-        f"{'env':16s} {'steps':>6s} | {'steps/s ours':>12s} {'plain':>8s} {'ratio':>6s} | "
+        f"{'env':16s} {'steps':>6s} | {'steps/s raw':>11s} {'ours':>8s} {'plain':>8s} | "
+        f"{'ours/raw':>8s} {'plain/raw':>9s} {'ours/plain':>10s} | "
         f"{'warmup_s ours':>13s} {'plain':>6s} | {'RSS MB ours':>11s} {'plain':>6s}"
     )
     print(
@@ -263,10 +289,17 @@ def print_table(result: dict) -> None:
     print(head)
     print("-" * len(head))
     for r in result["rows"]:
-        o, p = r["ours"], r["plain"]
+        o, p, raw = r["ours"], r["plain"], r["raw"]
+        share = {
+            k: None if r[k] is None else 100 * r[k]
+            for k in ("ours_share_of_raw", "plain_share_of_raw")
+        }
         print(
-            f"{r['env']:16s} {r['steps']:>6d} | {fmt(o.get('steps_per_s')):>12s} "
-            f"{fmt(p.get('steps_per_s')):>8s} {fmt(r['steps_per_s_ratio'], '.2f', 'x'):>6s} | "
+            f"{r['env']:16s} {r['steps']:>6d} | {fmt(raw.get('steps_per_s')):>11s} "
+            f"{fmt(o.get('steps_per_s')):>8s} {fmt(p.get('steps_per_s')):>8s} | "
+            f"{fmt(share['ours_share_of_raw'], '.0f', '%'):>8s} "
+            f"{fmt(share['plain_share_of_raw'], '.0f', '%'):>9s} "
+            f"{fmt(r['steps_per_s_ratio'], '.2f', 'x'):>10s} | "
             f"{fmt(o.get('warmup_s'), '.2f'):>13s} {fmt(p.get('warmup_s'), '.2f'):>6s} | "
             f"{fmt(o.get('peak_rss_mb'), '.0f'):>11s} {fmt(p.get('peak_rss_mb'), '.0f'):>6s}"
         )
@@ -279,9 +312,9 @@ def print_table(result: dict) -> None:
             f"speedup {fmt(w['speedup'], '.2f', 'x')}"
         )
     for r in [*result["rows"], *([w] if w else [])]:
-        for side in ("ours", "plain"):
-            s = r[side]
-            if not s.get("skipped") and not s["ok"]:
+        for side in ("raw", "ours", "plain"):
+            s = r.get(side)
+            if s is not None and not s.get("skipped") and not s["ok"]:
                 err = s.get("error") or next(
                     (x["error"] for x in s["runs"] if "error" in x), "failed"
                 )
