@@ -139,6 +139,9 @@ class LocalCluster:
     gcs_port: int = 0
     dashboard_port: int = 0
     token: str = field(default_factory=lambda: secrets.token_hex(32))
+    # extra environment of a node's `ray start` (so of its raylet and workers), by node name
+    # ("head", "w1", ...): e.g. a NUMBA_CACHE_DIR of its own, as a separate machine has
+    node_env: dict[str, dict[str, str]] = field(default_factory=dict)
     _ports: PortPool = field(default_factory=PortPool)
 
     @property
@@ -186,7 +189,7 @@ class LocalCluster:
                 stdout=out,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
-                env=clean_env(self.token),
+                env=clean_env(self.token, **self.node_env.get(name, {})),
                 cwd=self.root,
                 start_new_session=True,  # its own process group: we kill exactly that
             )

@@ -56,6 +56,18 @@ def compiled_here() -> list[str]:
     return [k.py_func.__name__ for k in TRIAL_KERNELS if sum(k.stats.cache_misses.values())]
 
 
+def loaded_here() -> list[str]:
+    """The kernels this process loaded from the cache."""
+    return [k.py_func.__name__ for k in TRIAL_KERNELS if sum(k.stats.cache_hits.values())]
+
+
+def cache_report() -> str:
+    """What this process did for its kernels so far, as a log line's end (a trial prints
+    it: the e2e test of the cluster warm-up reads it)."""
+    names = {"compiled": compiled_here(), "loaded": loaded_here()}
+    return "; ".join(f"{how} {', '.join(n) if n else 'none'}" for how, n in names.items())
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     # exclusive while it compiles: a trial starting meanwhile waits, then loads the result

@@ -349,11 +349,14 @@ def launch(
     stop.install()  # after ray.init, which installs its own handlers
     try:
         preflight.exit_if_cluster_refuses(cfg)
+        warming = warm_up.start_nodes()  # the cluster's other nodes, while the driver sets up
         run_id = write_manifest()
         _drop_stale_checkpoints(cfg, recorded)
         plan = searcher(run_id) if searcher is not None else None
         tuner = build_tuner(cfg, run_id, recorded, searcher=plan)
         for line in announce(where):
+            print(line, flush=True)
+        for line in warm_up.report(warming):  # before any trial starts on those nodes
             print(line, flush=True)
         print(f"amr-ray: results -> {results_path(cfg)}", flush=True)
         grid = tuner.fit()

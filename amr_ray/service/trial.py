@@ -31,6 +31,7 @@ from typing import Any
 from ray import tune
 
 from amr_ray.config import ExperimentConfig, FaultRule, from_dict
+from amr_ray.learner import precompile
 from amr_ray.learner.ddpg import AgentRun
 from amr_ray.service.checkpoints import Checkpoints, checkpoints_uri
 from amr_ray.threads import single_thread
@@ -149,6 +150,7 @@ def amr_trial(config: dict[str, Any], experiment: dict[str, Any] | None = None) 
     learn_started_at = time.time()
     last_ckpt = last_report = time.perf_counter()
     n_ckpt = 0
+    kernels_reported = False  # the worker log's line of what this process compiled
 
     def metrics(rec: Any) -> dict[str, Any]:
         res = run.result()
@@ -180,6 +182,11 @@ def amr_trial(config: dict[str, Any], experiment: dict[str, Any] | None = None) 
             if exp.faults and _should_crash(exp.faults, member, run.episode, ckpts):
                 raise InjectedFault(f"injected fault in {member['key']} at episode {run.episode}")
             rec = run.run_episode()
+            if not kernels_reported and run.agent.updates:
+                # every kernel of a learning step has run once: compiled here or loaded
+                print(f"amr-ray: {member['key']} on node {node_id}: learner kernels "
+                      f"{precompile.cache_report()}", flush=True)  # fmt: skip
+                kernels_reported = True
             if run.done:
                 tune.report({**metrics(rec), **_payload(run)})
                 break
