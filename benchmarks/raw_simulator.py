@@ -2,8 +2,8 @@
 
     python benchmarks/raw_simulator.py --env Reacher-v5 --steps 3000 --json
 
-The same env as a trial's (`amr_ray.learner.ddpg.make_env` with the config's
-max_episode_steps and the trial's episode reset seeds), stepped with uniform random actions
+The same env as a trial's (`amr_ray.learner.ddpg.make_env` with the default config's
+episode limit and the trial's episode reset seeds), stepped with uniform random actions
 drawn before the clock starts, with no learning and no per-step sampling: env.step and the
 resets are all that is timed. Prints one JSON object whose `steps_per_s` is over all `steps`
 (MuJoCo has no warm-up to leave out) and whose `warmup_s` is the process start to the first
@@ -29,7 +29,7 @@ from amr_ray.threads import single_thread
 def raw_rate(env_id: str, steps: int, seed: int = 0) -> dict[str, float | int | str]:
     single_thread()
     t_start = process_start_time()
-    env = make_env(env_id, AgentConfig().max_episode_steps)
+    env = make_env(env_id, AgentConfig())  # bench's episode limit: the config's default
     space = env.action_space
     rng = np.random.default_rng(seed)
     actions = rng.uniform(space.low, space.high, size=(steps, *space.shape)).astype(space.dtype)
