@@ -216,3 +216,25 @@ def test_console_summary_of_a_baseline_only_generation_names_no_amr():
         "== cell gen 1/1: baseline mean -15.0 (n=2)"
     )
     assert "AMR best" in summary_line("g", [1.0], [2.0], 0)
+
+
+def test_selected_score_curve_puts_the_augmented_amr_score_beside_the_raw_ones():
+    import pandas as pd
+
+    from amr_ray.analysis.selection import selected_score_curve
+
+    t = pd.DataFrame(
+        {
+            "generation": [0, 0, 0, 1, 1, 1],
+            "arm": ["amr", "amr", "baseline", "amr", "amr", "baseline"],
+            "status": ["ok", "ok", "ok", "ok", "error", "ok"],
+            "fitness": [-10.0, -12.0, -11.0, -9.0, None, -10.0],
+            "augmented_fitness": [-20.0, -14.0, -11.0, 5.0, None, -10.0],
+        }
+    )
+    c = selected_score_curve(t)
+    assert c.generation.tolist() == [0, 1]
+    assert c.amr_augmented_mean.tolist() == [-17.0, 5.0]
+    assert c.amr_raw_mean.tolist() == [-11.0, -9.0]
+    assert c.baseline_raw_mean.tolist() == [-11.0, -10.0]
+    assert c.n_amr.tolist() == [2, 1]  # the errored agent is left out
