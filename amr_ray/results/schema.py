@@ -87,6 +87,7 @@ TRIALS_SCHEMA: Final = pa.schema(
         # null unless arm in SHIFT_ARMS; 'realised': the mean of its per-episode shifts
         ("reward_shift", pa.float64()),
         ("reward_gain", pa.float64()),  # k of r' = (1 + k) r + c; null unless arm = 'affine'
+        ("algorithm", pa.string()),  # agent.algorithm: ddpg | td3 (null in older stores)
     ]
 )
 
