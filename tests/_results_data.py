@@ -270,10 +270,11 @@ def write_heldout_run(
     source_run_id: str = RUN_ID,
     seeds: tuple[int, ...] = HELDOUT_SEEDS,
     failed: tuple[str, ...] = HELDOUT_FAILED,
+    shift: float = 0.0,
 ) -> str:
     """An evaluate run's store, written by the real writer: every trial's measures are
     `heldout_value` (five episodes; three evaluation points of two episodes whose means
-    average to eval_auc and end at eval_final); `failed` keys crashed."""
+    average to eval_auc and end at eval_final) plus `shift`; `failed` keys crashed."""
     from amr_ray.results.writer import write_manifest, write_trial
 
     results = results_uri(storage, name)
@@ -309,7 +310,7 @@ def write_heldout_run(
                 "reward_shift": m["reward_shift"] or 0.0,
             },
         }  # fmt: skip
-        vals = {c: heldout_value(m["arm"], m["rank"], m["s"], c) for c in MEASURE_COLUMNS}
+        vals = {c: heldout_value(m["arm"], m["rank"], m["s"], c) + shift for c in MEASURE_COLUMNS}
         history = [
             {"episode": e, "return": vals["fitness"] / 5, "augmented_return": vals["fitness"] / 5,
              "steps": 50, "noise_sigma": 0.0, "mean_abs_aug": 0.0, "critic_loss": 1.0,

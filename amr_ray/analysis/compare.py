@@ -7,10 +7,11 @@ Measures (the `ga.fitness` names): `score` = the learning score (sum of raw retu
 learning episodes, the paper's fitness), `eval_final` = the last noise-free evaluation's mean
 return, `eval_auc` = the mean over all evaluation points (area under the evaluation curve).
 
-- In a GA run ("in-run"): AMR member j vs baseline member j of the same generation (same trial
-  seed), pooled over all generations and in the last generation with pairs. These are
-  selection-biased: the GA picked those genomes on the same kind of noisy runs, and the best
-  generation is a maximum over noisy generation means.
+- In a GA run ("in-run"): AMR member j vs baseline member j of the same population and
+  generation (same trial seed; `pair_trials` owns the pairing), pooled over all generations
+  and in the last generation with pairs. These are selection-biased: the GA picked those
+  genomes on the same kind of noisy runs, and the best generation is a maximum over noisy
+  generation means.
 - In an `amr-ray evaluate` run ("held-out"): per source genome, on fresh seeds, pairs by seed:
   AMR - baseline, shift - baseline, AMR - shift (shaping beyond the constant shift), AMR -
   random (the evolved genome vs a random draw), and once for the run random - baseline.
@@ -69,23 +70,65 @@ def is_heldout(trials: pd.DataFrame, manifest: dict[str, Any] | None = None) -> 
     return bool(trials.arm.isin(["random", "shift"]).any())
 
 
+# -- pairing: the one place that says which two trials form a pair ------------------------
+# A pair is two trials on the same trial seed (same env seeds, same network initialisation)
+# of the same population and generation. The population is part of the key because trial
+# seeds depend only on the GA seed and the generation: two populations of a study with the
+# same GA seed (e.g. Reacher and Ant, seed 1) have the same seeds, and must never pair.
+# In a GA run baseline j is the control of AMR member j, so the member is part of the key
+# too; in a held-out run the arms are laid out differently (AMR member k*N + s, baseline
+# member s), so there the seed alone names the pair within the population.
+IN_RUN_KEY: tuple[str, ...] = ("population", "generation", "member", "seed")
+HELDOUT_KEY: tuple[str, ...] = ("population", "generation", "seed")
+
+
+def pair_trials(
+    trials: pd.DataFrame,
+    arm: str,
+    against: str,
+    *,
+    key: Sequence[str] = IN_RUN_KEY,
+    column: str | None = None,
+    genome: str | None = None,
+    suffixes: tuple[str, str] = ("_x", "_y"),
+) -> pd.DataFrame:
+    """The ok trials of `arm` joined with the ok trials of `against` on `key`: one row per
+    pair, every other column of both sides suffixed with `suffixes`, sorted by `key`.
+
+    `column`: keep only pairs with a value in that column on both sides. `genome`: only the
+    `arm` / `against` rows of that source genome (`source_trial_id`) where the arm has one
+    (amr, shift). Should a key repeat on one side (never in a store the writer wrote), the
+    first row wins, so every trial is in at most one pair.
+    """
+    t = _ok(trials)
+    if "population" not in t.columns:  # rows of one population that do not name it
+        t = t.assign(population="")
+
+    def side(a: str) -> pd.DataFrame:
+        s = t[t.arm == a]
+        if genome is not None and a in ("amr", "shift"):
+            s = s[s.source_trial_id.astype(str) == genome]
+        if column is not None:
+            s = s[s[column].notna()]
+        return s.drop_duplicates(list(key))
+
+    p = side(arm).merge(side(against), on=list(key), suffixes=suffixes)
+    return p.sort_values(list(key)).reset_index(drop=True)
+
+
 # -- in-run ----------------------------------------------------------------------------------
 def in_run_pairs(
     trials: pd.DataFrame, measure: str, generations: tuple[int, int] | None = None
 ) -> pd.DataFrame:
-    """AMR j vs baseline j of the same generation and seed, both ok, both with a value."""
+    """AMR j vs baseline j of the same population, generation and seed (`pair_trials`),
+    both ok, both with a value: columns IN_RUN_KEY, amr, baseline."""
     col = MEASURE_COLUMNS[measure]
-    cols = ["generation", "member", "seed", "amr", "baseline"]
+    cols = [*IN_RUN_KEY, "amr", "baseline"]
     if col not in trials.columns:
         return pd.DataFrame(columns=cols)
-    t = _ok(trials)
-    if generations is not None:
-        t = t[t.generation.between(*generations)]
-    key = ["generation", "member", "seed"]
-    a = t[t.arm == "amr"][[*key, col]].rename(columns={col: "amr"})
-    b = t[t.arm == "baseline"][[*key, col]].rename(columns={col: "baseline"})
-    p = a.merge(b, on=key).dropna(subset=["amr", "baseline"])
-    return p.sort_values(key).reset_index(drop=True)[cols]
+    t = trials if generations is None else trials[trials.generation.between(*generations)]
+    p = pair_trials(t, "amr", "baseline", column=col, suffixes=("_amr", "_baseline"))
+    return p.rename(columns={f"{col}_amr": "amr", f"{col}_baseline": "baseline"})[cols]
 
 
 def in_run_comparisons(
@@ -137,21 +180,13 @@ def genome_ids(trials: pd.DataFrame) -> list[str]:
 def heldout_pairs(
     trials: pd.DataFrame, measure: str, arm: str, against: str, genome: str | None
 ) -> pd.DataFrame:
-    """(seed, x, y): `arm` (of `genome`, for amr and shift) vs `against` on the same seed."""
+    """(seed, x, y): `arm` (of `genome`, for amr and shift) vs `against` on the same seed of
+    the same population (`pair_trials` with HELDOUT_KEY)."""
     col = MEASURE_COLUMNS[measure]
     if col not in trials.columns:
         return pd.DataFrame(columns=["seed", "x", "y"])
-    t = _ok(trials)
-
-    def side(a: str, name: str) -> pd.DataFrame:
-        s = t[t.arm == a]
-        if a in ("amr", "shift") and genome is not None:
-            s = s[s.source_trial_id.astype(str) == genome]
-        s = s[["seed", col]].dropna().drop_duplicates("seed")
-        return s.rename(columns={col: name})
-
-    p = side(arm, "x").merge(side(against, "y"), on="seed")
-    return p.sort_values("seed").reset_index(drop=True)
+    p = pair_trials(trials, arm, against, key=HELDOUT_KEY, column=col, genome=genome)
+    return p.rename(columns={f"{col}_x": "x", f"{col}_y": "y"})[["seed", "x", "y"]]
 
 
 def heldout_comparisons(

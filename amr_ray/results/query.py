@@ -13,7 +13,8 @@ Statistics (documented choices):
 - improvement % = (AMR mean - baseline) / |baseline| * 100, against the pooled baseline
   (every ok baseline trial of the run: the baseline does not evolve) and, alongside, against
   the same generation's baseline.
-- paired comparison: AMR member j vs baseline member j of the same generation and seed,
+- paired comparison: AMR member j vs baseline member j of the same population, generation
+  and seed (`analysis.compare.pair_trials`),
   difference of fitness; percentile bootstrap CI of the mean difference with an explicitly
   seeded `np.random.Generator`.
 """
@@ -422,19 +423,6 @@ GROUP BY generation
 ORDER BY generation
 """
 
-_PAIRS_SQL = """
-SELECT a.generation, a.member, a.seed, a.fitness AS amr, b.fitness AS baseline
-FROM trials a JOIN trials b
-  ON a.generation = b.generation AND a.member = b.member AND a.seed = b.seed
-  AND a.population = b.population
-WHERE a.arm = 'amr' AND b.arm = 'baseline'
-  AND a.status = 'ok' AND b.status = 'ok'
-  AND a.fitness IS NOT NULL AND b.fitness IS NOT NULL
-  AND a.generation BETWEEN ? AND ?
-ORDER BY a.generation, a.member, a.population
-"""
-
-
 # A running driver rewrites status.json every few seconds; silence this long means it is gone.
 STALE_AFTER_S = 120.0
 
@@ -697,8 +685,11 @@ class Results:
         return {"last": at(last), "best": at(best)}
 
     def pairs(self, generations: tuple[int, int] | None = None) -> pd.DataFrame:
-        lo, hi = generations or (-(2**62), 2**62)
-        return self._q(_PAIRS_SQL, [lo, hi])
+        """AMR j vs baseline j on the learning score (`compare.in_run_pairs`, the one
+        pairing: same population, generation, member and seed)."""
+        from amr_ray.analysis.compare import in_run_pairs
+
+        return in_run_pairs(self.trials(generations=generations), "score")
 
     def paired(
         self,

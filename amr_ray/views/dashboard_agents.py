@@ -1,7 +1,8 @@
 """The dashboard's Agents tab: videos of final policies (see `amr_ray.export.videos`).
 
 The best agent's video, rendered when asked and cached next to the results, and an AMR agent
-beside its same-seed baseline (same generation, member and trial seed; the same env seeds).
+beside its same-seed baseline (same population, generation, member and trial seed; the same
+env seeds).
 Imported by dashboard_app.py; MuJoCo, Pillow and imageio load only when a video is rendered.
 """
 
@@ -57,13 +58,12 @@ def _video(uri: str, row: pd.Series, run_id: str | None, button: str, key: str) 
 
 
 def paired_trials(trials: pd.DataFrame) -> pd.DataFrame:
-    """AMR trials with their same-seed baseline (same generation, member, seed): columns
-    amr_*, base_* of both rows; both ok. Best AMR fitness first."""
-    ok = trials[(trials.status == "ok") & trials.fitness.notna()]
-    a = ok[ok.arm == "amr"]
-    b = ok[ok.arm == "baseline"]
-    keys = ["generation", "member", "seed"]
-    p = a.merge(b, on=keys, suffixes=("_amr", "_base"))
+    """AMR trials with their same-seed baseline (`compare.pair_trials`: same population,
+    generation, member and seed): columns amr_*, base_* of both rows; both ok, both with a
+    fitness. Best AMR fitness first."""
+    from amr_ray.analysis.compare import pair_trials
+
+    p = pair_trials(trials, "amr", "baseline", column="fitness", suffixes=("_amr", "_base"))
     return p.sort_values(["fitness_amr", "generation"], ascending=[False, True])
 
 

@@ -26,6 +26,7 @@ from amr_ray.results.query import (
 )
 from amr_ray.results.schema import STATUSES
 from amr_ray.views.dashboard_agents import agents_section
+from amr_ray.views.dashboard_data import run_data
 
 REFRESH_S = 5.0
 MAX_CURVE_TRIALS = 120  # learning-curve lines drawn at once
@@ -61,83 +62,9 @@ def load_run(uri: str, population: str | None = None) -> dict[str, Any]:
 def _load_run(uri: str, fp: tuple[Any, ...], population: str | None = None) -> dict[str, Any]:
     res = Results.open(uri, file_cache(), population)  # fp: part of the cache key
     try:
-        imp = res.improvement()
-        paired = res.paired()
-        return {
-            "damaged": res.damaged_lines(),
-            "empty": res.empty,
-            "summary": res.generation_summary(),
-            "trials": res.trials(),
-            "episodes": res.episodes(),
-            "curves": res.mean_curves(),
-            "diversity": res.gene_diversity(),
-            "genomes": res.genome_matrix(),
-            "lineage": res.lineage(),
-            "progress": res.progress(),
-            "pooled": res.baseline_pooled(),
-            "improvement": {k: (v.to_dict() if v else None) for k, v in imp.items()},
-            "paired": paired.to_dict() if paired else None,
-            **_evaluation_data(res),
-        }
+        return run_data(res)
     finally:
         res.close()
-
-
-def _evaluation_data(res: Results) -> dict[str, Any]:
-    """What the Evaluation view shows: paired statistics per measure (held-out or in-run)
-    and the evaluation curves."""
-    from amr_ray.analysis import compare
-    from amr_ray.results import heldout
-
-    trials = res.trials()
-    is_heldout = not trials.empty and compare.is_heldout(trials, res.info.manifest)
-    if trials.empty:
-        comps = []
-    elif is_heldout:
-        comps = compare.heldout_comparisons(trials, n_resamples=4_999)
-    else:
-        comps = compare.in_run_comparisons(trials, n_resamples=4_999)
-    evaluate = (res.info.manifest.get("config") or {}).get("evaluate") or {}
-    return {
-        "heldout": is_heldout,
-        "evaluate": evaluate,
-        "comparisons": comparison_frame([c.to_dict() for c in comps]),
-        "eval_curves": heldout.evaluation_curves(res),
-    }
-
-
-def comparison_frame(comps: list[dict[str, Any]]) -> pd.DataFrame:
-    """One row per paired comparison, flat (labels as columns)."""
-    from amr_ray.analysis.compare import ARM_LABELS, MEASURE_LABELS
-
-    rows = []
-    for c in comps:
-        lab = c["labels"]
-        genome = lab.get("genome")
-        rank = lab.get("genome_rank")
-        rows.append(
-            {
-                "measure": MEASURE_LABELS.get(c["measure"], c["measure"]),
-                "genome": lab.get("scope")
-                or ("all seeds" if genome is None else f"#{rank} {genome}"),
-                "contrast": lab.get("contrast")
-                or f"{ARM_LABELS[lab['arm']]} - {ARM_LABELS[lab['against']]}",
-                "n": c["n"],
-                "mean diff": c["mean_diff"],
-                "ci low": c["ci_low"],
-                "ci high": c["ci_high"],
-                "% vs |Y|": c["pct"],
-                "p (Holm)": c["p_holm"],
-                "p Wilcoxon (Holm)": c["p_wilcoxon_holm"],
-                "P(X>Y)": c["prob_improvement"],
-                "IQM X": c["iqm_amr"],
-                "IQM Y": c["iqm_baseline"],
-                "note": c["note"] or "",
-            }
-        )
-    cols = ["measure", "genome", "contrast", "n", "mean diff", "ci low", "ci high", "% vs |Y|",
-            "p (Holm)", "p Wilcoxon (Holm)", "P(X>Y)", "IQM X", "IQM Y", "note"]  # fmt: skip
-    return pd.DataFrame(rows, columns=cols)
 
 
 # -- helpers ----------------------------------------------------------------------------------
