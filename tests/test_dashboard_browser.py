@@ -222,12 +222,13 @@ def test_dashboard_evaluation_view(browser: object, server: int) -> None:
         page.get_by_text("Paired differences with 95% CIs (final evaluation", exact=False)
     ).to_be_visible()
 
-    # the source run's Evaluation view: in-run, labelled selection-biased, pointing at it
+    # the source run's Evaluation view: in-run (unselected offspring: not selection-biased),
+    # pointing at the held-out run
     runs.click()
     page.get_by_role("option", name="reacher-test (Reacher-v5)").click()
     expect(page.get_by_text("Generation 3 of 3 (g002)", exact=False)).to_be_visible(timeout=30_000)
     page.get_by_role("tab", name="Evaluation").click()
-    in_run = page.get_by_text("In-run comparisons — selection-biased", exact=False)
+    in_run = page.get_by_text("In-run comparisons — not selection-biased", exact=False)
     expect(in_run).to_have_count(1, timeout=30_000)
     expect(in_run).to_be_visible()
     expect(

@@ -68,7 +68,7 @@ def test_in_run_pairs_and_results_pairs_of_the_whole_study(study: str) -> None:
     res = Results.open(study)
     want = hand_pairs()
     assert len(want) == 2 * G * B
-    _same(compare.in_run_pairs(res.trials(), "score"), want)
+    _same(compare.in_run_pairs(res.trials(), "score")[want.columns], want)
     _same(res.pairs()[want.columns], want)
     last = res.pairs((G - 1, G - 1))
     assert len(last) == 2 * B and set(last.generation) == {G - 1}

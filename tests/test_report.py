@@ -104,18 +104,23 @@ def test_numbers_match_hand_computation(store: Path) -> None:
         (means[GENS - 1] - b_last) / abs(b_last) * 100
     )
 
-    # paired: AMR member j vs baseline member j (same generation, same seed), ok on both sides
+    # paired: AMR member j vs baseline member j (same generation, same seed), ok on both sides;
+    # the learning score's rows of the in-run table (analysis/stats.py), not a second engine
     diffs = np.array(
         [fitness(g, "amr", j) - fitness(g, "baseline", j) for g in range(GENS) for j in range(BASE)]
     )
-    rng = np.random.default_rng(0)
-    boot = diffs[rng.integers(0, diffs.size, size=(10_000, diffs.size))].mean(axis=1)
-    lo, hi = np.quantile(boot, [0.025, 0.975])
     p = r["paired"]["all"]
+    score = [c for c in r["in_run"]["comparisons"] if c["measure"] == "score"]
+    assert p == score[0] and p["labels"]["scope"] == "all generations"
     assert p["n"] == diffs.size and p["mean_diff"] == pytest.approx(diffs.mean())
-    assert (p["ci_low"], p["ci_high"]) == pytest.approx((lo, hi))
-    assert p["wins"] == int((diffs > 0).sum()) and p["seed"] == 0
-    assert r["paired"]["last"]["n"] == BASE
+    assert p["ci_low"] <= p["mean_diff"] <= p["ci_high"] and p["wins"] == int((diffs > 0).sum())
+    assert p["per_episode_diff"] == pytest.approx(diffs.mean() / EPS) and p["episodes"] == EPS
+    assert p["d_z"] == pytest.approx(diffs.mean() / diffs.std(ddof=1))
+    # two pairs in the last generation: a mean difference, no "95% CI" (stats.MIN_N)
+    last = r["paired"]["last"]
+    assert last["n"] == BASE and last["too_small"] and last["labels"]["scope"] == "generation 2"
+    assert last["ci_low"] is None and last["ci_high"] is None
+    assert last["per_episode_ci_low"] is None
     assert r["paper"] == {"env": "Reacher", "improvement_pct": 35.4, "generation": 75}
 
     ant = runs["ant-test"]
@@ -234,7 +239,8 @@ def test_heldout_section_against_hand_computation(heldout_store: Path) -> None:
     assert [e["name"] for e in src["heldout_runs"]] == ["reacher-eval"]
     linked = src["heldout_runs"][0]["comparisons"]
     assert len(linked) == 6 and all(c["labels"]["arm"] == "amr" for c in linked)
-    assert src["in_run"]["note"].startswith("selection-biased")
+    assert src["in_run"]["note"].startswith("not selection-biased: each pair is an unselected")
+    assert not any(c["labels"]["selection_biased"] for c in src["in_run"]["comparisons"])
     assert {c["labels"]["scope"] for c in src["in_run"]["comparisons"]} == {
         "all generations",
         f"generation {GENS - 1}",
@@ -251,7 +257,7 @@ def test_heldout_text_and_markdown(heldout_store: Path) -> None:
     first = src_block.index("held-out evaluation of this run: run reacher-eval")
     assert first < src_block.index("in-run figures (selection-biased)") < src_block.index(" gen ")
     assert "best generation 2 (selection-biased" in src_block
-    assert "per measure, in-run (selection-biased" in src_block
+    assert "per measure, in-run (not selection-biased: each pair is an unselected" in src_block
     eval_block = text[text.index("run reacher-eval (") : text.index("\nrun reacher-test (")]
     assert "source run reacher-test (run_id run-test-0001), generation 2, top 2" in eval_block
     assert "genome #1 g002-amr-02" in eval_block and "[n too small]" in eval_block

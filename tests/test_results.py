@@ -149,7 +149,7 @@ def test_empty_store(tmp_path: Path, kind: str) -> None:
     assert res.empty and res.trials().empty and res.episodes().empty
     assert res.generation_summary().empty
     assert res.improvement() == {"last": None, "best": None}
-    assert res.paired() is None and res.lineage().empty
+    assert res.pairs().empty and res.lineage().empty
     assert res.gene_diversity().empty and res.genome_matrix().empty
     p = res.progress()
     assert p["ok"] == 0 and p["generation"] is None

@@ -222,3 +222,53 @@ def test_with_holm_over_a_family() -> None:
     _, expected, _, _ = multipletests(p, method="holm")
     assert [c.p_holm for c in out[:2]] == pytest.approx(list(expected))
     assert out[2].p_holm is None and out[0].p_holm >= fam[0].p_t
+
+
+# -- one test per contrast; effects in per-episode units and d_z (issue 15) ------------------
+def test_d_z_by_hand() -> None:
+    # d = 2, 4, 3, 7: mean 4, sample variance ((-2)^2 + 0 + (-1)^2 + 3^2) / 3 = 14/3
+    amr, base = [3.0, 5.0, 4.0, 10.0], [1.0, 1.0, 1.0, 3.0]
+    assert stats.d_z(amr, base) == pytest.approx(4.0 / math.sqrt(14.0 / 3.0), rel=1e-12)
+    assert stats.d_z([1.0, 2.0, 3.0], [0.0, 1.0, 2.0]) is None  # no spread: undefined
+    assert stats.d_z([1.0], [0.0]) is None
+    c = stats.paired_comparison(amr, base, episodes=200)
+    assert c.d_z == pytest.approx(4.0 / math.sqrt(14.0 / 3.0), rel=1e-12)
+    assert c.per_episode_diff == pytest.approx(4.0 / 200) and c.episodes == 200
+    assert c.too_small and c.per_episode_ci_low is None  # 4 pairs: no interval, scaled or not
+    with pytest.raises(ValueError, match="episodes"):
+        stats.paired_comparison(amr, base, episodes=0)
+
+
+def test_per_episode_interval_is_the_interval_over_episodes() -> None:
+    rng = np.random.default_rng(2)
+    base = rng.normal(-1000.0, 30.0, 9)
+    amr = base + rng.normal(5.0, 10.0, 9)
+    c = stats.paired_comparison(amr, base, seed=3, episodes=50)
+    assert c.per_episode_diff == pytest.approx(c.mean_diff / 50)
+    assert (c.per_episode_ci_low, c.per_episode_ci_high) == pytest.approx(
+        (c.ci_low / 50, c.ci_high / 50)
+    )
+    assert stats.paired_comparison(amr, base, seed=3).per_episode_diff is None
+
+
+def test_primary_test_is_the_paired_t_test_and_holm_uses_only_it() -> None:
+    from scipy.stats import ttest_rel
+
+    rng = np.random.default_rng(11)
+    base = rng.normal(0.0, 1.0, (3, 12))
+    amr = base + np.array([[0.8], [0.1], [0.0]]) + rng.normal(0.0, 0.5, (3, 12))
+    # the third: eleven small gains and one big loss. Wilcoxon p = 0.034, t p = 0.91: the
+    # contrast's answer is the t-test's, not whichever is significant
+    amr[2] = base[2] + np.array([1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.2, 2.4, 2.6, 2.8, 3.0, -25.0])
+    fam = stats.with_holm([stats.paired_comparison(a, b) for a, b in zip(amr, base, strict=True)])
+    pt = [float(ttest_rel(a, b).pvalue) for a, b in zip(amr, base, strict=True)]
+    assert [c.p_t for c in fam] == pytest.approx(pt, rel=1e-12)
+    assert all(c.test == stats.PRIMARY_TEST == "paired t-test" for c in fam)
+    _, expected, _, _ = multipletests(pt, method="holm")
+    assert [c.p_holm for c in fam] == pytest.approx(list(expected), rel=1e-12)
+    assert fam[2].p_wilcoxon < 0.05 < fam[2].p_holm  # Wilcoxon does not rescue it
+    # the Wilcoxon p is shown as it is, uncorrected, and is no field Holm fills in
+    assert [c.p_wilcoxon for c in fam] == pytest.approx(
+        [stats.wilcoxon_pvalue(a, b) for a, b in zip(amr, base, strict=True)]
+    )
+    assert "p_wilcoxon_holm" not in fam[0].to_dict()

@@ -14,7 +14,8 @@ import pyarrow.parquet as pq
 import pytest
 from scipy import stats
 
-from amr_ray.results.query import Results, mean_ci, study_summary
+from amr_ray.analysis.stats import t_mean_ci
+from amr_ray.results.query import Results, study_summary
 from amr_ray.views.report import run_report
 from tests._results_data import STUDY_POPULATIONS, episode_return, write_run, write_study
 
@@ -149,10 +150,10 @@ def test_across_populations_mean_and_ci_over_seeds(study: str) -> None:
     )
 
 
-def test_mean_ci() -> None:
-    assert mean_ci([]) == (None, None, None, 0)
-    assert mean_ci([2.0, float("nan"), None]) == (2.0, None, None, 1)  # type: ignore[list-item]
-    m, lo, hi, n = mean_ci([1.0, 2.0, 3.0, 4.0])
+def test_t_mean_ci() -> None:
+    assert t_mean_ci([]) == (None, None, None, 0)
+    assert t_mean_ci([2.0, float("nan"), None]) == (2.0, None, None, 1)  # type: ignore[list-item]
+    m, lo, hi, n = t_mean_ci([1.0, 2.0, 3.0, 4.0])
     assert m - lo == pytest.approx(hi - m)
     assert n == 4 and m == 2.5
     assert hi - m == pytest.approx(stats.t.ppf(0.975, 3) * np.std([1, 2, 3, 4], ddof=1) / 2)

@@ -9,9 +9,13 @@ return, `eval_auc` = the mean over all evaluation points (area under the evaluat
 
 - In a GA run ("in-run"): AMR member j vs baseline member j of the same population and
   generation (same trial seed; `pair_trials` owns the pairing), pooled over all generations
-  and in the last generation with pairs. These are selection-biased: the GA picked those
-  genomes on the same kind of noisy runs, and the best generation is a maximum over noisy
-  generation means.
+  and in the last generation with pairs. These are not selection-biased: every AMR member
+  of a generation is an offspring whose own trial nobody selected (its parents were chosen
+  on earlier generations' trials, on other seeds), run once on a fresh trial seed against
+  the baseline on that seed, and the scopes are fixed (all, last), never "the best". They
+  estimate the effect of the GA's population at that point, not of the best genome it found
+  (that is `amr-ray evaluate`'s job); the report's "best generation" and "AMR best" are the
+  selection-biased figures.
 - In an `amr-ray evaluate` run ("held-out"): per source genome, on fresh seeds, pairs by seed:
   AMR - baseline, shift - baseline, AMR - shift (shaping beyond the constant shift), AMR -
   random (the evolved genome vs a random draw), and once for the run random - baseline.
@@ -43,9 +47,10 @@ GENOME_CONTRASTS: tuple[tuple[str, str], ...] = (
 )
 RUN_CONTRASTS: tuple[tuple[str, str], ...] = (("random", "baseline"),)
 ARM_LABELS = {"amr": "AMR", "baseline": "baseline", "random": "random genome", "shift": "shift"}
-SELECTION_BIAS_NOTE = (
-    "selection-biased: the GA selected these genomes on the same noisy runs, and the "
-    "'best generation' is a maximum over noisy generation means"
+IN_RUN_NOTE = (
+    "not selection-biased: each pair is an unselected offspring, run once on a fresh trial "
+    "seed, against the baseline on that seed; they measure the GA's population, not the best "
+    "genome it found (for that: amr-ray evaluate)"
 )
 
 
@@ -121,14 +126,31 @@ def in_run_pairs(
     trials: pd.DataFrame, measure: str, generations: tuple[int, int] | None = None
 ) -> pd.DataFrame:
     """AMR j vs baseline j of the same population, generation and seed (`pair_trials`),
-    both ok, both with a value: columns IN_RUN_KEY, amr, baseline."""
+    both ok, both with a value: columns IN_RUN_KEY, amr, baseline, episodes (per_episode)."""
     col = MEASURE_COLUMNS[measure]
-    cols = [*IN_RUN_KEY, "amr", "baseline"]
+    cols = [*IN_RUN_KEY, "amr", "baseline", "episodes"]
     if col not in trials.columns:
         return pd.DataFrame(columns=cols)
     t = trials if generations is None else trials[trials.generation.between(*generations)]
     p = pair_trials(t, "amr", "baseline", column=col, suffixes=("_amr", "_baseline"))
-    return p.rename(columns={f"{col}_amr": "amr", f"{col}_baseline": "baseline"})[cols]
+    p = p.rename(columns={f"{col}_amr": "amr", f"{col}_baseline": "baseline"})
+    return p.assign(episodes=per_episode(p, measure, ("_amr", "_baseline")))[cols]
+
+
+def per_episode(pairs: pd.DataFrame, measure: str, suffixes: tuple[str, str]) -> float | None:
+    """The divisor that turns `measure` into per-episode units for these pairs: 1 for the
+    evaluation measures (already mean returns per episode); for the learning score (a sum
+    over the learning episodes) the trials' episode count, when every trial of every pair
+    ran the same number (else None: a mean of sums over different lengths has no unit)."""
+    if measure != "score":
+        return 1.0
+    cols = [f"episodes{s}" for s in suffixes]
+    if pairs.empty or any(c not in pairs.columns for c in cols):
+        return None
+    counts = pd.unique(pairs[cols].to_numpy().ravel())
+    if len(counts) != 1 or pd.isna(counts[0]) or counts[0] <= 0:
+        return None
+    return float(counts[0])
 
 
 def in_run_comparisons(
@@ -152,6 +174,7 @@ def in_run_comparisons(
                     p.amr.to_numpy(float),
                     p.baseline.to_numpy(float),
                     measure=measure,
+                    episodes=_divisor(p),
                     rng=np.random.default_rng([seed, i, j]),
                     min_n=min_n,
                     n_resamples=n_resamples,
@@ -161,11 +184,16 @@ def in_run_comparisons(
                         "against": "baseline",
                         "first_generation": int(p.generation.min()),
                         "last_generation": int(p.generation.max()),
-                        "selection_biased": True,
+                        "selection_biased": False,
                     },
                 )
             )
     return with_holm(out)
+
+
+def _divisor(pairs: pd.DataFrame) -> float | None:
+    e = pairs.episodes.iloc[0] if len(pairs) else None
+    return None if e is None or pd.isna(e) else float(e)
 
 
 # -- held-out --------------------------------------------------------------------------------
@@ -180,13 +208,15 @@ def genome_ids(trials: pd.DataFrame) -> list[str]:
 def heldout_pairs(
     trials: pd.DataFrame, measure: str, arm: str, against: str, genome: str | None
 ) -> pd.DataFrame:
-    """(seed, x, y): `arm` (of `genome`, for amr and shift) vs `against` on the same seed of
-    the same population (`pair_trials` with HELDOUT_KEY)."""
+    """(seed, x, y, episodes): `arm` (of `genome`, for amr and shift) vs `against` on the
+    same seed of the same population (`pair_trials` with HELDOUT_KEY); `per_episode`."""
     col = MEASURE_COLUMNS[measure]
+    cols = ["seed", "x", "y", "episodes"]
     if col not in trials.columns:
-        return pd.DataFrame(columns=["seed", "x", "y"])
+        return pd.DataFrame(columns=cols)
     p = pair_trials(trials, arm, against, key=HELDOUT_KEY, column=col, genome=genome)
-    return p.rename(columns={f"{col}_x": "x", f"{col}_y": "y"})[["seed", "x", "y"]]
+    p = p.rename(columns={f"{col}_x": "x", f"{col}_y": "y"})
+    return p.assign(episodes=per_episode(p, measure, ("_x", "_y")))[cols]
 
 
 def heldout_comparisons(
@@ -212,6 +242,7 @@ def heldout_comparisons(
                 p.x.to_numpy(float),
                 p.y.to_numpy(float),
                 measure=measure,
+                episodes=_divisor(p),
                 rng=np.random.default_rng([seed, i]),
                 min_n=min_n,
                 n_resamples=n_resamples,

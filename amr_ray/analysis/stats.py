@@ -27,6 +27,16 @@ bootstrap is a dozen lines, written here after rliable's definitions above.
 Holm's step-down correction (Holm 1979) is implemented here (`holm`), a few documented lines;
 the tests check it against `statsmodels.stats.multitest.multipletests(method="holm")`.
 
+One test per contrast, chosen before the data (`PRIMARY_TEST`): the paired t-test. Its p is
+the one Holm corrects (`p_holm`) and the one a conclusion rests on. The Wilcoxon signed-rank
+p is a robustness column, uncorrected and never a second chance: where the two disagree the
+t-test's answer stands, and the disagreement is itself worth reporting.
+
+Effect sizes beside the raw mean difference: the same difference per learning episode
+(`per_episode_*`: a learning score is a sum over `episodes` episodes; percentages of a
+near-zero baseline mean little) and the standardised paired effect d_z = mean(d) / sd(d)
+(Cohen 1988, §2.3.5; sd with n - 1), unitless.
+
 Paired design: AMR agent i and baseline agent i share a trial seed (same env seeds, same
 network initialisation), so the unit of analysis is the difference d_i = amr_i - baseline_i.
 Below `MIN_N` pairs (default 5) no confidence interval is given ("n too small"): a bootstrap
@@ -48,9 +58,12 @@ __all__ = [
     "CI_LEVEL",
     "MIN_N",
     "N_RESAMPLES",
+    "PRIMARY_TEST",
+    "ROBUSTNESS_TEST",
     "TOO_SMALL",
     "PairedComparison",
     "bca_ci",
+    "d_z",
     "holm",
     "holm_adjust",
     "iqm",
@@ -60,6 +73,7 @@ __all__ = [
     "pct_vs",
     "probability_of_improvement",
     "stratified_bootstrap_ci",
+    "t_mean_ci",
     "wilcoxon_pvalue",
     "with_holm",
 ]
@@ -68,6 +82,8 @@ MIN_N = 5  # fewest pairs for which a confidence interval is given
 CI_LEVEL = 0.95
 N_RESAMPLES = 9_999  # scipy.stats.bootstrap's default
 TOO_SMALL = "n too small"
+PRIMARY_TEST = "paired t-test"  # the p that Holm corrects
+ROBUSTNESS_TEST = "Wilcoxon signed-rank"  # shown beside it, uncorrected
 
 ArrayLike = npt.ArrayLike
 FloatArray = npt.NDArray[np.float64]
@@ -111,6 +127,33 @@ def wilcoxon_pvalue(amr: ArrayLike, baseline: ArrayLike) -> float | None:
     if np.count_nonzero(d) == 0:
         return None
     return _none_if_nan(sps.wilcoxon(x, y, zero_method="wilcox", method="auto").pvalue)
+
+
+def d_z(amr: ArrayLike, baseline: ArrayLike) -> float | None:
+    """Standardised paired effect: mean(d) / sd(d), d = amr - baseline, sd with n - 1;
+    None for fewer than 2 pairs or differences without spread."""
+    x, y = _finite_pairs(amr, baseline)
+    d = x - y
+    if d.size < 2 or _no_spread(d):
+        return None
+    return _none_if_nan(d.mean() / d.std(ddof=1))
+
+
+def t_mean_ci(
+    values: Sequence[float | None], level: float = CI_LEVEL
+) -> tuple[float | None, float | None, float | None, int]:
+    """(mean, low, high, n) of the finite values, with the Student-t CI of the mean
+    (n - 1 degrees of freedom); low/high None for n < 2. For a handful of independent
+    replicates (GA seeds), where a bootstrap would only see their range."""
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=np.float64)
+    n = int(x.size)
+    if n == 0:
+        return None, None, None, 0
+    m = float(x.mean())
+    if n < 2:
+        return m, None, None, n
+    half = float(sps.t.ppf(0.5 + level / 2, n - 1) * x.std(ddof=1) / math.sqrt(n))
+    return m, m - half, m + half, n
 
 
 def bca_ci(
@@ -288,8 +331,8 @@ class PairedComparison:
     ci_low: float | None  # BCa bootstrap; None when n < min_n
     ci_high: float | None
     ci_level: float
-    p_t: float | None  # paired t-test, two-sided, uncorrected
-    p_wilcoxon: float | None  # Wilcoxon signed-rank, two-sided, uncorrected
+    p_t: float | None  # PRIMARY_TEST: paired t-test, two-sided, uncorrected
+    p_wilcoxon: float | None  # ROBUSTNESS_TEST, two-sided, uncorrected (never Holm'd)
     prob_improvement: float | None  # P(AMR > baseline), rliable's definition
     prob_ci_low: float | None  # stratified bootstrap (percentile); None when n < min_n
     prob_ci_high: float | None
@@ -302,8 +345,13 @@ class PairedComparison:
     iqm_amr_ci: tuple[float, float] | None = None
     iqm_baseline_ci: tuple[float, float] | None = None
     p_holm: float | None = None  # p_t, Holm-corrected over the family it was reported in
-    p_wilcoxon_holm: float | None = None
     labels: dict[str, Any] = field(default_factory=dict)  # e.g. genome, arm, generation
+    d_z: float | None = None  # mean_diff / sd of the differences (n - 1)
+    episodes: float | None = None  # the divisor of the per-episode figures; None: not given
+    per_episode_diff: float | None = None  # mean_diff / episodes
+    per_episode_ci_low: float | None = None  # the CI / episodes (None when n < min_n)
+    per_episode_ci_high: float | None = None
+    test: str = PRIMARY_TEST
 
     @property
     def too_small(self) -> bool:
@@ -327,11 +375,16 @@ def paired_comparison(
     n_resamples: int = N_RESAMPLES,
     prob_resamples: int = 2_000,
     labels: Mapping[str, Any] | None = None,
+    episodes: float | None = None,
 ) -> PairedComparison:
     """Compare `amr[i]` with `baseline[i]` (same seed i). Non-finite pairs are left out.
 
     Randomness (the bootstraps) comes from `rng`, or `np.random.default_rng(seed)`.
+    `episodes`: each value is a sum over that many episodes (a learning score; 1 for a
+    per-episode mean such as an evaluation return): the per-episode figures divide by it.
     """
+    if episodes is not None and not (math.isfinite(episodes) and episodes > 0):
+        raise ValueError(f"paired_comparison: episodes must be > 0, got {episodes}")
     if min_n < 2:
         raise ValueError("paired_comparison: min_n must be >= 2")
     rng = np.random.default_rng(seed) if rng is None else rng
@@ -381,14 +434,20 @@ def paired_comparison(
         iqm_amr_ci=iqm_cis[0],
         iqm_baseline_ci=iqm_cis[1],
         labels=dict(labels or {}),
+        d_z=d_z(x, y),
+        episodes=episodes,
+        per_episode_diff=_per(mean_diff, episodes),
+        per_episode_ci_low=_per(ci[0], episodes),
+        per_episode_ci_high=_per(ci[1], episodes),
     )
 
 
+def _per(value: float | None, episodes: float | None) -> float | None:
+    return None if value is None or episodes is None else value / episodes
+
+
 def with_holm(comparisons: Sequence[PairedComparison]) -> list[PairedComparison]:
-    """The same comparisons with `p_holm` / `p_wilcoxon_holm` filled in: Holm over this
-    family (every comparison passed, in one call)."""
+    """The same comparisons with `p_holm` filled in: Holm over this family (every comparison
+    passed, in one call) of the primary test's p (`p_t`) only."""
     pt = holm_adjust([c.p_t for c in comparisons])
-    pw = holm_adjust([c.p_wilcoxon for c in comparisons])
-    return [
-        replace(c, p_holm=a, p_wilcoxon_holm=b) for c, a, b in zip(comparisons, pt, pw, strict=True)
-    ]
+    return [replace(c, p_holm=a) for c, a in zip(comparisons, pt, strict=True)]

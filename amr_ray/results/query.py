@@ -13,10 +13,9 @@ Statistics (documented choices):
 - improvement % = (AMR mean - baseline) / |baseline| * 100, against the pooled baseline
   (every ok baseline trial of the run: the baseline does not evolve) and, alongside, against
   the same generation's baseline.
-- paired comparison: AMR member j vs baseline member j of the same population, generation
-  and seed (`analysis.compare.pair_trials`),
-  difference of fitness; percentile bootstrap CI of the mean difference with an explicitly
-  seeded `np.random.Generator`.
+- pairs: AMR member j vs baseline member j of the same population, generation and seed
+  (`analysis.compare.pair_trials`). Confidence intervals and p-values come from
+  `amr_ray.analysis.stats` only (the paired ones through `analysis.compare`).
 """
 
 from __future__ import annotations
@@ -37,6 +36,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from amr_ray.analysis.stats import t_mean_ci
 from amr_ray.results.schema import (
     AGENTS,
     AGENTS_SCHEMA,
@@ -60,13 +60,10 @@ from amr_ray.results.store import Store
 __all__ = [
     "FileCache",
     "Improvement",
-    "Paired",
     "Results",
     "RunInfo",
-    "bootstrap_mean_ci",
     "fingerprint",
     "list_runs",
-    "mean_ci",
     "store_exists",
 ]
 
@@ -352,26 +349,6 @@ class Improvement:
         return asdict(self)
 
 
-@dataclass(frozen=True)
-class Paired:
-    n: int
-    mean_diff: float
-    ci_low: float
-    ci_high: float
-    ci: float
-    mean_amr: float
-    mean_baseline: float
-    pct: float | None  # mean_diff / |mean_baseline| * 100
-    wins: int  # pairs where AMR > baseline
-    first_generation: int
-    last_generation: int
-    n_boot: int
-    seed: int
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
 def _pct(value: float | None, ref: float | None) -> float | None:
     if value is None or ref is None or not math.isfinite(value) or ref == 0:
         return None
@@ -388,20 +365,6 @@ def _none(x: Any) -> Any:
     except (TypeError, ValueError):
         return x
     return x.item() if hasattr(x, "item") else x
-
-
-def bootstrap_mean_ci(
-    values: Sequence[float] | np.ndarray, *, n_boot: int = 10_000, ci: float = 0.95, seed: int = 0
-) -> tuple[float, float]:
-    """Percentile bootstrap CI of the mean: resample with replacement, `n_boot` times."""
-    x = np.asarray(values, dtype=float)
-    if x.size == 0:
-        raise ValueError("no values")
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, x.size, size=(n_boot, x.size))
-    means = x[idx].mean(axis=1)
-    lo, hi = np.quantile(means, [(1 - ci) / 2, 1 - (1 - ci) / 2])
-    return float(lo), float(hi)
 
 
 _SUMMARY_SQL = """
@@ -691,37 +654,6 @@ class Results:
 
         return in_run_pairs(self.trials(generations=generations), "score")
 
-    def paired(
-        self,
-        generations: tuple[int, int] | None = None,
-        *,
-        n_boot: int = 10_000,
-        ci: float = 0.95,
-        seed: int = 0,
-    ) -> Paired | None:
-        """AMR member j vs baseline member j (same generation and seed); None without pairs."""
-        p = self.pairs(generations)
-        if p.empty:
-            return None
-        diff = (p.amr - p.baseline).to_numpy(dtype=float)
-        lo, hi = bootstrap_mean_ci(diff, n_boot=n_boot, ci=ci, seed=seed)
-        mean_base = float(p.baseline.mean())
-        return Paired(
-            n=len(diff),
-            mean_diff=float(diff.mean()),
-            ci_low=lo,
-            ci_high=hi,
-            ci=ci,
-            mean_amr=float(p.amr.mean()),
-            mean_baseline=mean_base,
-            pct=_pct(float(p.amr.mean()), mean_base),
-            wins=int((diff > 0).sum()),
-            first_generation=int(p.generation.min()),
-            last_generation=int(p.generation.max()),
-            n_boot=n_boot,
-            seed=seed,
-        )
-
     # genomes ------------------------------------------------------------------------------
     def _amr_genomes(self) -> pd.DataFrame:
         return self._q(
@@ -880,9 +812,9 @@ class Results:
 # -- studies: several populations in one store -----------------------------------------------
 # Across populations (GA replicates of one environment, differing in seed), each population is
 # one observation: its figures are averaged over the replicates with a Student-t 95% CI
-# (n - 1 degrees of freedom; none for a single replicate). The end point is the last
-# generation that every replicate of the environment has complete ("common generation"), so
-# a study in progress compares like with like.
+# (`stats.t_mean_ci`: n - 1 degrees of freedom; none for a single replicate). The end point
+# is the last generation that every replicate of the environment has complete ("common
+# generation"), so a study in progress compares like with like.
 STUDY_METRICS: tuple[str, ...] = (
     "amr_mean",  # AMR mean fitness at the common generation
     "baseline_mean",  # pooled baseline mean (every ok baseline trial of the population)
@@ -890,23 +822,6 @@ STUDY_METRICS: tuple[str, ...] = (
     "amr_best",  # best AMR fitness up to the common generation
     "paired_mean_diff",  # mean AMR j - baseline j (same seed) over generations 0..common
 )
-
-
-def mean_ci(
-    values: Sequence[float], ci: float = 0.95
-) -> tuple[float | None, float | None, float | None, int]:
-    """(mean, low, high, n) of the finite values: Student-t CI; low/high None for n < 2."""
-    from scipy import stats
-
-    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
-    n = int(x.size)
-    if n == 0:
-        return None, None, None, 0
-    m = float(x.mean())
-    if n < 2:
-        return m, None, None, n
-    half = float(stats.t.ppf(0.5 + ci / 2, n - 1) * x.std(ddof=1) / math.sqrt(n))
-    return m, m - half, m + half, n
 
 
 def _study_populations(manifest: dict[str, Any]) -> list[dict[str, Any]]:
@@ -998,13 +913,15 @@ def _population_row(res: Results, common: int | None) -> dict[str, Any]:
     amr_mean = _none(at.amr_mean.iloc[0]) if len(at) else None
     upto = s[s.generation <= g] if g is not None else s.iloc[0:0]
     best = upto.amr_best.astype(float).max() if len(upto) else None
-    paired = res.paired((0, g), n_boot=1000) if g is not None else None
+    pairs = res.pairs((0, g)) if g is not None else None
     row.update(
         amr_mean=amr_mean,
         baseline_mean=pooled,
         pct_vs_pooled=_pct(amr_mean, pooled),
         amr_best=_none(best),
-        paired_mean_diff=paired.mean_diff if paired else None,
+        paired_mean_diff=(
+            float((pairs.amr - pairs.baseline).mean()) if pairs is not None and len(pairs) else None
+        ),
     )
     return row
 
@@ -1056,7 +973,7 @@ def study_summary(res: Results, ci: float = 0.95) -> dict[str, pd.DataFrame]:
                 "generation": common[env],
             }
             for metric in STUDY_METRICS:
-                m, lo, hi, n = mean_ci(list(sub[metric]), ci)
+                m, lo, hi, n = t_mean_ci(list(sub[metric]), ci)
                 out.update(
                     {metric: m, f"{metric}_ci_low": lo, f"{metric}_ci_high": hi, f"{metric}_n": n}
                 )
@@ -1073,7 +990,7 @@ def study_summary(res: Results, ci: float = 0.95) -> dict[str, pd.DataFrame]:
                         for s in per.values()
                         if (s.generation == g).any()
                     ]
-                    m, lo, hi, n = mean_ci([v for v in vals if v is not None], ci)
+                    m, lo, hi, n = t_mean_ci([v for v in vals if v is not None], ci)
                     out.update({col: m, f"{col}_ci_low": lo, f"{col}_ci_high": hi, f"{col}_n": n})
                 curves.append(out)
         return {

@@ -26,7 +26,7 @@ from amr_ray.results.query import (
 )
 from amr_ray.results.schema import STATUSES
 from amr_ray.views.dashboard_agents import agents_section
-from amr_ray.views.dashboard_data import run_data
+from amr_ray.views.dashboard_data import paired_help, run_data
 
 REFRESH_S = 5.0
 MAX_CURVE_TRIALS = 120  # learning-curve lines drawn at once
@@ -158,10 +158,7 @@ def fitness_section(data: dict[str, Any]) -> None:
     c[3].metric(
         "paired diff (same seed)",
         "n/a" if pr is None else f"{pr['mean_diff']:+.1f}",
-        help=None
-        if pr is None
-        else f"n={pr['n']}, 95% CI [{pr['ci_low']:+.2f}, {pr['ci_high']:+.2f}], AMR better in "
-        f"{pr['wins']}/{pr['n']}",
+        help=None if pr is None else paired_help(pr),
     )
 
     bands = band_frame(s)
@@ -468,7 +465,8 @@ def _diff_chart(df: pd.DataFrame) -> alt.TopLevelMixin:
     )
     tooltip = ["genome", "contrast", "n", alt.Tooltip("mean diff:Q", format="+.2f"),
                alt.Tooltip("ci low:Q", format="+.2f"), alt.Tooltip("ci high:Q", format="+.2f"),
-               alt.Tooltip("p (Holm):Q", format=".3f"), alt.Tooltip("P(X>Y):Q", format=".2f"),
+               alt.Tooltip("p t-test (Holm):Q", format=".3f"),
+               alt.Tooltip("P(X>Y):Q", format=".2f"),
                "note"]  # fmt: skip
     rules = base.mark_rule(strokeWidth=2).encode(
         x=alt.X("ci low:Q", title="paired difference X - Y (95% CI)"), x2="ci high:Q"
@@ -494,8 +492,10 @@ def evaluation_section(info: RunInfo, data: dict[str, Any], runs: list[RunInfo])
         )
     else:
         st.markdown(
-            "**In-run comparisons** — selection-biased: the GA selected these genomes on the "
-            "same noisy runs. A held-out re-run: `amr-ray evaluate RESULTS`."
+            "**In-run comparisons** — not selection-biased: each pair is an unselected "
+            "offspring, run once on a fresh trial seed, against the baseline on that seed. "
+            "They measure the GA's population, not the best genome it found: for that, a "
+            "held-out re-run, `amr-ray evaluate RESULTS`."
         )
         for other in heldout_runs_of(runs, info.run_id):
             st.info(f"Held-out evaluation of this run: **{other.name}** (pick it in the sidebar)")
@@ -518,14 +518,17 @@ def evaluation_section(info: RunInfo, data: dict[str, Any], runs: list[RunInfo])
             sub,
             column_config={
                 c: st.column_config.NumberColumn(format="%.3f")
-                for c in ("mean diff", "ci low", "ci high", "% vs |Y|", "p (Holm)",
-                          "p Wilcoxon (Holm)", "P(X>Y)", "IQM X", "IQM Y")
+                for c in ("mean diff", "ci low", "ci high", "per episode", "d_z", "% vs |Y|",
+                          "p t-test", "p t-test (Holm)", "p Wilcoxon (robustness)", "P(X>Y)",
+                          "IQM X", "IQM Y")
             },
         )  # fmt: skip
         st.caption(
-            "X - Y on the same trial seeds; p: paired t-test and Wilcoxon signed-rank, "
-            "Holm-corrected over all comparisons of this run; P(X>Y): rliable's probability "
-            "of improvement"
+            "X - Y on the same trial seeds; per episode: the difference per learning episode; "
+            "d_z: mean difference / SD of the differences. One test per contrast, chosen "
+            "before the data: the paired t-test (its p Holm-corrected over all comparisons of "
+            "this run); the Wilcoxon signed-rank p is an uncorrected robustness check, not a "
+            "second test. P(X>Y): rliable's probability of improvement"
         )
     curves = data["eval_curves"]
     st.markdown("**Evaluation curves** — noise-free evaluation return by learning episode")

@@ -15,7 +15,7 @@ from amr_ray.results.query import Results
 def run_data(res: Results) -> dict[str, Any]:
     """Everything the run views (and the sidebar) show of `res`."""
     imp = res.improvement()
-    paired = res.paired()
+    evaluation = evaluation_data(res)
     return {
         "damaged": res.damaged_lines(),
         "empty": res.empty,
@@ -29,8 +29,7 @@ def run_data(res: Results) -> dict[str, Any]:
         "progress": res.progress(),
         "pooled": res.baseline_pooled(),
         "improvement": {k: (v.to_dict() if v else None) for k, v in imp.items()},
-        "paired": paired.to_dict() if paired else None,
-        **evaluation_data(res),
+        **evaluation,
     }
 
 
@@ -49,10 +48,13 @@ def evaluation_data(res: Results) -> dict[str, Any]:
     else:
         comps = compare.in_run_comparisons(trials, n_resamples=4_999)
     evaluate = (res.info.manifest.get("config") or {}).get("evaluate") or {}
+    # the headline: the learning score over all generations, the in-run table's own row
+    pooled = compare.by_labels(comps, measure="score", scope="all generations")
     return {
         "heldout": is_heldout,
         "evaluate": evaluate,
         "comparisons": comparison_frame([c.to_dict() for c in comps]),
+        "paired": pooled[0].to_dict() if pooled else None,
         "eval_curves": heldout.evaluation_curves(res),
     }
 
@@ -77,15 +79,37 @@ def comparison_frame(comps: list[dict[str, Any]]) -> pd.DataFrame:
                 "mean diff": c["mean_diff"],
                 "ci low": c["ci_low"],
                 "ci high": c["ci_high"],
+                "per episode": c["per_episode_diff"],
+                "d_z": c["d_z"],
                 "% vs |Y|": c["pct"],
-                "p (Holm)": c["p_holm"],
-                "p Wilcoxon (Holm)": c["p_wilcoxon_holm"],
+                "p t-test": c["p_t"],
+                "p t-test (Holm)": c["p_holm"],
+                "p Wilcoxon (robustness)": c["p_wilcoxon"],
                 "P(X>Y)": c["prob_improvement"],
                 "IQM X": c["iqm_amr"],
                 "IQM Y": c["iqm_baseline"],
                 "note": c["note"] or "",
             }
         )
-    cols = ["measure", "genome", "contrast", "n", "mean diff", "ci low", "ci high", "% vs |Y|",
-            "p (Holm)", "p Wilcoxon (Holm)", "P(X>Y)", "IQM X", "IQM Y", "note"]  # fmt: skip
+    cols = ["measure", "genome", "contrast", "n", "mean diff", "ci low", "ci high",
+            "per episode", "d_z", "% vs |Y|", "p t-test", "p t-test (Holm)",
+            "p Wilcoxon (robustness)", "P(X>Y)", "IQM X", "IQM Y", "note"]  # fmt: skip
     return pd.DataFrame(rows, columns=cols)
+
+
+def paired_help(c: dict[str, Any]) -> str:
+    """The headline comparison's details (a stats.PairedComparison dict) in one line."""
+
+    def f(x: float | None, spec: str) -> str:
+        return "n/a" if x is None else format(x, spec)
+
+    ci = (
+        "n too small for a CI"
+        if c["too_small"]
+        else f"95% CI [{c['ci_low']:+.2f}, {c['ci_high']:+.2f}]"
+    )
+    return (
+        f"n={c['n']}, {ci}, {f(c['per_episode_diff'], '+.3f')} per episode, d_z"
+        f" {f(c['d_z'], '+.2f')}, t-test p {f(c['p_t'], '.3g')}, AMR better in"
+        f" {c['wins']}/{c['n']}"
+    )

@@ -1,10 +1,11 @@
 """`amr-ray report RESULTS [--out DIR] [--format text|markdown|json]`.
 
 Per environment and run: generations done, AMR and baseline mean/std per generation,
-improvement % at the last and the best generation, a paired same-seed comparison with a
-bootstrap CI, next to the paper's own figures; with `--out DIR`, PNG figures like the paper's
-Figs 4-7 (average score per generation) and per-generation learning curves under
-`DIR/<run name>/`. Reads only (through `amr_ray.results.query`).
+improvement % at the last and the best generation, paired same-seed comparisons per measure
+(analysis/compare.py; every CI and p from analysis/stats.py), next to the paper's own
+figures; with `--out DIR`, PNG figures like the paper's Figs 4-7 (average score per
+generation) and per-generation learning curves under `DIR/<run name>/`. Reads only
+(through `amr_ray.results.query`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any, TextIO
 
+from amr_ray.analysis.stats import MIN_N, N_RESAMPLES, PRIMARY_TEST, ROBUSTNESS_TEST
 from amr_ray.results.query import (
     STUDY_METRICS,
     FileCache,
@@ -31,6 +33,17 @@ from amr_ray.results.query import (
 PAPER_IMPROVEMENT_PCT: dict[str, float] = {"Reacher": 35.4, "Ant": 18.9}
 PAPER_QUALITATIVE = {"HalfCheetah", "Swimmer"}  # improved, no number given
 FORMATS = ("text", "markdown", "json")
+# the GA run's own figures, after its held-out ones: which of them are selection-biased
+IN_RUN_FIGURES = (
+    "in-run figures (selection-biased) where they pick a best (AMR best, best generation);"
+    " the paired rows compare unselected offspring with their same-seed baselines and are not"
+)
+# one test per contrast, fixed before the data (analysis/stats.py)
+FAMILY = (
+    f"one test per contrast, chosen before the data: the {PRIMARY_TEST}; Holm over every "
+    f"comparison of this table on its p; the {ROBUSTNESS_TEST} p beside it, uncorrected, "
+    "as a robustness check only"
+)
 
 
 def paper_reference(env_id: str | None) -> dict[str, Any] | None:
@@ -59,7 +72,7 @@ _GEN_COLUMNS = (
 )  # fmt: skip
 
 
-def build_run_report(res: Results, *, n_boot: int = 10_000, seed: int = 0) -> dict[str, Any]:
+def build_run_report(res: Results, *, n_boot: int = N_RESAMPLES, seed: int = 0) -> dict[str, Any]:
     """Everything the report prints for one run, as JSON-ready data."""
     info = res.info
     summary = res.generation_summary()
@@ -69,10 +82,7 @@ def build_run_report(res: Results, *, n_boot: int = 10_000, seed: int = 0) -> di
     ]
     mean, std, n = res.baseline_pooled()
     imp = res.improvement()
-    paired_all = res.paired(n_boot=n_boot, seed=seed)
-    # the last generation with pairs (a generation in progress may have no baseline yet)
-    last_g = paired_all.last_generation if paired_all else None
-    paired_last = res.paired((last_g, last_g), n_boot=n_boot, seed=seed) if paired_all else None
+    sections = statistics_sections(res, seed=seed, n_resamples=n_boot)
     prog = res.progress()
     return {
         "name": info.name,
@@ -89,14 +99,20 @@ def build_run_report(res: Results, *, n_boot: int = 10_000, seed: int = 0) -> di
         "per_generation": rows,
         "baseline_pooled": {"mean": _clean(mean), "std": _clean(std), "n": n},
         "improvement": {k: (v.to_dict() if v else None) for k, v in imp.items()},
-        "paired": {
-            "all": paired_all.to_dict() if paired_all else None,
-            "last": paired_last.to_dict() if paired_last else None,
-        },
+        "paired": _headline_pairs(sections["in_run"]),
         "paper": paper_reference(info.env_id or _first_env(res)),
         "figures": [],
-        **statistics_sections(res, seed=seed),
+        **sections,
     }
+
+
+def _headline_pairs(in_run: dict[str, Any] | None) -> dict[str, Any]:
+    """The learning score's in-run comparisons (the same ones as in the in-run table): all
+    generations, and the last generation with pairs (one in progress may have none yet)."""
+    score = [c for c in (in_run or {}).get("comparisons", []) if c["measure"] == "score"]
+    pooled = next((c for c in score if c["labels"]["scope"] == "all generations"), None)
+    last = next((c for c in score if c["labels"]["scope"] != "all generations"), None)
+    return {"all": pooled, "last": last}
 
 
 def _first_env(res: Results) -> str | None:
@@ -106,9 +122,11 @@ def _first_env(res: Results) -> str | None:
 
 
 # -- statistics per measure (analysis/stats.py, analysis/compare.py) ------------------------
-def statistics_sections(res: Results, *, seed: int = 0) -> dict[str, Any]:
-    """`in_run` (GA runs: selection-biased) and `heldout` (`amr-ray evaluate` runs), and
-    `heldout_runs` (filled by `link_heldout`: evaluations of this run found beside it)."""
+def statistics_sections(
+    res: Results, *, seed: int = 0, n_resamples: int = N_RESAMPLES
+) -> dict[str, Any]:
+    """`in_run` (GA runs) and `heldout` (`amr-ray evaluate` runs), and `heldout_runs`
+    (filled by `link_heldout`: evaluations of this run found beside it)."""
     from amr_ray.analysis import compare
 
     trials = res.trials()
@@ -118,19 +136,19 @@ def statistics_sections(res: Results, *, seed: int = 0) -> dict[str, Any]:
     out["heldout_runs"] = []
     if compare.is_heldout(trials, manifest):
         evaluate = (manifest.get("config") or {}).get("evaluate") or {}
-        comps = compare.heldout_comparisons(trials, seed=seed)
+        comps = compare.heldout_comparisons(trials, seed=seed, n_resamples=n_resamples)
         out["heldout"] = {
             "source": evaluate.get("source") or {},
             "spec": evaluate.get("spec") or {},
             "genomes": compare.genome_ids(trials),
-            "family": "Holm over every comparison of this table (t-test p; Wilcoxon likewise)",
+            "family": FAMILY,
             "comparisons": [_clean_dict(c.to_dict()) for c in comps],
         }
     else:
-        comps = compare.in_run_comparisons(trials, seed=seed)
+        comps = compare.in_run_comparisons(trials, seed=seed, n_resamples=n_resamples)
         out["in_run"] = {
-            "note": compare.SELECTION_BIAS_NOTE,
-            "family": "Holm over every comparison of this table (t-test p; Wilcoxon likewise)",
+            "note": compare.IN_RUN_NOTE,
+            "family": FAMILY,
             "comparisons": [_clean_dict(c.to_dict()) for c in comps],
         }
     return out
@@ -288,26 +306,25 @@ def _improvement_lines(r: dict[str, Any]) -> list[str]:
 
 
 def _paired_line(p: dict[str, Any] | None, what: str) -> str:
+    """One line for a learning-score comparison of `_headline_pairs` (a stats.py dict)."""
     if p is None:
         return f"paired ({what}): no same-seed pairs"
-    from amr_ray.analysis.stats import MIN_N
-
-    ci = round(p["ci"] * 100)
     interval = (
         "[n too small for a CI]"
-        if p["n"] < MIN_N
-        else f"[{ci}% CI {p['ci_low']:+.2f}, {p['ci_high']:+.2f}]"
+        if p["too_small"]
+        else f"[{round(p['ci_level'] * 100)}% CI {p['ci_low']:+.2f}, {p['ci_high']:+.2f}]"
     )
     return (
         f"paired ({what}, same seed, AMR j vs baseline j): n={p['n']}, mean diff "
-        f"{p['mean_diff']:+.2f} {interval}, "
-        f"{_pct(p['pct'])}, AMR better in {p['wins']}/{p['n']}"
+        f"{_f(p['mean_diff'], '+.2f')} {interval}, {_per_episode(p)} per episode,"
+        f" d_z {_f(p['d_z'], '+.2f')}, {_pct(p['pct'])}, t-test p {_p(p['p_t'])},"
+        f" AMR better in {p['wins']}/{p['n']}"
     )
 
 
 def _last_paired(r: dict[str, Any]) -> str:
     p = r["paired"]["last"]
-    return "last generation" if p is None else f"generation {p['last_generation']}"
+    return "last generation" if p is None else str(p["labels"]["scope"])
 
 
 def _header(r: dict[str, Any]) -> list[str]:
@@ -366,25 +383,35 @@ def _prob(c: dict[str, Any]) -> str:
     return f"{c['prob_improvement']:.2f} [{c['prob_ci_low']:.2f}, {c['prob_ci_high']:.2f}]"
 
 
+def _per_episode(c: dict[str, Any]) -> str:
+    """The mean difference per learning episode (stats.py's per_episode_diff), or n/a."""
+    return _f(c.get("per_episode_diff"), "+.3f")
+
+
 _STAT_HEAD = (
     f"{'measure':<16} {'what':<22} {'contrast':<26} {'n':>4} {'mean diff [95% CI]':>30}"
-    f" {'vs |Y|':>8} {'p Holm':>7} {'pW Holm':>7}  P(X>Y) [95% CI]"
+    f" {'/episode':>9} {'d_z':>6} {'vs |Y|':>8} {'t p':>7} {'t Holm':>7} {'Wilc. p':>7}"
+    "  P(X>Y) [95% CI]"
 )
 
 
 def _stat_row(c: dict[str, Any]) -> str:
     return (
         f"{_measure_label(c['measure']):<16} {_what(c):<22} {_contrast(c):<26} {c['n']:>4}"
-        f" {_diff_ci(c):>30} {_pct(c['pct']):>8} {_p(c['p_holm']):>7}"
-        f" {_p(c['p_wilcoxon_holm']):>7}  {_prob(c)}"
+        f" {_diff_ci(c):>30} {_per_episode(c):>9} {_f(c['d_z'], '+.2f'):>6}"
+        f" {_pct(c['pct']):>8} {_p(c['p_t']):>7} {_p(c['p_holm']):>7}"
+        f" {_p(c['p_wilcoxon']):>7}  {_prob(c)}"
     )
 
 
 _STAT_LEGEND = (
     "X - Y on the same trial seeds: mean difference, BCa bootstrap 95% CI (none below "
-    "{min_n} pairs: 'n too small'), % of |mean Y|, p of the paired t-test and of the Wilcoxon "
-    "signed-rank test (pW), both Holm-corrected over this table, P(X > Y) with a stratified "
-    "bootstrap CI"
+    "{min_n} pairs: 'n too small'); /episode: the same per learning episode (learning score "
+    "/ episodes; the evaluation measures are per-episode means already); d_z: mean "
+    "difference / SD of the differences; % of |mean Y|; the test of each contrast, chosen "
+    f"before the data, is the {PRIMARY_TEST} (t p; t Holm: Holm-corrected over this table); "
+    f"Wilc. p: the {ROBUSTNESS_TEST} test, uncorrected, a robustness check, not a second "
+    "test; P(X > Y) with a stratified bootstrap CI"
 )
 
 
@@ -409,7 +436,7 @@ def _genome_lines(spec: dict[str, Any]) -> list[str]:
 
 
 def _min_n(comps: Sequence[dict[str, Any]]) -> int:
-    return int(comps[0]["min_n"]) if comps else 5
+    return int(comps[0]["min_n"]) if comps else MIN_N
 
 
 def statistics_text(r: dict[str, Any]) -> tuple[list[str], list[str]]:
@@ -455,7 +482,7 @@ def render_text(reports: Sequence[dict[str, Any]]) -> str:
                 lines.append("")
                 continue
             if first:
-                lines.append("  in-run figures (selection-biased):")
+                lines.append(f"  {IN_RUN_FIGURES}:")
             lines.append(
                 f"  {'gen':>4} {'AMR n':>5} {'AMR mean +/- std':>22} {'AMR best':>10}"
                 f" {'base n':>6} {'baseline mean +/- std':>24} {'vs pooled':>9}"
@@ -524,9 +551,9 @@ def render_markdown(reports: Sequence[dict[str, Any]]) -> str:
 
 def _md_table(comps: Sequence[dict[str, Any]]) -> list[str]:
     out = [
-        "| measure | what | contrast | n | mean diff | 95% CI | vs \\|Y\\| | p (Holm) |"
-        " p Wilcoxon (Holm) | P(X>Y) |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| measure | what | contrast | n | mean diff | 95% CI | per episode | d_z |"
+        " vs \\|Y\\| | p (t-test) | p (t-test, Holm) | p Wilcoxon (robustness) | P(X>Y) |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for c in comps:
         ci = (
@@ -539,8 +566,8 @@ def _md_table(comps: Sequence[dict[str, Any]]) -> list[str]:
         diff = "n/a" if c["mean_diff"] is None else f"{c['mean_diff']:+.2f}"
         out.append(
             f"| {_measure_label(c['measure'])} | {_what(c)} | {_contrast(c)} | {c['n']} |"
-            f" {diff} | {ci} | {_pct(c['pct'])} | {_p(c['p_holm'])} |"
-            f" {_p(c['p_wilcoxon_holm'])} | {_prob(c)} |"
+            f" {diff} | {ci} | {_per_episode(c)} | {_f(c['d_z'], '+.2f')} | {_pct(c['pct'])} |"
+            f" {_p(c['p_t'])} | {_p(c['p_holm'])} | {_p(c['p_wilcoxon'])} | {_prob(c)} |"
         )
     return out
 
@@ -565,7 +592,7 @@ def statistics_markdown(r: dict[str, Any], *, first: bool) -> list[str]:
             ]
             lines += [*_md_table(e["comparisons"]), ""]
         if lines and r.get("in_run"):
-            lines += ["In-run figures (selection-biased) follow.", ""]
+            lines += [f"{IN_RUN_FIGURES[0].upper()}{IN_RUN_FIGURES[1:]} follow.", ""]
         return lines
     i = r.get("in_run")
     if i is not None and i["comparisons"]:
