@@ -1,4 +1,5 @@
-"""`amr-ray run | evaluate | report | dashboard | bench | export | render`: argument parsing only.
+"""`amr-ray run | evaluate | report | pool | dashboard | bench | export | render`: argument parsing
+only.
 
 Each command's module is imported only when that command runs, so `amr-ray bench` does not
 pay for Ray and `amr-ray run` reports a bad config before Ray is imported.
@@ -15,6 +16,7 @@ COMMANDS = {
     "run": ("amr_ray.service.experiment", "run a GA experiment on Ray Tune"),
     "evaluate": ("amr_ray.service.evaluate", "re-run a run's best genomes on fresh seeds"),
     "report": ("amr_ray.views.report", "compare AMR with the baseline; write figures"),
+    "pool": ("amr_ray.views.pool", "pool held-out evaluations of one run (disjoint seeds)"),
     "dashboard": ("amr_ray.views.dashboard", "serve the dashboard over a results store"),
     "bench": ("amr_ray.bench", "time one trial's learner loop on one core"),
     "export": ("amr_ray.export.command", "write a trial's actor and AMR network as torch modules"),

@@ -268,3 +268,60 @@ def by_labels(comparisons: Sequence[PairedComparison], **labels: Any) -> list[Pa
         )
 
     return [c for c in comparisons if match(c)]
+
+
+# -- several held-out runs of one source, pooled ---------------------------------------------
+# The families of the analysis plan (docs/results.md): the primary one is AMR - baseline on
+# one measure, Holm over the top-K genomes only; the shift contrasts are a secondary family.
+POOLED_PRIMARY: tuple[tuple[str, str], ...] = (("amr", "baseline"),)
+POOLED_SECONDARY: tuple[tuple[str, str], ...] = (("amr", "shift"), ("shift", "baseline"))
+
+
+def pooled_heldout_comparisons(
+    trials: pd.DataFrame,
+    measure: str = "score",
+    *,
+    seed: int = 0,
+    min_n: int = MIN_N,
+    n_resamples: int = 9_999,
+) -> tuple[list[PairedComparison], list[PairedComparison]]:
+    """(primary, secondary) over the trials of several `amr-ray evaluate` runs of one source,
+    read together (the caller checks that their seeds are disjoint). Pairs stay within each
+    run (`pair_trials`: the population, i.e. the evaluate run, is part of the key); a genome
+    is its source trial id, the same in every run. Each family is Holm-corrected on its own.
+    Every comparison's bootstrap is seeded with `seed` alone, as the script this replaces
+    did (docs/pooled_heldout.py, behind docs/results.md §3b), so its numbers reproduce."""
+    genomes = genome_ids(trials)
+
+    def family(contrasts: tuple[tuple[str, str], ...]) -> list[PairedComparison]:
+        out = []
+        for genome in genomes:
+            for arm, against in contrasts:
+                # by seed across the runs (disjoint): the bootstrap sees the pairs in the
+                # order that script gave them, so the intervals reproduce too
+                p = heldout_pairs(trials, measure, arm, against, genome)
+                p = p.sort_values("seed", kind="stable")
+                if p.empty:
+                    continue
+                out.append(
+                    paired_comparison(
+                        p.x.to_numpy(float),
+                        p.y.to_numpy(float),
+                        measure=measure,
+                        episodes=_divisor(p),
+                        rng=np.random.default_rng(seed),
+                        min_n=min_n,
+                        n_resamples=n_resamples,
+                        labels={
+                            "genome": genome,
+                            "genome_rank": genomes.index(genome),
+                            "arm": arm,
+                            "against": against,
+                            "contrast": f"{ARM_LABELS[arm]} - {ARM_LABELS[against]}",
+                            "selection_biased": False,
+                        },
+                    )
+                )
+        return with_holm(out)
+
+    return family(POOLED_PRIMARY), family(POOLED_SECONDARY)
