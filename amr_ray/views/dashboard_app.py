@@ -27,6 +27,7 @@ from amr_ray.results.query import (
 from amr_ray.results.schema import STATUSES
 from amr_ray.views.dashboard_agents import agents_section
 from amr_ray.views.dashboard_data import paired_help, run_data
+from amr_ray.views.room import room_lines
 
 REFRESH_S = 5.0
 MAX_CURVE_TRIALS = 120  # learning-curve lines drawn at once
@@ -138,6 +139,19 @@ def progress_section(info: RunInfo, data: dict[str, Any]) -> None:
         st.progress(min(1.0, p["written"] / p["total"]))
     updated = f"status updated {p['updated_at']} · " if p["updated_at"] else ""
     st.caption(f"{updated}loaded {time.strftime('%H:%M:%S')} · results {info.uri}")
+
+
+def room_section(data: dict[str, Any]) -> None:
+    """SPEC §3b: what effect this run can show at all, before any comparison."""
+    lines = room_lines(data.get("room"))
+    if not lines:
+        return
+    head, *rest = lines
+    body = "\n".join(f"- {x.strip()}" for x in rest if not x.strip().startswith("WARNING"))
+    st.markdown(f"**Room check** — {head.removeprefix('room check ').rstrip(':')}\n\n{body}")
+    for w in rest:
+        if w.strip().startswith("WARNING"):
+            st.warning(w.strip().removeprefix("WARNING: "))
 
 
 def fitness_section(data: dict[str, Any]) -> None:
@@ -567,6 +581,7 @@ def run_view(info: RunInfo, population: str | None = None) -> None:
     for line in data.get("damaged", []):
         st.warning(f"Skipped (damaged, foreign or stray): `{line}`")
     progress_section(info, data)
+    room_section(data)
     if data["empty"]:
         st.info("This run has no trial results yet.")
         return

@@ -10,6 +10,7 @@ from typing import Any
 import pandas as pd
 
 from amr_ray.results.query import Results
+from amr_ray.views.room import room_dict
 
 
 def run_data(res: Results) -> dict[str, Any]:
@@ -29,6 +30,7 @@ def run_data(res: Results) -> dict[str, Any]:
         "progress": res.progress(),
         "pooled": res.baseline_pooled(),
         "improvement": {k: (v.to_dict() if v else None) for k, v in imp.items()},
+        "room": room_dict(res),
         **evaluation,
     }
 
