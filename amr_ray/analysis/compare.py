@@ -7,10 +7,15 @@ Measures (the `ga.fitness` names): `score` = the learning score (sum of raw retu
 learning episodes, the paper's fitness), `eval_final` = the last noise-free evaluation's mean
 return, `eval_auc` = the mean over all evaluation points (area under the evaluation curve).
 
-- In a GA run ("in-run"): AMR member j vs baseline member j of the same generation (same trial
-  seed), pooled over all generations and in the last generation with pairs. These are
-  selection-biased: the GA picked those genomes on the same kind of noisy runs, and the best
-  generation is a maximum over noisy generation means.
+- In a GA run ("in-run"): AMR member j vs baseline member j of the same population and
+  generation (same trial seed; `pair_trials` owns the pairing), pooled over all generations
+  and in the last generation with pairs. These are not selection-biased: every AMR member
+  of a generation is an offspring whose own trial nobody selected (its parents were chosen
+  on earlier generations' trials, on other seeds), run once on a fresh trial seed against
+  the baseline on that seed, and the scopes are fixed (all, last), never "the best". They
+  estimate the effect of the GA's population at that point, not of the best genome it found
+  (that is `amr-ray evaluate`'s job); the report's "best generation" and "AMR best" are the
+  selection-biased figures.
 - In an `amr-ray evaluate` run ("held-out"): per source genome, on fresh seeds, pairs by seed:
   AMR - baseline, shift - baseline, AMR - shift (shaping beyond the constant shift), AMR -
   random (the evolved genome vs a random draw), and once for the run random - baseline.
@@ -44,9 +49,10 @@ GENOME_CONTRASTS: tuple[tuple[str, str], ...] = (
 )
 RUN_CONTRASTS: tuple[tuple[str, str], ...] = (("random", "baseline"),)
 ARM_LABELS = {"amr": "AMR", "baseline": "baseline", "random": "random genome", "shift": "shift"}
-SELECTION_BIAS_NOTE = (
-    "selection-biased: the GA selected these genomes on the same noisy runs, and the "
-    "'best generation' is a maximum over noisy generation means"
+IN_RUN_NOTE = (
+    "not selection-biased: each pair is an unselected offspring, run once on a fresh trial "
+    "seed, against the baseline on that seed; they measure the GA's population, not the best "
+    "genome it found (for that: amr-ray evaluate)"
 )
 
 
@@ -71,23 +77,82 @@ def is_heldout(trials: pd.DataFrame, manifest: dict[str, Any] | None = None) -> 
     return bool(trials.arm.isin(["random", "shift"]).any())
 
 
+# -- pairing: the one place that says which two trials form a pair ------------------------
+# A pair is two trials on the same trial seed (same env seeds, same network initialisation)
+# of the same population and generation. The population is part of the key because trial
+# seeds depend only on the GA seed and the generation: two populations of a study with the
+# same GA seed (e.g. Reacher and Ant, seed 1) have the same seeds, and must never pair.
+# In a GA run baseline j is the control of AMR member j, so the member is part of the key
+# too; in a held-out run the arms are laid out differently (AMR member k*N + s, baseline
+# member s), so there the seed alone names the pair within the population.
+IN_RUN_KEY: tuple[str, ...] = ("population", "generation", "member", "seed")
+HELDOUT_KEY: tuple[str, ...] = ("population", "generation", "seed")
+
+
+def pair_trials(
+    trials: pd.DataFrame,
+    arm: str,
+    against: str,
+    *,
+    key: Sequence[str] = IN_RUN_KEY,
+    column: str | None = None,
+    genome: str | None = None,
+    suffixes: tuple[str, str] = ("_x", "_y"),
+) -> pd.DataFrame:
+    """The ok trials of `arm` joined with the ok trials of `against` on `key`: one row per
+    pair, every other column of both sides suffixed with `suffixes`, sorted by `key`.
+
+    `column`: keep only pairs with a value in that column on both sides. `genome`: only the
+    `arm` / `against` rows of that source genome (`source_trial_id`) where the arm has one
+    (amr, shift). Should a key repeat on one side (never in a store the writer wrote), the
+    first row wins, so every trial is in at most one pair.
+    """
+    t = _ok(trials)
+    if "population" not in t.columns:  # rows of one population that do not name it
+        t = t.assign(population="")
+
+    def side(a: str) -> pd.DataFrame:
+        s = t[t.arm == a]
+        if genome is not None and a in ("amr", "shift"):
+            s = s[s.source_trial_id.astype(str) == genome]
+        if column is not None:
+            s = s[s[column].notna()]
+        return s.drop_duplicates(list(key))
+
+    p = side(arm).merge(side(against), on=list(key), suffixes=suffixes)
+    return p.sort_values(list(key)).reset_index(drop=True)
+
+
 # -- in-run ----------------------------------------------------------------------------------
 def in_run_pairs(
     trials: pd.DataFrame, measure: str, generations: tuple[int, int] | None = None
 ) -> pd.DataFrame:
-    """AMR j vs baseline j of the same generation and seed, both ok, both with a value."""
+    """AMR j vs baseline j of the same population, generation and seed (`pair_trials`),
+    both ok, both with a value: columns IN_RUN_KEY, amr, baseline, episodes (per_episode)."""
     col = MEASURE_COLUMNS[measure]
-    cols = ["generation", "member", "seed", "amr", "baseline"]
+    cols = [*IN_RUN_KEY, "amr", "baseline", "episodes"]
     if col not in trials.columns:
         return pd.DataFrame(columns=cols)
-    t = _ok(trials)
-    if generations is not None:
-        t = t[t.generation.between(*generations)]
-    key = ["generation", "member", "seed"]
-    a = t[t.arm == "amr"][[*key, col]].rename(columns={col: "amr"})
-    b = t[t.arm == "baseline"][[*key, col]].rename(columns={col: "baseline"})
-    p = a.merge(b, on=key).dropna(subset=["amr", "baseline"])
-    return p.sort_values(key).reset_index(drop=True)[cols]
+    t = trials if generations is None else trials[trials.generation.between(*generations)]
+    p = pair_trials(t, "amr", "baseline", column=col, suffixes=("_amr", "_baseline"))
+    p = p.rename(columns={f"{col}_amr": "amr", f"{col}_baseline": "baseline"})
+    return p.assign(episodes=per_episode(p, measure, ("_amr", "_baseline")))[cols]
+
+
+def per_episode(pairs: pd.DataFrame, measure: str, suffixes: tuple[str, str]) -> float | None:
+    """The divisor that turns `measure` into per-episode units for these pairs: 1 for the
+    evaluation measures (already mean returns per episode); for the learning score (a sum
+    over the learning episodes) the trials' episode count, when every trial of every pair
+    ran the same number (else None: a mean of sums over different lengths has no unit)."""
+    if measure != "score":
+        return 1.0
+    cols = [f"episodes{s}" for s in suffixes]
+    if pairs.empty or any(c not in pairs.columns for c in cols):
+        return None
+    counts = pd.unique(pairs[cols].to_numpy().ravel())
+    if len(counts) != 1 or pd.isna(counts[0]) or counts[0] <= 0:
+        return None
+    return float(counts[0])
 
 
 def in_run_comparisons(
@@ -111,6 +176,7 @@ def in_run_comparisons(
                     p.amr.to_numpy(float),
                     p.baseline.to_numpy(float),
                     measure=measure,
+                    episodes=_divisor(p),
                     rng=np.random.default_rng([seed, i, j]),
                     min_n=min_n,
                     n_resamples=n_resamples,
@@ -120,11 +186,16 @@ def in_run_comparisons(
                         "against": "baseline",
                         "first_generation": int(p.generation.min()),
                         "last_generation": int(p.generation.max()),
-                        "selection_biased": True,
+                        "selection_biased": False,
                     },
                 )
             )
     return with_holm(out)
+
+
+def _divisor(pairs: pd.DataFrame) -> float | None:
+    e = pairs.episodes.iloc[0] if len(pairs) else None
+    return None if e is None or pd.isna(e) else float(e)
 
 
 # -- held-out --------------------------------------------------------------------------------
@@ -139,21 +210,15 @@ def genome_ids(trials: pd.DataFrame) -> list[str]:
 def heldout_pairs(
     trials: pd.DataFrame, measure: str, arm: str, against: str, genome: str | None
 ) -> pd.DataFrame:
-    """(seed, x, y): `arm` (of `genome`, for amr and shift) vs `against` on the same seed."""
+    """(seed, x, y, episodes): `arm` (of `genome`, for amr and shift) vs `against` on the
+    same seed of the same population (`pair_trials` with HELDOUT_KEY); `per_episode`."""
     col = MEASURE_COLUMNS[measure]
+    cols = ["seed", "x", "y", "episodes"]
     if col not in trials.columns:
-        return pd.DataFrame(columns=["seed", "x", "y"])
-    t = _ok(trials)
-
-    def side(a: str, name: str) -> pd.DataFrame:
-        s = t[t.arm == a]
-        if a in ("amr", "shift") and genome is not None:
-            s = s[s.source_trial_id.astype(str) == genome]
-        s = s[["seed", col]].dropna().drop_duplicates("seed")
-        return s.rename(columns={col: name})
-
-    p = side(arm, "x").merge(side(against, "y"), on="seed")
-    return p.sort_values("seed").reset_index(drop=True)
+        return pd.DataFrame(columns=cols)
+    p = pair_trials(trials, arm, against, key=HELDOUT_KEY, column=col, genome=genome)
+    p = p.rename(columns={f"{col}_x": "x", f"{col}_y": "y"})
+    return p.assign(episodes=per_episode(p, measure, ("_x", "_y")))[cols]
 
 
 def heldout_comparisons(
@@ -179,6 +244,7 @@ def heldout_comparisons(
                 p.x.to_numpy(float),
                 p.y.to_numpy(float),
                 measure=measure,
+                episodes=_divisor(p),
                 rng=np.random.default_rng([seed, i]),
                 min_n=min_n,
                 n_resamples=n_resamples,
@@ -204,3 +270,60 @@ def by_labels(comparisons: Sequence[PairedComparison], **labels: Any) -> list[Pa
         )
 
     return [c for c in comparisons if match(c)]
+
+
+# -- several held-out runs of one source, pooled ---------------------------------------------
+# The families of the analysis plan (docs/results.md): the primary one is AMR - baseline on
+# one measure, Holm over the top-K genomes only; the shift contrasts are a secondary family.
+POOLED_PRIMARY: tuple[tuple[str, str], ...] = (("amr", "baseline"),)
+POOLED_SECONDARY: tuple[tuple[str, str], ...] = (("amr", "shift"), ("shift", "baseline"))
+
+
+def pooled_heldout_comparisons(
+    trials: pd.DataFrame,
+    measure: str = "score",
+    *,
+    seed: int = 0,
+    min_n: int = MIN_N,
+    n_resamples: int = 9_999,
+) -> tuple[list[PairedComparison], list[PairedComparison]]:
+    """(primary, secondary) over the trials of several `amr-ray evaluate` runs of one source,
+    read together (the caller checks that their seeds are disjoint). Pairs stay within each
+    run (`pair_trials`: the population, i.e. the evaluate run, is part of the key); a genome
+    is its source trial id, the same in every run. Each family is Holm-corrected on its own.
+    Every comparison's bootstrap is seeded with `seed` alone, as the script this replaces
+    did (docs/pooled_heldout.py, behind docs/results.md §3b), so its numbers reproduce."""
+    genomes = genome_ids(trials)
+
+    def family(contrasts: tuple[tuple[str, str], ...]) -> list[PairedComparison]:
+        out = []
+        for genome in genomes:
+            for arm, against in contrasts:
+                # by seed across the runs (disjoint): the bootstrap sees the pairs in the
+                # order that script gave them, so the intervals reproduce too
+                p = heldout_pairs(trials, measure, arm, against, genome)
+                p = p.sort_values("seed", kind="stable")
+                if p.empty:
+                    continue
+                out.append(
+                    paired_comparison(
+                        p.x.to_numpy(float),
+                        p.y.to_numpy(float),
+                        measure=measure,
+                        episodes=_divisor(p),
+                        rng=np.random.default_rng(seed),
+                        min_n=min_n,
+                        n_resamples=n_resamples,
+                        labels={
+                            "genome": genome,
+                            "genome_rank": genomes.index(genome),
+                            "arm": arm,
+                            "against": against,
+                            "contrast": f"{ARM_LABELS[arm]} - {ARM_LABELS[against]}",
+                            "selection_biased": False,
+                        },
+                    )
+                )
+        return with_holm(out)
+
+    return family(POOLED_PRIMARY), family(POOLED_SECONDARY)
