@@ -137,3 +137,22 @@ def test_report_prints_the_room_check_before_any_comparison(tmp_path):
     rooms = {r["name"]: r["room"] for r in json.loads(buf.getvalue())["runs"]}
     assert rooms["reacher-test"]["ceiling_score"] == pytest.approx(-cost)
     assert rooms["ant-test"]["ceiling_score"] is None
+
+
+def test_the_selected_on_section_only_under_augmented_fitness(tmp_path):
+    from _results_data import write_run
+
+    from amr_ray.results.query import Results
+    from amr_ray.views.room import selected_lines, selected_on
+
+    run = write_run(str(tmp_path), generations=2, population=2, baseline=1, episodes=3)
+    res = Results.open(run.results)
+    try:
+        assert selected_on(res) is None  # ga.fitness: score
+    finally:
+        res.close()
+    lines = selected_lines({"per_generation": [
+        {"generation": 0, "amr_augmented_mean": -20.0, "amr_raw_mean": -11.0,
+         "baseline_raw_mean": -12.0, "n_amr": 2}]})  # fmt: skip
+    assert "ga.fitness: augmented" in lines[0]
+    assert lines[-1].split() == ["0", "-20.0", "-11.0", "-12.0", "-8.0"]

@@ -21,9 +21,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import stats as sps
 
-from amr_ray.analysis.stats import CI_LEVEL, iqm
+from amr_ray.analysis.stats import CI_LEVEL, iqm, stratified_bootstrap
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -71,10 +70,10 @@ def across_replicates(
         raise ValueError("across_replicates: no replicate")
     diffs = [r.seed_differences() for r in replicates]
     gains = np.array([d.mean() for d in diffs])
-    boot = np.column_stack(
-        [d[rng.integers(0, d.size, size=(n_resamples, d.size))].mean(axis=1) for d in diffs]
+    # one group whose strata are the replicates: their seeds resampled within each
+    _, iqms = stratified_bootstrap(
+        [diffs], lambda strata: iqm([t.mean() for t in strata]), rng, n_resamples=n_resamples
     )
-    iqms = sps.trim_mean(boot, proportiontocut=0.25, axis=1)
     alpha = (1.0 - level) / 2.0
     lo, hi = np.percentile(iqms, [100 * alpha, 100 * (1 - alpha)])
     pct: dict[str, float | None] = {}

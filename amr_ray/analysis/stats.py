@@ -72,6 +72,7 @@ __all__ = [
     "paired_t_pvalue",
     "pct_vs",
     "probability_of_improvement",
+    "stratified_bootstrap",
     "stratified_bootstrap_ci",
     "t_mean_ci",
     "wilcoxon_pvalue",
@@ -251,6 +252,30 @@ def _tasks(v: ArrayLike | Sequence[ArrayLike]) -> list[FloatArray]:
     return [np.asarray(v, dtype=np.float64).ravel()]
 
 
+def stratified_bootstrap(
+    samples: Sequence[Sequence[ArrayLike]],
+    statistic: Callable[..., float],
+    rng: np.random.Generator,
+    *,
+    n_resamples: int = 2_000,
+) -> tuple[float, FloatArray]:
+    """rliable's stratified bootstrap: (point estimate, the statistic on each resample).
+
+    `samples[k][t]` is the sample (runs) of group k (an algorithm) on stratum t (a task);
+    each resample draws, for every group and stratum independently, as many runs with
+    replacement from that stratum's runs; `statistic(*groups)` as in
+    `stratified_bootstrap_ci`."""
+    data = [[np.asarray(t, dtype=np.float64).ravel() for t in group] for group in samples]
+    if not data or any(not g or any(t.size == 0 for t in g) for g in data):
+        raise ValueError("stratified_bootstrap_ci: every group needs non-empty strata")
+    point = float(statistic(*data))
+    boot = np.empty(n_resamples, dtype=np.float64)
+    for i in range(n_resamples):
+        resampled = [[t[rng.integers(0, t.size, size=t.size)] for t in g] for g in data]
+        boot[i] = statistic(*resampled)
+    return point, boot
+
+
 def stratified_bootstrap_ci(
     samples: Sequence[Sequence[ArrayLike]],
     statistic: Callable[..., float],
@@ -266,14 +291,7 @@ def stratified_bootstrap_ci(
     replacement from that stratum's runs. `statistic(*groups)` gets, per group, the list of
     its strata's (resampled) arrays, e.g. `lambda a, b: probability_of_improvement(a, b)`.
     """
-    data = [[np.asarray(t, dtype=np.float64).ravel() for t in group] for group in samples]
-    if not data or any(not g or any(t.size == 0 for t in g) for g in data):
-        raise ValueError("stratified_bootstrap_ci: every group needs non-empty strata")
-    point = float(statistic(*data))
-    boot = np.empty(n_resamples, dtype=np.float64)
-    for i in range(n_resamples):
-        resampled = [[t[rng.integers(0, t.size, size=t.size)] for t in g] for g in data]
-        boot[i] = statistic(*resampled)
+    point, boot = stratified_bootstrap(samples, statistic, rng, n_resamples=n_resamples)
     alpha = (1.0 - level) / 2.0
     lo, hi = np.percentile(boot, [100 * alpha, 100 * (1 - alpha)])
     return point, float(lo), float(hi)

@@ -939,6 +939,19 @@ def _last_complete_with_amr(res: Results) -> int | None:
     return int(s.generation.max()) if len(s) else None
 
 
+def _protocol(manifest: dict[str, Any], name: str, env_id: str | None) -> str:
+    """A population's protocol label: its env, plus the settings it overrides other than
+    the seed ("Reacher-v5 (agent.time_limit=2000)")."""
+    entry = _population_entry(manifest, name) or {}
+    changed = [
+        f"{section}.{k}={v}"
+        for section in ("ga", "agent", "amr")
+        for k, v in sorted((entry.get(section) or {}).items())
+    ]
+    env = env_id or "unknown"
+    return f"{env} ({', '.join(changed)})" if changed else env
+
+
 def study_summary(res: Results, ci: float = 0.95) -> dict[str, pd.DataFrame]:
     """Per population and across the populations of each environment (GA replicates):
 
@@ -951,9 +964,11 @@ def study_summary(res: Results, ci: float = 0.95) -> dict[str, pd.DataFrame]:
     """
     views = {name: res.for_population(name) for name in res.population_names()}
     try:
+        # GA replicates are populations of one protocol (env and settings) that differ only
+        # in their seed; a grid's cells (other settings on one env) are not replicates
         envs: dict[str, list[str]] = {}
         for name, v in views.items():
-            envs.setdefault(v.info.env_id or "unknown", []).append(name)
+            envs.setdefault(_protocol(res.info.manifest, name, v.info.env_id), []).append(name)
         common: dict[str, int | None] = {}
         for env, names in envs.items():
             lasts = [_last_complete_with_amr(views[n]) for n in names]
@@ -964,11 +979,15 @@ def study_summary(res: Results, ci: float = 0.95) -> dict[str, pd.DataFrame]:
                 g = common[env]
                 rows.append(_population_row(views[n], g))
         populations = pd.DataFrame(rows)
+        if not populations.empty:
+            label = {n: proto for proto, names in envs.items() for n in names}
+            populations["protocol"] = [label[n] for n in populations.population]
         across = []
         for env, names in envs.items():
-            sub = populations[populations.env_id.fillna("unknown") == env]
+            sub = populations[populations.population.isin(names)]
             out: dict[str, Any] = {
-                "env_id": env,
+                "env_id": views[names[0]].info.env_id or "unknown",
+                "protocol": env,
                 "replicates": len(names),
                 "generation": common[env],
             }
@@ -983,7 +1002,8 @@ def study_summary(res: Results, ci: float = 0.95) -> dict[str, pd.DataFrame]:
             per = {n: views[n].generation_summary() for n in names}
             gens = sorted({int(g) for s in per.values() for g in s.generation})
             for g in gens:
-                out = {"env_id": env, "generation": g}
+                out = {"env_id": views[names[0]].info.env_id or "unknown", "protocol": env,
+                       "generation": g}  # fmt: skip
                 for col in ("amr_mean", "baseline_mean", "pct_vs_pooled"):
                     vals = [
                         _none(s.loc[s.generation == g, col].iloc[0])

@@ -674,14 +674,19 @@ def study_view(info: RunInfo) -> None:
     across = data["across"]
     rows = []
     for r in across.to_dict("records"):
-        row = {"env": r["env_id"], "replicates": r["replicates"], "generation": r["generation"]}
+        row = {
+            "protocol": r.get("protocol") or r["env_id"],
+            "replicates": r["replicates"],
+            "generation": r["generation"],
+        }
         for m in STUDY_METRICS:
             row[METRIC_LABELS[m]] = _ci(r[m], r[f"{m}_ci_low"], r[f"{m}_ci_high"], m)
         rows.append(row)
     show_table(pd.DataFrame(rows))
     curves = data["curves"]
-    for env in curves.env_id.drop_duplicates():
-        sub = curves[curves.env_id == env]
+    key = "protocol" if "protocol" in curves.columns else "env_id"
+    for env in curves[key].drop_duplicates() if not curves.empty else []:
+        sub = curves[curves[key] == env]
         parts = []
         for col, label in (("amr_mean", "AMR"), ("baseline_mean", "baseline")):
             part = sub[["generation", col, f"{col}_ci_low", f"{col}_ci_high", f"{col}_n"]].copy()

@@ -28,7 +28,7 @@ from amr_ray.results.query import (
     store_exists,
     study_summary,
 )
-from amr_ray.views.room import room_dict, room_lines
+from amr_ray.views.room import room_dict, room_lines, selected_lines, selected_on
 
 # The paper's reported improvement of AMR over the baseline after 75 generations (§5).
 PAPER_IMPROVEMENT_PCT: dict[str, float] = {"Reacher": 35.4, "Ant": 18.9}
@@ -103,6 +103,7 @@ def build_run_report(res: Results, *, n_boot: int = N_RESAMPLES, seed: int = 0) 
         "paired": _headline_pairs(sections["in_run"]),
         "paper": paper_reference(info.env_id or _first_env(res)),
         "room": room_dict(res),  # SPEC §3b: printed before any comparison
+        "selected_on": selected_on(res),
         "figures": [],
         **sections,
     }
@@ -505,6 +506,7 @@ def render_text(reports: Sequence[dict[str, Any]]) -> str:
             lines.append("  " + _paired_line(r["paired"]["all"], "all generations"))
             lines.append("  " + _paired_line(r["paired"]["last"], _last_paired(r)))
             lines += ["  " + x for x in in_run]
+            lines += ["  " + x for x in selected_lines(r.get("selected_on"))]
             lines.append("  " + _paper_line(r))
             for f in r["figures"]:
                 lines.append(f"  figure: {f}")
@@ -777,8 +779,9 @@ def _study_lines(st: dict[str, Any]) -> list[str]:
             if g is None
             else f"at generation {g}, the last one complete in every replicate"
         )
-        lines.append(f"{row['env_id']}: {n} GA replicate(s), {at}")
-        pops = [p for p in st["populations"] if p["env_id"] == row["env_id"]]
+        proto = row.get("protocol") or row["env_id"]
+        lines.append(f"{proto}: {n} GA replicate(s), {at}")
+        pops = [p for p in st["populations"] if (p.get("protocol") or p["env_id"]) == proto]
         for p in pops:
             lines.append(
                 f"  {p['population']:<20} seed {p['seed']!s:>6}  generations"
@@ -820,7 +823,8 @@ def render_study_markdown(studies: Sequence[dict[str, Any]]) -> str:
         for row in st["across"]:
             cells = " | ".join(_ci_text(row, m) for m in STUDY_METRICS)
             lines.append(
-                f"| {row['env_id']} | {row['replicates']} | {row['generation']} | {cells} |"
+                f"| {row.get('protocol') or row['env_id']} | {row['replicates']} |"
+                f" {row['generation']} | {cells} |"
             )
         lines.append("")
         for f in st["figures"]:
@@ -836,14 +840,14 @@ def write_study_figures(study: dict[str, Any], out_dir: str) -> list[str]:
     from matplotlib.figure import Figure
 
     curves = study["curves"]
-    envs = list(dict.fromkeys(c["env_id"] for c in curves))
+    envs = list(dict.fromkeys(c.get("protocol") or c["env_id"] for c in curves))
     if not envs:
         return []
     os.makedirs(out_dir, exist_ok=True)
     fig = Figure(figsize=(6 * len(envs), 4.2), dpi=110, layout="constrained")
     axes = fig.subplots(1, len(envs), squeeze=False)[0]
     for ax, env in zip(axes, envs, strict=True):
-        rows = [c for c in curves if c["env_id"] == env]
+        rows = [c for c in curves if (c.get("protocol") or c["env_id"]) == env]
         for prefix, label, color in (
             ("baseline_mean", "baseline DDPG", "tab:gray"),
             ("amr_mean", "AMR", "tab:blue"),
@@ -862,7 +866,10 @@ def write_study_figures(study: dict[str, Any], out_dir: str) -> list[str]:
                     alpha=0.2,
                     linewidth=0,
                 )
-        n = next((r["replicates"] for r in study["across"] if r["env_id"] == env), "?")
+        n = next(
+            (r["replicates"] for r in study["across"] if (r.get("protocol") or r["env_id"]) == env),
+            "?",
+        )
         ax.set_title(f"{env}: {n} GA replicate(s), 95% CI")
         ax.set_xlabel("generation")
         ax.xaxis.set_major_locator(ticker.MaxNLocator(integer=True))
