@@ -101,3 +101,38 @@ def check_genome(genome: np.ndarray | list[float]) -> np.ndarray:
     if not np.all(np.isfinite(g)):
         raise ValueError("an AMR genome must be finite")
     return g
+
+
+# -- the same features and network over a batch, in plain numpy ----------------------------------
+# For callers outside the compiled learner (amr_ray.integrations): one numpy call per batch of
+# transitions instead of one kernel call each. tests/test_integrations.py ties them to the
+# kernels above.
+def batch_softmax_entropy(v: np.ndarray) -> np.ndarray:
+    """H(softmax(v_b)) of each row of v (B, n), as `softmax_entropy`."""
+    v = np.asarray(v, dtype=np.float64)
+    m = v.max(axis=1, keepdims=True)
+    e = np.exp(v - m)
+    z = e.sum(axis=1)
+    return np.log(z) + m[:, 0] - (e * v).sum(axis=1) / z
+
+
+def batch_features(delta: np.ndarray, r: np.ndarray, s: np.ndarray, s2: np.ndarray) -> np.ndarray:
+    """x (B, 4) = [|delta|, r, H(s), H(s')] of B transitions; s, s2 (B, obs) raw observations."""
+    n = len(s)
+    s = np.asarray(s, dtype=np.float64).reshape(n, -1)
+    s2 = np.asarray(s2, dtype=np.float64).reshape(n, -1)
+    return np.stack(
+        [
+            np.abs(np.asarray(delta, dtype=np.float64).reshape(n)),
+            np.asarray(r, dtype=np.float64).reshape(n),
+            batch_softmax_entropy(s),
+            batch_softmax_entropy(s2),
+        ],
+        axis=1,
+    )
+
+
+def batch_augmentation(genome: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """A (B,) of features x (B, 4): W2 . tanh(W1 x + b1) + b2, as `augmentation`."""
+    w1, b1, w2, b2 = genome_to_network(genome)
+    return np.tanh(np.asarray(x, dtype=np.float64) @ w1.T + b1) @ w2 + b2
