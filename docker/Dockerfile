@@ -22,15 +22,18 @@ ENV OMP_NUM_THREADS=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 WORKDIR /home/ray/amr-ray
-COPY --chown=ray:users pyproject.toml README.md ./
+COPY --chown=ray:users pyproject.toml README.md requirements.lock ./
 COPY --chown=ray:users amr_ray ./amr_ray
 COPY --chown=ray:users tune_configs ./tune_configs
 
-# A regular (non-editable) install of the project. Ray itself is already in the image at the
-# pinned version, so pip keeps it; the CPU wheel index keeps torch free of CUDA libraries.
+# A regular (non-editable) install of the project, its dependencies at requirements.lock's
+# versions (the lock is a constraint here: only what amr-ray needs is installed). Ray itself is
+# already in the image at the pinned version, so pip keeps it. No torch: it is the [export]
+# extra, and the nodes run trials, which never import it (about 1 GB less per image);
+# `amr-ray export` runs where the results are read, and says so when torch is missing.
 # Then: the console script works, the learner kernels are compiled into NUMBA_CACHE_DIR, a
 # second process finds all of them there (the build fails if not), and a short trial runs.
-RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu . \
+RUN pip install -c requirements.lock . \
     && python -c "import ray, sys; assert ray.__version__ == '2.61.0', ray.__version__" \
     && amr-ray --help > /dev/null \
     && python -m amr_ray.learner.precompile \

@@ -56,7 +56,7 @@ def ray_version() -> str:
 
 
 def python_tag() -> str:
-    """'py311' from requires-python '>=3.11,<3.12'."""
+    """'py311' from requires-python '>=3.11': the oldest Python amr-ray supports, the image's."""
     req = _pyproject()["project"]["requires-python"]
     m = re.search(r">=\s*3\.(\d+)", req)
     assert m, req

@@ -9,8 +9,12 @@ an AMR trial amr.pt (TorchScript of the 4-4-1 network with `features`, `td_error
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 from pathlib import Path
+
+# torch is the [export] extra, not a dependency of amr-ray (nodes and the image run without it)
+NO_TORCH = "amr-ray export: needs torch, which is not installed: pip install 'amr-ray[export]'"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,6 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if importlib.util.find_spec("torch") is None:
+        print(NO_TORCH, file=sys.stderr)
+        return 2
     from amr_ray.export.source import SourceError, trial_agent
 
     try:
