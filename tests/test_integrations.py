@@ -59,6 +59,7 @@ def test_load_genome_from_a_results_store(tmp_path) -> None:
     assert load_genome(run.results).buffer_kwargs() == {
         "genome": got.genome.tolist(),
         "beta": 1.0,
+        "reward_scale": 1.0,
     }
     baseline = trials[trials.arm == "baseline"].trial_id.iloc[0]
     with pytest.raises(SourceError, match="baseline trial: it has no genome"):

@@ -89,7 +89,7 @@ def transitions(n: int, n_envs: int, rng: np.random.Generator):
         yield obs, nxt, act, rew, done, infos, kind == 1
 
 
-def reference(m, algo: str, obs, nxt, act, rew, terminated) -> np.ndarray:
+def reference(m, algo: str, obs, nxt, act, rew, terminated, scale: float = 1.0) -> np.ndarray:
     """A of each transition by amr-ray's compiled learner, on the SB3 model's weights."""
     pol = m.policy
     actor_t = flat(pol.actor_target.mu)
@@ -99,7 +99,7 @@ def reference(m, algo: str, obs, nxt, act, rew, terminated) -> np.ndarray:
     out = []
     for i in range(obs.shape[0]):
         s, s2 = obs[i].astype(np.float64), nxt[i].astype(np.float64)
-        a, r, d = act[i].astype(np.float64), float(rew[i]), float(terminated[i])
+        a, r, d = act[i].astype(np.float64), scale * float(rew[i]), float(terminated[i])
         if algo == "ddpg":  # one critic: exactly the learner's transition_augmentation
             out.append(transition_augmentation(
                 GENOME, actor_t, critic, targets[0], s, a, r, s2, d,
@@ -112,8 +112,9 @@ def reference(m, algo: str, obs, nxt, act, rew, terminated) -> np.ndarray:
     return np.array(out)
 
 
-@pytest.mark.parametrize("algo", ["ddpg", "td3"])
-def test_augmented_rewards_equal_the_learners_augmentation(algo: str) -> None:
+@pytest.mark.parametrize(("algo", "scale"), [("ddpg", 1.0), ("td3", 0.1)])
+def test_augmented_rewards_equal_the_learners_augmentation(algo: str, scale: float) -> None:
+    """With the learner's agent.reward_scale too: the features and r' use scale * r."""
     m = model(algo, beta=0.7)
     rng = np.random.default_rng(11)
     perturb(m.policy.actor_target, rng)
@@ -122,19 +123,20 @@ def test_augmented_rewards_equal_the_learners_augmentation(algo: str) -> None:
     n_envs = 3  # a buffer of several envs, fed as a VecEnv feeds it
     buf = AMRReplayBuffer(
         64, m.observation_space, m.action_space, device="cpu", n_envs=n_envs,
-        genome=GENOME, beta=0.7,
+        genome=GENOME, beta=0.7, reward_scale=scale,
     )  # fmt: skip
     buf.attach(m)
     data = list(transitions(20, n_envs, rng))
     for obs, nxt, act, rew, done, infos, _ in data:
         buf.add(obs, nxt, act, rew, done, infos)
     got = buf.augmentations[:20]
-    want = np.stack([reference(m, algo, o, n, a, r, t) for o, n, a, r, _, _, t in data])
+    want = np.stack([reference(m, algo, o, n, a, r, t, scale) for o, n, a, r, _, _, t in data])
     assert np.abs(want).max() > 0.1  # a non-trivial genome and networks
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
     raw = np.stack([d[3] for d in data])
     np.testing.assert_array_equal(buf.raw_rewards[:20], raw)
-    np.testing.assert_array_equal(buf.rewards[:20], (raw + 0.7 * got).astype(np.float32))
+    stored = (scale * raw.astype(np.float64) + 0.7 * got).astype(np.float32)
+    np.testing.assert_array_equal(buf.rewards[:20], stored)
     # terminated, not truncated, masks the bootstrap: the two give different A
     assert set(np.unique(np.stack([d[6] for d in data]))) == {False, True}
 
@@ -225,7 +227,8 @@ def test_the_example_trains_td3_with_a_stored_genome(tmp_path) -> None:
     """examples/sb3_td3.py, as docs/sb3.md runs it, on a results store's best genome."""
     run = write_run(str(tmp_path), name="pend", env="Pendulum-v1", generations=1, population=2)
     script = Path(__file__).parents[1] / "examples" / "sb3_td3.py"
-    args = ["--steps", "1000", "--learning-starts", "800", "--eval-episodes", "1"]
+    # SB3's default TD3 networks (400, 300): a few updates only, to keep the test short
+    args = ["--steps", "400", "--learning-starts", "300", "--eval-episodes", "1"]
     proc = subprocess.run(
         [sys.executable, str(script), run.results, *args],
         capture_output=True, text=True, timeout=600,
@@ -234,5 +237,5 @@ def test_the_example_trains_td3_with_a_stored_genome(tmp_path) -> None:
     head, amr = (json.loads(line) for line in proc.stdout.splitlines())
     assert head["trial"] == load_genome(run.results).trial_id
     assert head["evolved_on"] == "Pendulum-v1"
-    assert amr["arm"] == "amr" and amr["episodes"] == 5 and amr["mean_abs_beta_A"] > 0
+    assert amr["arm"] == "amr" and amr["episodes"] == 2 and amr["mean_abs_beta_A"] > 0
     assert np.isfinite(amr["eval_return_mean"])

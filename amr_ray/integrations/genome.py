@@ -26,6 +26,8 @@ class StoredGenome:
 
     genome: np.ndarray  # 25 floats: W1 (4x4, row = hidden unit) | b1 | W2 | b2
     beta: float
+    # the run's agent.reward_scale: the genome was evolved on features of reward_scale * r
+    reward_scale: float = 1.0
     trial_id: str | None = None
     env_id: str | None = None
     # The discount of the run that evolved it (information: an SB3 model's TD error uses
@@ -34,7 +36,11 @@ class StoredGenome:
 
     def buffer_kwargs(self) -> dict[str, Any]:
         """`replay_buffer_kwargs` for `amr_ray.integrations.sb3.AMRReplayBuffer`."""
-        return {"genome": self.genome.tolist(), "beta": self.beta}
+        return {
+            "genome": self.genome.tolist(),
+            "beta": self.beta,
+            "reward_scale": self.reward_scale,
+        }
 
 
 def load_genome(source: str | Path, trial: str = "best") -> StoredGenome:
@@ -58,9 +64,11 @@ def load_genome(source: str | Path, trial: str = "best") -> StoredGenome:
     if genome is None or (not isinstance(genome, list | np.ndarray)):
         raise SourceError(f"trial {tid} is a {row.get('arm')} trial: it has no genome")
     beta = (settings.config.get("amr") or {}).get("beta", 1.0)
+    scale = (settings.config.get("agent") or {}).get("reward_scale", 1.0)
     return StoredGenome(
         genome=_genome(genome, f"trial {tid}"),
         beta=float(beta),
+        reward_scale=float(scale),
         trial_id=tid,
         env_id=row.get("env_id") or settings.env_id,
         gamma=settings.gamma,
@@ -77,6 +85,7 @@ def _from_export(meta: Path) -> StoredGenome:
     return StoredGenome(
         genome=_genome(info["genome"], str(meta)),
         beta=float(info.get("beta", 1.0)),
+        reward_scale=float(info.get("reward_scale", 1.0)),  # exports before it: 1, the default
         trial_id=info.get("trial_id"),
         env_id=info.get("env_id"),
         gamma=None if info.get("gamma") is None else float(info["gamma"]),

@@ -13,7 +13,8 @@ Each transition SB3 adds is augmented as amr-ray's learner does it (SPEC §2,
 taken with the model's current critic and its target actor and target critics at the moment
 the transition is added, gamma the model's; terminated excludes time-limit truncation as
 gymnasium defines it (SB3's `TimeLimit.truncated`, the same mask SB3's own critic target
-uses); and the reward stored is r' = r + beta * A(x). For DDPG (one critic) this is exactly
+uses); r is the env's reward times `reward_scale` (the learner's `agent.reward_scale`, 1 by
+default), and the reward stored is r' = r + beta * A(x). For DDPG (one critic) this is exactly
 the learner's delta; for TD3 it is TD3's clipped double-Q target without the smoothing noise
 (a feature should not be noisy), against the first critic (the one TD3's actor follows).
 H is the entropy of softmax of the raw (unnormalised) observation, r the env's reward.
@@ -50,8 +51,9 @@ __all__ = ["AMRCallback", "AMRReplayBuffer", "StoredGenome", "load_genome"]
 class AMRReplayBuffer(ReplayBuffer):
     """SB3's `ReplayBuffer` that stores r' = r + beta * A(x) in place of r (see the module).
 
-    Besides SB3's arrays it keeps, per stored transition, the env's reward (`raw_rewards`)
-    and A (`augmentations`, float64), so that scores can stay raw as amr-ray's do.
+    Besides SB3's arrays it keeps, per stored transition, the env's reward (`raw_rewards`,
+    before reward_scale) and A (`augmentations`, float64), so that scores can stay raw as
+    amr-ray's do.
     """
 
     def __init__(
@@ -66,6 +68,7 @@ class AMRReplayBuffer(ReplayBuffer):
         *,
         genome: Any,
         beta: float = 1.0,
+        reward_scale: float = 1.0,
     ) -> None:
         if not isinstance(observation_space, spaces.Box):
             raise ValueError(
@@ -86,6 +89,9 @@ class AMRReplayBuffer(ReplayBuffer):
         self.beta = float(beta)
         if not np.isfinite(self.beta):
             raise ValueError("AMRReplayBuffer: beta must be finite")
+        self.reward_scale = float(reward_scale)
+        if not (np.isfinite(self.reward_scale) and self.reward_scale > 0):
+            raise ValueError("AMRReplayBuffer: reward_scale must be > 0")
         self.raw_rewards = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
         self.augmentations = np.zeros((self.buffer_size, self.n_envs), dtype=np.float64)
         self._model: BaseAlgorithm | None = None
@@ -139,14 +145,15 @@ class AMRReplayBuffer(ReplayBuffer):
         s = np.asarray(obs, dtype=self.observations.dtype).reshape(n, *self.obs_shape)
         s2 = np.asarray(next_obs, dtype=self.observations.dtype).reshape(n, *self.obs_shape)
         a = np.asarray(action, dtype=self.actions.dtype).reshape(n, self.action_dim)
-        r = np.asarray(reward, dtype=np.float64).reshape(n)
+        raw = np.asarray(reward, dtype=np.float64).reshape(n)
+        r = raw * self.reward_scale  # what the agent sees, as the learner's r_s; exact at 1
         terminated = np.asarray(done, dtype=np.float64).reshape(n)
         if self.handle_timeout_termination:
             truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos])
             terminated = terminated * (1.0 - truncated)
         delta = self.td_errors(s, s2, a, r, terminated)
         aug = batch_augmentation(self.genome, batch_features(delta, r, s, s2))
-        self.raw_rewards[self.pos] = r
+        self.raw_rewards[self.pos] = raw
         self.augmentations[self.pos] = aug
         super().add(obs, next_obs, action, r + self.beta * aug, done, infos)
 
