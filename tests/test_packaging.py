@@ -105,9 +105,10 @@ def test_the_wheel_installs_without_torch_and_runs(tmp_path: Path) -> None:
     py, amr = venv / "bin" / "python", venv / "bin" / "amr-ray"
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
-    # --no-compile: no .pyc for ~150 packages up front (a third of the install's time)
-    pip = [str(py), "-m", "pip", "install", "--quiet", "--no-compile"]
-    _run([*pip, "-c", str(LOCK), str(wheel)], env=env)
+    # with pip's bytecode compilation (as users install). With --no-compile (half the
+    # install's CPU) Ray's first start then compiles its agents' modules itself: on this
+    # loaded 2-core machine it missed Ray's fixed 30 s node start-up deadline twice in two runs
+    _run([str(py), "-m", "pip", "install", "--quiet", "-c", str(LOCK), str(wheel)], env=env)
     timings["install"] = time.monotonic() - t0
     probe = "import importlib.util as u, amr_ray; print(u.find_spec('torch'), amr_ray.__file__)"
     out = _run([str(py), "-c", probe], env=env, cwd=tmp_path).stdout.split()
