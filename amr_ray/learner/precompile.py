@@ -24,7 +24,13 @@ import numpy as np
 from amr_ray.learner import amr, compile_cache, kernels
 from amr_ray.learner.jit import cache_dir
 
-TRIAL_KERNELS = (kernels.explore, kernels.act, amr.transition_augmentation, kernels.replay_update)
+TRIAL_KERNELS = (
+    kernels.explore,
+    kernels.act,
+    amr.transition_augmentation,
+    kernels.replay_update,
+    kernels.td3_update,  # agent.algorithm: td3
+)
 
 
 def compile_all() -> float:
@@ -48,12 +54,29 @@ def compile_all() -> float:
         actor.copy(), critic.copy(), actor.copy(), critic.copy(), *moments, 1,
         *rows, idx, ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3,
     )  # fmt: skip
+    kernels.td3_update(
+        actor.copy(), critic.copy(), critic.copy(), actor.copy(), critic.copy(), critic.copy(),
+        *moments, *moments[2:], 1, 1, *rows, idx, np.zeros((4, n_act)),
+        ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3, True,
+    )  # fmt: skip
     return time.perf_counter() - t0
 
 
 def compiled_here() -> list[str]:
     """The kernels this process compiled instead of loading them from the cache."""
     return [k.py_func.__name__ for k in TRIAL_KERNELS if sum(k.stats.cache_misses.values())]
+
+
+def loaded_here() -> list[str]:
+    """The kernels this process loaded from the cache."""
+    return [k.py_func.__name__ for k in TRIAL_KERNELS if sum(k.stats.cache_hits.values())]
+
+
+def cache_report() -> str:
+    """What this process did for its kernels so far, as a log line's end (a trial prints
+    it: the e2e test of the cluster warm-up reads it)."""
+    names = {"compiled": compiled_here(), "loaded": loaded_here()}
+    return "; ".join(f"{how} {', '.join(n) if n else 'none'}" for how, n in names.items())
 
 
 def main(argv: list[str] | None = None) -> int:

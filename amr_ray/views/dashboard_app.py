@@ -26,7 +26,8 @@ from amr_ray.results.query import (
 )
 from amr_ray.results.schema import STATUSES
 from amr_ray.views.dashboard_agents import agents_section
-from amr_ray.views.room import room_dict, room_lines
+from amr_ray.views.dashboard_data import paired_help, run_data
+from amr_ray.views.room import room_lines
 
 REFRESH_S = 5.0
 MAX_CURVE_TRIALS = 120  # learning-curve lines drawn at once
@@ -62,84 +63,9 @@ def load_run(uri: str, population: str | None = None) -> dict[str, Any]:
 def _load_run(uri: str, fp: tuple[Any, ...], population: str | None = None) -> dict[str, Any]:
     res = Results.open(uri, file_cache(), population)  # fp: part of the cache key
     try:
-        imp = res.improvement()
-        paired = res.paired()
-        return {
-            "damaged": res.damaged_lines(),
-            "empty": res.empty,
-            "summary": res.generation_summary(),
-            "trials": res.trials(),
-            "episodes": res.episodes(),
-            "curves": res.mean_curves(),
-            "diversity": res.gene_diversity(),
-            "genomes": res.genome_matrix(),
-            "lineage": res.lineage(),
-            "progress": res.progress(),
-            "pooled": res.baseline_pooled(),
-            "improvement": {k: (v.to_dict() if v else None) for k, v in imp.items()},
-            "paired": paired.to_dict() if paired else None,
-            "room": room_dict(res),
-            **_evaluation_data(res),
-        }
+        return run_data(res)
     finally:
         res.close()
-
-
-def _evaluation_data(res: Results) -> dict[str, Any]:
-    """What the Evaluation view shows: paired statistics per measure (held-out or in-run)
-    and the evaluation curves."""
-    from amr_ray.analysis import compare
-    from amr_ray.results import heldout
-
-    trials = res.trials()
-    is_heldout = not trials.empty and compare.is_heldout(trials, res.info.manifest)
-    if trials.empty:
-        comps = []
-    elif is_heldout:
-        comps = compare.heldout_comparisons(trials, n_resamples=4_999)
-    else:
-        comps = compare.in_run_comparisons(trials, n_resamples=4_999)
-    evaluate = (res.info.manifest.get("config") or {}).get("evaluate") or {}
-    return {
-        "heldout": is_heldout,
-        "evaluate": evaluate,
-        "comparisons": comparison_frame([c.to_dict() for c in comps]),
-        "eval_curves": heldout.evaluation_curves(res),
-    }
-
-
-def comparison_frame(comps: list[dict[str, Any]]) -> pd.DataFrame:
-    """One row per paired comparison, flat (labels as columns)."""
-    from amr_ray.analysis.compare import ARM_LABELS, MEASURE_LABELS
-
-    rows = []
-    for c in comps:
-        lab = c["labels"]
-        genome = lab.get("genome")
-        rank = lab.get("genome_rank")
-        rows.append(
-            {
-                "measure": MEASURE_LABELS.get(c["measure"], c["measure"]),
-                "genome": lab.get("scope")
-                or ("all seeds" if genome is None else f"#{rank} {genome}"),
-                "contrast": lab.get("contrast")
-                or f"{ARM_LABELS[lab['arm']]} - {ARM_LABELS[lab['against']]}",
-                "n": c["n"],
-                "mean diff": c["mean_diff"],
-                "ci low": c["ci_low"],
-                "ci high": c["ci_high"],
-                "% vs |Y|": c["pct"],
-                "p (Holm)": c["p_holm"],
-                "p Wilcoxon (Holm)": c["p_wilcoxon_holm"],
-                "P(X>Y)": c["prob_improvement"],
-                "IQM X": c["iqm_amr"],
-                "IQM Y": c["iqm_baseline"],
-                "note": c["note"] or "",
-            }
-        )
-    cols = ["measure", "genome", "contrast", "n", "mean diff", "ci low", "ci high", "% vs |Y|",
-            "p (Holm)", "p Wilcoxon (Holm)", "P(X>Y)", "IQM X", "IQM Y", "note"]  # fmt: skip
-    return pd.DataFrame(rows, columns=cols)
 
 
 # -- helpers ----------------------------------------------------------------------------------
@@ -246,10 +172,7 @@ def fitness_section(data: dict[str, Any]) -> None:
     c[3].metric(
         "paired diff (same seed)",
         "n/a" if pr is None else f"{pr['mean_diff']:+.1f}",
-        help=None
-        if pr is None
-        else f"n={pr['n']}, 95% CI [{pr['ci_low']:+.2f}, {pr['ci_high']:+.2f}], AMR better in "
-        f"{pr['wins']}/{pr['n']}",
+        help=None if pr is None else paired_help(pr),
     )
 
     bands = band_frame(s)
@@ -556,7 +479,8 @@ def _diff_chart(df: pd.DataFrame) -> alt.TopLevelMixin:
     )
     tooltip = ["genome", "contrast", "n", alt.Tooltip("mean diff:Q", format="+.2f"),
                alt.Tooltip("ci low:Q", format="+.2f"), alt.Tooltip("ci high:Q", format="+.2f"),
-               alt.Tooltip("p (Holm):Q", format=".3f"), alt.Tooltip("P(X>Y):Q", format=".2f"),
+               alt.Tooltip("p t-test (Holm):Q", format=".3f"),
+               alt.Tooltip("P(X>Y):Q", format=".2f"),
                "note"]  # fmt: skip
     rules = base.mark_rule(strokeWidth=2).encode(
         x=alt.X("ci low:Q", title="paired difference X - Y (95% CI)"), x2="ci high:Q"
@@ -582,8 +506,10 @@ def evaluation_section(info: RunInfo, data: dict[str, Any], runs: list[RunInfo])
         )
     else:
         st.markdown(
-            "**In-run comparisons** — selection-biased: the GA selected these genomes on the "
-            "same noisy runs. A held-out re-run: `amr-ray evaluate RESULTS`."
+            "**In-run comparisons** — not selection-biased: each pair is an unselected "
+            "offspring, run once on a fresh trial seed, against the baseline on that seed. "
+            "They measure the GA's population, not the best genome it found: for that, a "
+            "held-out re-run, `amr-ray evaluate RESULTS`."
         )
         for other in heldout_runs_of(runs, info.run_id):
             st.info(f"Held-out evaluation of this run: **{other.name}** (pick it in the sidebar)")
@@ -606,14 +532,17 @@ def evaluation_section(info: RunInfo, data: dict[str, Any], runs: list[RunInfo])
             sub,
             column_config={
                 c: st.column_config.NumberColumn(format="%.3f")
-                for c in ("mean diff", "ci low", "ci high", "% vs |Y|", "p (Holm)",
-                          "p Wilcoxon (Holm)", "P(X>Y)", "IQM X", "IQM Y")
+                for c in ("mean diff", "ci low", "ci high", "per episode", "d_z", "% vs |Y|",
+                          "p t-test", "p t-test (Holm)", "p Wilcoxon (robustness)", "P(X>Y)",
+                          "IQM X", "IQM Y")
             },
         )  # fmt: skip
         st.caption(
-            "X - Y on the same trial seeds; p: paired t-test and Wilcoxon signed-rank, "
-            "Holm-corrected over all comparisons of this run; P(X>Y): rliable's probability "
-            "of improvement"
+            "X - Y on the same trial seeds; per episode: the difference per learning episode; "
+            "d_z: mean difference / SD of the differences. One test per contrast, chosen "
+            "before the data: the paired t-test (its p Holm-corrected over all comparisons of "
+            "this run); the Wilcoxon signed-rank p is an uncorrected robustness check, not a "
+            "second test. P(X>Y): rliable's probability of improvement"
         )
     curves = data["eval_curves"]
     st.markdown("**Evaluation curves** — noise-free evaluation return by learning episode")
