@@ -1,7 +1,7 @@
 """amr_ray.integrations.sb3: the AMR buffer in Stable-Baselines3's DDPG and TD3.
 
-The augmentation is checked against amr-ray's own compiled learner (`transition_augmentation`,
-`kernels.td_error`) on the same transitions and the same networks, their weights copied into
+The augmentation is checked against amr-ray's own compiled learner (`transition_augmentation`)
+on the same transitions and the same networks, their weights copied into
 the learner's flat layout; and a short SB3 TD3 run learns with the buffer.
 """
 
@@ -25,12 +25,7 @@ from _results_data import write_run  # noqa: E402
 from stable_baselines3.common.monitor import Monitor  # noqa: E402
 
 from amr_ray.integrations.sb3 import AMRCallback, AMRReplayBuffer, load_genome  # noqa: E402
-from amr_ray.learner import kernels  # noqa: E402
-from amr_ray.learner.amr import (  # noqa: E402
-    augmentation,
-    features,
-    transition_augmentation,
-)
+from amr_ray.learner.amr import transition_augmentation  # noqa: E402
 
 GENOME = np.random.default_rng(3).uniform(-1.0, 1.0, 25)
 ACTOR_HIDDEN, CRITIC_HIDDEN = 30, 50  # the paper's: one hidden layer each, as the learner's
@@ -89,26 +84,22 @@ def transitions(n: int, n_envs: int, rng: np.random.Generator):
         yield obs, nxt, act, rew, done, infos, kind == 1
 
 
-def reference(m, algo: str, obs, nxt, act, rew, terminated, scale: float = 1.0) -> np.ndarray:
-    """A of each transition by amr-ray's compiled learner, on the SB3 model's weights."""
+def reference(m, obs, nxt, act, rew, terminated, scale: float = 1.0) -> np.ndarray:
+    """A of each transition by amr-ray's compiled learner, on the SB3 model's weights; for TD3
+    the learner's (agent.algorithm: td3) choice: Q_1 and its target, the twin unused."""
     pol = m.policy
     actor_t = flat(pol.actor_target.mu)
     critic = flat(pol.critic.q_networks[0])
-    targets = [flat(q) for q in pol.critic_target.q_networks]
+    critic_t = flat(pol.critic_target.q_networks[0])
     low, high = -np.ones(1), np.ones(1)  # SB3's actor: tanh, i.e. the bounds [-1, 1]
     out = []
     for i in range(obs.shape[0]):
         s, s2 = obs[i].astype(np.float64), nxt[i].astype(np.float64)
         a, r, d = act[i].astype(np.float64), scale * float(rew[i]), float(terminated[i])
-        if algo == "ddpg":  # one critic: exactly the learner's transition_augmentation
-            out.append(transition_augmentation(
-                GENOME, actor_t, critic, targets[0], s, a, r, s2, d,
-                ACTOR_HIDDEN, CRITIC_HIDDEN, low, high, m.gamma,
-            ))  # fmt: skip
-        else:  # twin targets: delta is monotone in Q', so min over targets = min over deltas
-            args = (s, a, r, s2, d, ACTOR_HIDDEN, CRITIC_HIDDEN, low, high, m.gamma)
-            delta = min(kernels.td_error(actor_t, critic, ct, *args) for ct in targets)
-            out.append(augmentation(GENOME, features(delta, r, s, s2)))
+        out.append(transition_augmentation(
+            GENOME, actor_t, critic, critic_t, s, a, r, s2, d,
+            ACTOR_HIDDEN, CRITIC_HIDDEN, low, high, m.gamma,
+        ))  # fmt: skip
     return np.array(out)
 
 
@@ -130,7 +121,7 @@ def test_augmented_rewards_equal_the_learners_augmentation(algo: str, scale: flo
     for obs, nxt, act, rew, done, infos, _ in data:
         buf.add(obs, nxt, act, rew, done, infos)
     got = buf.augmentations[:20]
-    want = np.stack([reference(m, algo, o, n, a, r, t, scale) for o, n, a, r, _, _, t in data])
+    want = np.stack([reference(m, o, n, a, r, t, scale) for o, n, a, r, _, _, t in data])
     assert np.abs(want).max() > 0.1  # a non-trivial genome and networks
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
     raw = np.stack([d[3] for d in data])
@@ -155,7 +146,7 @@ def test_truncation_is_not_termination() -> None:
     buf.add(obs, nxt, act, rew, done, [{"TimeLimit.truncated": False}])
     np.testing.assert_allclose(
         buf.augmentations[:2, 0],
-        [reference(m, "ddpg", obs, nxt, act, rew, [t])[0] for t in (0.0, 1.0)],
+        [reference(m, obs, nxt, act, rew, [t])[0] for t in (0.0, 1.0)],
         atol=1e-6,
     )
     assert buf.augmentations[0, 0] != buf.augmentations[1, 0]

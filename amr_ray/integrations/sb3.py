@@ -8,15 +8,16 @@
 Each transition SB3 adds is augmented as amr-ray's learner does it (SPEC §2,
 `amr_ray.learner.ddpg.DDPGAgent.remember`): x = [|delta|, r, H(s), H(s')] with
 
-    delta = r + gamma * (1 - terminated) * min_k Q'_k(s', mu'(s')) - Q_1(s, a)
+    delta = r + gamma * (1 - terminated) * Q'_1(s', mu'(s')) - Q_1(s, a)
 
 taken with the model's current critic and its target actor and target critics at the moment
 the transition is added, gamma the model's; terminated excludes time-limit truncation as
 gymnasium defines it (SB3's `TimeLimit.truncated`, the same mask SB3's own critic target
 uses); r is the env's reward times `reward_scale` (the learner's `agent.reward_scale`, 1 by
-default), and the reward stored is r' = r + beta * A(x). For DDPG (one critic) this is exactly
-the learner's delta; for TD3 it is TD3's clipped double-Q target without the smoothing noise
-(a feature should not be noisy), against the first critic (the one TD3's actor follows).
+default), and the reward stored is r' = r + beta * A(x). For TD3 this is what amr-ray's
+TD3 learner (`agent.algorithm: td3`) computes: the first critic and its target (the critic
+TD3's actor follows), no target smoothing noise, so a genome evolved there sees here the
+features it was evolved on.
 H is the entropy of softmax of the raw (unnormalised) observation, r the env's reward.
 
 SB3 works in its own action space: the buffer holds actions scaled to [-1, 1] and the
@@ -125,10 +126,9 @@ class AMRReplayBuffer(ReplayBuffer):
         with th.no_grad():
             s, a, s2 = (self.to_torch(x) for x in (obs, action, next_obs))
             q = policy.critic.q1_forward(s, a)
-            q_next = th.cat(policy.critic_target(s2, policy.actor_target(s2)), dim=1)
-            q_next = q_next.min(dim=1).values
+            q_next = policy.critic_target.q1_forward(s2, policy.actor_target(s2))
         q = q.reshape(-1).cpu().numpy().astype(np.float64)
-        q_next = q_next.cpu().numpy().astype(np.float64)
+        q_next = q_next.reshape(-1).cpu().numpy().astype(np.float64)
         return reward + gamma * (1.0 - terminated) * q_next - q
 
     def add(
