@@ -169,7 +169,7 @@ def test_td3_learns_with_augmented_rewards() -> None:
     assert m._n_updates > 0  # TD3 trained on what the buffer holds
     raw, aug = buf.raw_rewards[:steps, 0], buf.augmentations[:steps, 0]
     np.testing.assert_array_equal(buf.rewards[:steps, 0], (raw + 0.5 * aug).astype(np.float32))
-    assert np.all(aug != 0.0) and np.abs(buf.rewards[:steps, 0] - raw).min() > 1e-4
+    assert np.all(aug != 0.0) and np.abs(aug).mean() > 0.01  # A was there, not a no-op
     # Pendulum's episodes are 200 steps: the raw rewards sum to the Monitor's returns
     returns = np.array(env.get_episode_rewards())
     assert len(returns) == steps // 200
