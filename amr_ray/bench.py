@@ -116,10 +116,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import gymnasium as gym
+    from amr_ray.config import ConfigError, from_dict
 
-    if args.env not in gym.registry:
-        print(f"bench: unknown gymnasium env id {args.env!r}", file=sys.stderr)
+    try:  # run's check of the env (registered, a Box action space with bounds, ...)
+        from_dict({"env": args.env})
+    except ConfigError as e:
+        print(f"bench: --env: {str(e).removeprefix('config error: env: ')}", file=sys.stderr)
         return 2
     if args.steps <= 0:
         print("bench: --steps must be positive", file=sys.stderr)

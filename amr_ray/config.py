@@ -176,6 +176,9 @@ class PopulationConfig(_Section):
         return None if v is None else _check_env(v)
 
 
+MAX_NAME = 100  # an experiment's name: see ExperimentConfig._plain_name
+
+
 class ExperimentConfig(_Section):
     name: str = Field("amr", min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
     env: str = "Reacher-v5"
@@ -207,6 +210,11 @@ class ExperimentConfig(_Section):
         # a directory below storage: never '.', '..' or hidden (readers skip '.x' and '_x')
         if v.startswith((".", "_")):
             raise ValueError("must not start with '.' or '_' (a plain directory name)")
+        # The pattern keeps to characters every filesystem and object store takes; the length
+        # keeps <name> (and evaluate's `<name>-<population>-eval`) under a directory name's
+        # 255 bytes and every store key under S3's and GCS's 1024.
+        if len(v) > MAX_NAME:
+            raise ValueError(f"at most {MAX_NAME} characters")
         return v
 
     @model_validator(mode="after")
@@ -302,6 +310,24 @@ def _check_populations(cfg: ExperimentConfig) -> None:
     for i, rule in enumerate(cfg.faults):
         if rule.population is not None and rule.population not in names:
             raise ValueError(f"faults[{i}].population: no population named {rule.population!r}")
+    if not cfg.populations:  # a study's rules are checked in each population's config
+        _check_fault_members(cfg)
+
+
+def _check_fault_members(cfg: ExperimentConfig) -> None:
+    """Every fault rule names a trial the run has: a rule for no trial would never fire, and
+    the test relying on it would pass for the wrong reason."""
+    for i, rule in enumerate(cfg.faults):
+        size = cfg.ga.population if rule.arm == "amr" else cfg.ga.baseline_per_generation
+        if rule.member >= size:
+            raise ValueError(
+                f"faults[{i}].member: no {rule.arm} member {rule.member} (a generation has {size})"
+            )
+        if rule.generation >= cfg.ga.generations:
+            raise ValueError(
+                f"faults[{i}].generation: no generation {rule.generation} (the run has"
+                f" {cfg.ga.generations})"
+            )
 
 
 def _loc(parts: tuple[Any, ...]) -> str:

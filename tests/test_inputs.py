@@ -322,3 +322,119 @@ def test_cpus_per_trial_above_the_cluster_is_refused_after_connecting(tmp_path):
         "config error: ray.cpus_per_trial: 3 CPUs per trial, but the largest node has 2 (nodes: 1)"
     ]
     assert not storage.exists()
+
+
+# -- every edge in one line (issue 20) --------------------------------------------------------
+def test_a_name_too_long_for_a_directory_is_refused_before_ray(tmp_path, capsys):
+    err = refused(capsys, [SMOKE, "--name", "n" * 101], storage=tmp_path / "store")
+    assert err.startswith("config error: name: at most 100 characters")
+    assert load_run_config(SMOKE, name="n" * 100).name == "n" * 100
+
+
+@pytest.mark.parametrize(
+    ("rule", "message"),
+    [
+        ("{member: 4}", "faults[0].member: no amr member 4 (a generation has 4)"),
+        ("{arm: baseline, member: 2}", "faults[0].member: no baseline member 2 (a generation has 2)"),
+        ("{generation: 3}", "faults[0].generation: no generation 3 (the run has 3)"),
+    ],
+)  # fmt: skip
+def test_a_fault_rule_for_no_trial_is_refused(tmp_path, capsys, rule, message):
+    err = refused(capsys, [SMOKE, "--set", f"faults=[{rule}]"], storage=tmp_path / "store")
+    assert message in err
+    # the last member and generation the smoke run has are fine
+    load_config(SMOKE, ["faults=[{generation: 2, member: 3}, {arm: baseline, member: 1}]"])
+
+
+def test_local_ray_honours_num_cpus():
+    """--local is 2 CPUs unless the config asks for another number (never silently dropped)."""
+    from amr_ray.service.experiment import local_cpus
+
+    assert local_cpus(load_config(SMOKE)) == 2
+    assert local_cpus(load_config(SMOKE, ["ray.num_cpus=3"])) == 3
+
+
+def test_bench_shares_runs_env_check(capsys):
+    assert main(["bench", "--env", "CartPole-v1", "--steps", "10"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "bench: --env: has a Discrete action space; DDPG needs a Box (got 'CartPole-v1')"
+
+
+@pytest.fixture()
+def small_store(tmp_path: Path) -> Path:
+    """A written run (3 generations of 4 AMR + 2 baseline trials, no actors) under tmp_path."""
+    from tests._results_data import write_run
+
+    write_run(str(tmp_path / "runs"), generations=3, population=4, baseline=2, episodes=3)
+    return tmp_path / "runs" / "reacher-test" / "results"
+
+
+def test_evaluate_top_above_the_population_is_refused(small_store, tmp_path, capsys):
+    before = _tree(tmp_path)
+    assert main(["evaluate", str(small_store), "--top", "5", "--seeds", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "config error: --top: 5 genomes asked for, but generation 2 has 4"
+        " (distinct genomes of ok AMR trials with a score value)"
+    )
+    assert _tree(tmp_path) == before
+
+
+@pytest.mark.parametrize(
+    ("command", "out", "blocker", "what"),
+    [
+        ("export", "afile", "afile", "a file, not a directory"),
+        ("export", "afile/sub", "afile", "a file, not a directory"),
+        ("report", "afile", "afile", "a file, not a directory"),
+        ("report", "afile/sub/deeper", "afile", "a file, not a directory"),
+        ("render", "afile/v.mp4", "afile", "a file, not a directory"),
+        ("render", "adir.mp4", "adir.mp4", "a directory, not a file"),
+    ],
+)  # fmt: skip
+def test_out_at_or_below_a_file_is_refused(small_store, tmp_path, capsys, command, out, blocker,
+                                           what):  # fmt: skip
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "adir.mp4").mkdir()
+    before = _tree(tmp_path)
+    assert main([command, str(small_store), "--out", str(tmp_path / out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"amr-ray {command}: --out: {tmp_path / blocker} is {what}"
+    assert _tree(tmp_path) == before
+
+
+def test_render_without_an_extra_is_one_line():
+    from amr_ray.export import render
+
+    pytest.importorskip("gymnasium")
+    try:
+        import pygame  # noqa: F401
+
+        pytest.skip("pygame is installed: Pendulum renders")
+    except ImportError:
+        pass
+    assert render.rendering_problem("Pendulum-v1") == (
+        "cannot render Pendulum-v1 here (DependencyNotInstalled: pygame is not installed,"
+        ' run `pip install "gymnasium[classic_control]"`)'
+    )
+
+
+def test_render_without_usable_gl_is_one_line(tmp_path):
+    """A real process with MUJOCO_GL=nonsense over a store with a stored actor: exit 2, one
+    line, no video (in a subprocess: this process may have MuJoCo loaded already)."""
+    from tests._agents import actor_of, trained_run
+    from tests._results_data import write_run
+
+    w = write_run(str(tmp_path / "runs"), generations=1, population=2, baseline=1, episodes=3,
+                  actor_of=actor_of(trained_run()))  # fmt: skip
+    out = tmp_path / "v.mp4"
+    env = {**os.environ, "MUJOCO_GL": "nonsense"}
+    p = subprocess.run(
+        [sys.executable, "-m", "amr_ray", "render", w.results, "--out", str(out)],
+        env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.strip().splitlines() == [
+        "amr-ray render: cannot render Reacher-v5 here (RuntimeError: invalid value for"
+        " environment variable MUJOCO_GL: nonsense)"
+    ]
+    assert not out.exists() and not list(tmp_path.glob(".v*"))

@@ -168,9 +168,12 @@ def reward_shift_of(row: Mapping[str, Any]) -> float:
 
 
 def pick_genomes(
-    trials: pd.DataFrame, generation: int, top: int, measure: str
+    trials: pd.DataFrame, generation: int, top: int, measure: str, *, up_to: bool = False
 ) -> list[SourceGenome]:
-    """The top-K ok AMR trials of `generation` by `measure` (ties: lower trial id first)."""
+    """The top-K ok AMR trials of `generation` by `measure` (ties: lower trial id first).
+
+    Fewer than K distinct genomes there: a PlanError, or (`up_to`, for a default K rather
+    than one asked for) as many as there are."""
     if measure not in MEASURES:
         raise PlanError(f"--measure: must be one of {', '.join(MEASURES)}, got {measure!r}")
     if top < 1:
@@ -211,6 +214,11 @@ def pick_genomes(
         )
         if len(out) == top:
             break
+    if len(out) < top and not up_to:
+        raise PlanError(
+            f"--top: {top} genomes asked for, but generation {generation} has {len(out)}"
+            f" (distinct genomes of ok AMR trials with a {measure} value)"
+        )
     return out
 
 
@@ -226,12 +234,14 @@ def plan_spec(
     init_range: float = 1.0,
     source_run_id: str | None = None,
     population: str | None = None,
+    top_up_to: bool = False,
 ) -> EvaluationSpec:
-    """The spec of a held-out re-run of `trials` (one run's trials/ rows)."""
+    """The spec of a held-out re-run of `trials` (one run's trials/ rows). `top_up_to`: `top`
+    is a default, not asked for: fewer genomes are fine (see `pick_genomes`)."""
     if trials.empty:
         raise PlanError("RESULTS: the source run has no trials")
     g = default_generation(trials, complete) if generation is None else int(generation)
-    genomes = pick_genomes(trials, g, top, measure)
+    genomes = pick_genomes(trials, g, top, measure, up_to=top_up_to)
     if source_run_id is None and "run_id" in trials.columns:
         ids = trials.run_id.dropna().unique()
         source_run_id = str(ids[0]) if len(ids) else None

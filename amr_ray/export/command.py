@@ -21,7 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from amr_ray.export.source import SourceError, trial_agent
+    from amr_ray.outputs import out_problem
 
+    problem = args.out and out_problem(args.out, directory=True)
+    if problem:
+        print(f"amr-ray export: {problem}", file=sys.stderr)
+        return 2
     try:
         row, agent, settings = trial_agent(args.results, args.trial)
     except SourceError as e:

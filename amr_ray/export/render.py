@@ -21,6 +21,7 @@ import json
 import os
 import sys
 import uuid
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -222,6 +223,27 @@ def policy_frames(
         env.close()
 
 
+def rendering_problem(env_id: str) -> str | None:
+    """Why `env_id` cannot be rendered in this process (one line), or None.
+
+    One tiny frame is rendered to find out, before anything is written: an invalid or
+    unusable MUJOCO_GL (no EGL/OSMesa, glfw without a display) or a missing extra (pygame for
+    the classic-control envs) fail here, in gymnasium's or MuJoCo's words."""
+    try:
+        with warnings.catch_warnings():  # glfw warns once per failed call: the error says it
+            warnings.simplefilter("ignore")
+            env = _make_env(env_id, 1, 64, 64)
+            try:
+                env.reset(seed=0)
+                env.render()
+            finally:
+                env.close()
+    except Exception as e:  # whatever the GL stack or a missing extra raises
+        first = (str(e).strip().splitlines() or [""])[0]
+        return f"cannot render {env_id} here ({type(e).__name__}: {first})"[:400]
+    return None
+
+
 # -- files -------------------------------------------------------------------------------------
 def _temp_beside(path: Path) -> Path:
     return path.with_name(f".{path.stem}.tmp-{uuid.uuid4().hex}{path.suffix}")
@@ -353,6 +375,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from amr_ray.export.source import SourceError, trial_agent
+    from amr_ray.outputs import out_problem
 
     def fail(msg: str) -> int:
         print(f"amr-ray render: {msg}", file=sys.stderr)
@@ -366,6 +389,9 @@ def run(args: argparse.Namespace) -> int:
         return fail("--fps must be > 0")
     if args.out and Path(args.out).suffix.lower() not in FORMATS:
         return fail(f"--out: a video is .mp4 or .gif, got {args.out!r}")
+    problem = args.out and out_problem(args.out, directory=False)
+    if problem:
+        return fail(problem)
     try:
         row, agent, settings = trial_agent(args.results, args.trial)
     except SourceError as e:
@@ -373,9 +399,13 @@ def run(args: argparse.Namespace) -> int:
     tid = str(row["trial_id"])
     out = Path(args.out or f"{settings.name}-{tid}.mp4")
     caps = [x for x in (settings.max_episode_steps, args.max_steps) if x]
+    env_id = agent.get("env_id") or settings.env_id
+    problem = rendering_problem(env_id)
+    if problem:
+        return fail(problem)
     try:
         res = render_agent(
-            agent, out, env_id=agent.get("env_id") or settings.env_id,
+            agent, out, env_id=env_id,
             seeds=episode_seeds(settings.seed, args.episodes),
             max_episode_steps=min(caps) if caps else None,
             width=args.width, height=args.height, fps=args.fps, shadows=args.shadows,

@@ -56,7 +56,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--storage", help="default: the source run's storage root")
     p.add_argument("--name", help="default: <source name>-eval")
     p.add_argument("--resume", action="store_true", help="continue this evaluation")
-    p.add_argument("--local", action="store_true", help="embedded Ray with num_cpus=2")
+    p.add_argument(
+        "--local",
+        action="store_true",
+        help="embedded Ray with num_cpus=2 (ray.num_cpus if the config sets it)",
+    )
     p.add_argument(
         "--set",
         dest="overrides",
@@ -213,6 +217,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             init_range=src.ga.init_range,
             source_run_id=info.run_id,
             population=cfg.name,
+            top_up_to=args.top is None,
         )
     except PlanError as e:
         raise ConfigError(f"config error: {e}") from None

@@ -1,7 +1,8 @@
 """`amr-ray run`: validate the config, start or join Ray, run (or resume) the GA on Tune.
 
 Where Ray comes from:
-- `--local`: an embedded Ray with `ray.init(num_cpus=2)` (the 2-core test mode);
+- `--local`: an embedded Ray with `ray.init(num_cpus=2)` (the 2-core test mode), or
+  `ray.num_cpus` where the config sets it;
 - under `ray job submit` (the job supervisor sets RAY_ADDRESS to the cluster's GCS for the
   entrypoint): join that cluster;
 - otherwise: an embedded local Ray with `ray.num_cpus` (default: all cores).
@@ -53,7 +54,11 @@ _TUNE_ENV = {
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", help="experiment YAML (see tune_configs/)")
-    p.add_argument("--local", action="store_true", help="embedded Ray with num_cpus=2")
+    p.add_argument(
+        "--local",
+        action="store_true",
+        help="embedded Ray with num_cpus=2 (ray.num_cpus if the config sets it)",
+    )
     p.add_argument("--resume", action="store_true", help="continue the experiment of this name")
     p.add_argument(
         "--start-or-resume",
@@ -100,13 +105,23 @@ def _cluster_address() -> str | None:
     return addr if addr and not addr.startswith(("http://", "https://")) else None
 
 
+LOCAL_CPUS = 2  # --local: the 2-core test mode
+
+
+def local_cpus(cfg: ExperimentConfig) -> int:
+    """The CPUs of `--local`'s embedded Ray: `ray.num_cpus` when the config sets it (honoured,
+    not silently dropped), else LOCAL_CPUS."""
+    return cfg.ray.num_cpus or LOCAL_CPUS
+
+
 def _init_ray(cfg: ExperimentConfig, local: bool) -> str:
     import ray
 
     common: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
     if local:
-        ray.init(address="local", num_cpus=2, include_dashboard=False, **common)
-        return "local Ray (num_cpus=2)"
+        n = local_cpus(cfg)
+        ray.init(address="local", num_cpus=n, include_dashboard=False, **common)
+        return f"local Ray (num_cpus={n})"
     addr = _cluster_address()
     if addr:
         ray.init(address=addr, **common)

@@ -17,6 +17,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any, TextIO
 
+from amr_ray.outputs import out_problem
 from amr_ray.results.query import (
     STUDY_METRICS,
     FileCache,
@@ -625,7 +626,7 @@ def run_report(
     if fmt not in FORMATS:
         print(f"amr-ray report: --format must be one of {', '.join(FORMATS)}", file=stderr)
         return 2
-    problem = _store_problem(results)
+    problem = _store_problem(results) or (out and out_problem(out, directory=True))
     if problem:
         print(f"amr-ray report: {problem}", file=stderr)
         return 2
