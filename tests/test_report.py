@@ -121,7 +121,9 @@ def test_numbers_match_hand_computation(store: Path) -> None:
     ant = runs["ant-test"]
     assert ant["generations"] == {"complete": 1, "with_data": 2, "planned": 4}
     assert [row["complete"] for row in ant["per_generation"]] == [True, False]
-    assert ant["paper"]["improvement_pct"] == 18.9 and ant["state"] == "running"
+    assert ant["paper"]["improvement_pct"] == 18.9
+    # status.json says running, but no driver holds the run's lease (results/lease.py)
+    assert ant["state"] == "stopped (driver lost)"
 
 
 def _png_size(path: Path) -> tuple[int, int]:

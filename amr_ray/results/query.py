@@ -36,6 +36,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from amr_ray.results import lease
 from amr_ray.results.schema import (
     AGENTS,
     AGENTS_SCHEMA,
@@ -435,6 +436,7 @@ ORDER BY a.generation, a.member, a.population
 """
 
 
+DRIVER_LOST = "stopped (driver lost)"
 # A running driver rewrites status.json every few seconds; silence this long means it is gone.
 STALE_AFTER_S = 120.0
 
@@ -853,9 +855,19 @@ class Results:
         )
 
     # progress -----------------------------------------------------------------------------
+    def _state(self, st: dict[str, Any]) -> str:
+        """status.json's state, except that a `running` run whose driver holds no live
+        lease (results/lease.py: SIGKILLed, lost, or a copied store) is `stopped (driver
+        lost)`."""
+        state = str(st.get("state", "unknown" if not st else "running"))
+        if state == "running" and lease.driver_lost(self.store.uri):
+            return DRIVER_LOST
+        return state
+
     def progress(self) -> dict[str, Any]:
         """Generation k of G, ok/failed (from the rows), running (from status.json), state."""
         st = self._status
+        state = self._state(st)
         df = self._q(
             "SELECT count(*) FILTER (WHERE status = 'ok') ok,"
             " count(*) FILTER (WHERE status <> 'ok' OR status IS NULL) failed,"
@@ -876,13 +888,13 @@ class Results:
             "generations_complete": len(complete),
             "ok": int(df.ok[0]),
             "failed": int(df.failed[0]),
-            "running": int(st.get("running", 0)) if st.get("state") == "running" else 0,
+            "running": int(st.get("running", 0)) if state == "running" else 0,
             "written": int(df.ok[0]) + int(df.failed[0]),
             "total": planned * tpg if planned and tpg else None,
-            "state": st.get("state", "unknown" if not st else "running"),
+            "state": state,
             "updated_at": st.get("updated_at"),
             "updated_at_unix": st.get("updated_at_unix"),
-            "stale": st.get("state") == "running" and _age(st) > STALE_AFTER_S,
+            "stale": state == "running" and _age(st) > STALE_AFTER_S,
         }
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -370,6 +371,7 @@ def run(args: argparse.Namespace) -> int:
     with the evaluation's plan, manifest and console."""
     import time
 
+    from amr_ray.results.lease import LeaseError
     from amr_ray.service import experiment as svc
     from amr_ray.service import preflight
 
@@ -377,6 +379,22 @@ def run(args: argparse.Namespace) -> int:
     try:
         ev = resolve(args)
         preflight.check_storage(ev.cfg)
+        held = svc.take_lease(ev.cfg)
+    except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
+        return svc.refuse(e)
+    except LeaseError as e:
+        print(e, file=sys.stderr)
+        return 2
+    with held:
+        return _run_leased(args, t0)
+
+
+def _run_leased(args: argparse.Namespace, t0: float) -> int:
+    """`run` once this driver holds the lease of the evaluate run."""
+    from amr_ray.service import experiment as svc
+
+    try:
+        ev = resolve(args)  # again: what the store says now that no other driver writes it
         recorded = svc.stored_state(ev.cfg, ev.manifest)
     except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
         return svc.refuse(e)

@@ -382,11 +382,34 @@ def launch(
     return 143 if stop.terminated and code else code
 
 
+def take_lease(cfg: ExperimentConfig) -> Any:
+    """The run lease of `<storage>/<name>` (results/lease.py), taken before the store is
+    read; raises LeaseError (one line) when another live driver holds it."""
+    from amr_ray.results import lease
+
+    return lease.acquire(experiment_path(cfg))
+
+
 def run(args: argparse.Namespace) -> int:
+    from amr_ray.results.lease import LeaseError
+
     t0 = time.monotonic()
     try:
         cfg = resolve_config(args)
         preflight.check_storage(cfg)
+        held = take_lease(cfg)
+    except ConfigError as e:
+        return refuse(e)
+    except LeaseError as e:
+        print(e, file=sys.stderr)
+        return 2
+    with held:
+        return _run_leased(args, cfg, t0)
+
+
+def _run_leased(args: argparse.Namespace, cfg: ExperimentConfig, t0: float) -> int:
+    """`run` once this driver holds the lease: the store's verdict, then the run."""
+    try:
         if getattr(args, "start_or_resume", False):
             args.resume = read_manifest(cfg) is not None
         manifest = check_store(cfg, args.resume)
