@@ -206,3 +206,41 @@ def test_s3_lease_is_conditional(s3_uri: str) -> None:
     assert backend.take_over(_stale_holder("late00000003").to_bytes(), stale_etag) is None
     assert lease.read_holder(s3_uri) == taker.holder
     taker.release()
+
+
+def _fresh_dead_holder(exp: Path, left_s: float) -> Holder:
+    """A lease written as a driver that just died would leave it: fresh for `left_s` more."""
+    now = time.time()
+    h = Holder(driver_id="dead00000004", host="elsewhere", pid=4242, started_at=now,
+               heartbeat=now - (1.0 - left_s), interval_s=0.25, stale_after_s=1.0)  # fmt: skip
+    exp.mkdir(parents=True, exist_ok=True)
+    (exp / LEASE).write_bytes(h.to_bytes())
+    return h
+
+
+def test_a_resume_waits_out_a_dead_drivers_fresh_lease(tmp_path: Path) -> None:
+    exp = tmp_path / "run"
+    dead = _fresh_dead_holder(exp, left_s=0.5)
+    lines: list[str] = []
+    held = lease.acquire(str(exp), wait=True, log=lines.append)
+    try:
+        assert dead.stale()  # it was taken over only once stale, never before
+        assert lines[0].startswith(f"amr-ray: {exp} is held by driver dead00000004 (host")
+        assert lines[1].startswith(f"amr-ray: took over the run lease of {exp} from driver dead")
+        assert lease.read_holder(str(exp)) == held.holder
+    finally:
+        held.release()
+
+
+def test_a_resume_is_refused_when_the_holder_renews(tmp_path: Path) -> None:
+    """The holder's heartbeat moves while the resume watches it: alive, so refused."""
+    exp = tmp_path / "run"
+    dead = _fresh_dead_holder(exp, left_s=60.0)
+    dead = Holder(**{**dead.__dict__, "stale_after_s": 61.0})
+    (exp / LEASE).write_bytes(dead.to_bytes())
+
+    def renew(line: str) -> None:  # called as the watch begins: the holder beats once
+        (exp / LEASE).write_bytes(Holder(**{**dead.__dict__, "heartbeat": time.time()}).to_bytes())
+
+    with pytest.raises(LeaseHeld, match="driver dead00000004 "):
+        lease.acquire(str(exp), wait=True, log=renew)

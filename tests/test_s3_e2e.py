@@ -257,3 +257,57 @@ def test_run_on_s3_every_trial_once_never_half_written(s3: dict[str, str]) -> No
         )
     finally:
         shutil.rmtree(ray_tmp, ignore_errors=True)
+
+
+def test_two_drivers_on_one_s3_name_one_runs(s3: dict[str, str]) -> None:
+    """The run lease on S3 (a conditional PutObject): two `amr-ray run`s started together on
+    one bucket prefix and name; exactly one runs, the other exits 2 naming the holder. The
+    winner holds g000-amr-00 until the loser has exited (deterministic, no sleeps raced)."""
+    name = "s3twice"
+    storage = f"s3://{BUCKET}/{PREFIX}"
+    client = _client(s3)
+    tmps = [tempfile.mkdtemp(prefix="amr-s3-", dir="/tmp") for _ in range(2)]
+    release = Path(tmps[0]) / "go"  # one release file for both: only the winner ever holds
+    cmd = [sys.executable, "-m", "amr_ray", "run", str(SMOKE), "--local", "--storage", storage,
+           "--name", name, *sets(SMALL), "--set",
+           f"faults=[{{generation: 0, member: 0, at_episode: 2, hold_until: '{release}'}}]"]  # fmt: skip
+    logs = [Path(t) / "run.log" for t in tmps]
+    procs = []
+    try:
+        for t, log in zip(tmps, logs, strict=True):
+            with log.open("wb") as out:
+                procs.append(subprocess.Popen(cmd, env=_amr_env(s3, t), stdout=out,
+                                              stderr=subprocess.STDOUT, cwd=ROOT,
+                                              start_new_session=True))  # fmt: skip
+        deadline = time.monotonic() + 600
+        while all(p.poll() is None for p in procs):
+            assert time.monotonic() < deadline, "neither driver was refused"
+            time.sleep(0.2)
+        loser = next(i for i, p in enumerate(procs) if p.poll() is not None)
+        winner = procs[1 - loser]
+        lines = logs[loser].read_text().strip().splitlines()
+        assert procs[loser].returncode == 2, lines
+        lease = json.loads(
+            client.get_object(Bucket=BUCKET, Key=f"{PREFIX}/{name}/lease.json")["Body"].read()
+        )
+        assert lease["pid"] == winner.pid
+        assert len(lines) == 1 and lines[0].startswith(
+            f"config error: name: {storage}/{name} is in use by driver {lease['driver_id']}"
+            f" (host {lease['host']}, pid {winner.pid}, heartbeat "
+        ), lines
+        release.write_text("go")
+        assert winner.wait(timeout=600) == 0, logs[1 - loser].read_text()[-6000:]
+        results_prefix = f"{PREFIX}/{name}/results/"
+        rows = [r for k in _keys(client, results_prefix + "trials/") if k.endswith(".parquet")
+                for r in _read_parquet(client, k).to_pylist()]  # fmt: skip
+        n = G * (P + B)
+        assert len({r["trial_id"] for r in rows}) == len(rows) == n
+        assert len({r["run_id"] for r in rows}) == 1  # one driver's run
+        assert not _keys(client, f"{PREFIX}/{name}/lease.json")  # released
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, 9)
+                p.wait(timeout=30)
+        for t in tmps:
+            shutil.rmtree(t, ignore_errors=True)

@@ -425,11 +425,34 @@ class Lease:
         self.release()
 
 
-def acquire(experiment_uri: str, *, log: Callable[[str], None] | None = None) -> Lease:
+def _await_stale(backend: Any, where: str, holder: Holder, log: Callable[[str], None]) -> None:
+    """Watch a fresh lease until it goes stale (returns) or its heartbeat moves (LeaseHeld:
+    the holder is alive). At most `stale_after_s`: a dead driver's lease after a SIGKILL is
+    fresh for that long, and a resume (a RayJob re-created at once) should not fail on it."""
+    log(
+        f"amr-ray: {where} is held by {holder.describe()}; waiting up to"
+        f" {max(holder.stale_after_s - holder.age(), 0.0):.0f} s to see whether that driver"
+        " is alive"
+    )
+    poll = min(holder.interval_s / 4, 1.0)
+    while True:
+        current = backend.read()
+        now_holder = Holder.from_bytes(current[0]) if current else None
+        if now_holder is None or now_holder.stale():
+            return  # gone or stale: the caller creates it or takes it over
+        if now_holder != holder:  # renewed, or another driver's now: alive either way
+            raise LeaseHeld(where, now_holder)
+        time.sleep(poll)  # a poll of the lease's state, not a guess at a time
+
+
+def acquire(
+    experiment_uri: str, *, wait: bool = False, log: Callable[[str], None] | None = None
+) -> Lease:
     """Take the lease of `<storage>/<name>` (`experiment_uri`) for this driver.
 
     Raises LeaseHeld (a live holder) or LeaseError (the store cannot hold a lease). A stale
-    or unreadable lease is taken over; `log` gets the line that says so."""
+    or unreadable lease is taken over; `log` gets the line that says so. `wait` (a resume):
+    a fresh lease is watched until it goes stale or its heartbeat moves (`_await_stale`)."""
     log = log or (lambda line: print(line, flush=True))
     backend = _backend(experiment_uri)
     where = experiment_uri.partition("?")[0]
@@ -455,7 +478,11 @@ def acquire(experiment_uri: str, *, log: Callable[[str], None] | None = None) ->
         content, stale_token = current
         holder = Holder.from_bytes(content)
         if holder is not None and not holder.stale():
-            raise LeaseHeld(where, holder)
+            if not wait:
+                raise LeaseHeld(where, holder)
+            _await_stale(backend, where, holder, log)
+            wait = False  # once: a lease taken over meanwhile is a live driver's
+            continue
         token = backend.take_over(data, stale_token)
         if token is None:
             continue  # another driver took it over first: look again (it is live now)

@@ -379,7 +379,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         ev = resolve(args)
         preflight.check_storage(ev.cfg)
-        held = svc.take_lease(ev.cfg)
+        held = svc.take_lease(ev.cfg, resume=bool(args.resume))
     except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
         return svc.refuse(e)
     except LeaseError as e:

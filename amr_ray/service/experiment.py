@@ -382,12 +382,13 @@ def launch(
     return 143 if stop.terminated and code else code
 
 
-def take_lease(cfg: ExperimentConfig) -> Any:
+def take_lease(cfg: ExperimentConfig, *, resume: bool) -> Any:
     """The run lease of `<storage>/<name>` (results/lease.py), taken before the store is
-    read; raises LeaseError (one line) when another live driver holds it."""
+    read; raises LeaseError (one line) when another live driver holds it. A resume waits
+    for a fresh lease to show whether its driver is alive (a SIGKILLed one's goes stale)."""
     from amr_ray.results import lease
 
-    return lease.acquire(experiment_path(cfg))
+    return lease.acquire(experiment_path(cfg), wait=resume)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -397,7 +398,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = resolve_config(args)
         preflight.check_storage(cfg)
-        held = take_lease(cfg)
+        held = take_lease(cfg, resume=args.resume or getattr(args, "start_or_resume", False))
     except ConfigError as e:
         return refuse(e)
     except LeaseError as e:
