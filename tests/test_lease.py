@@ -244,3 +244,31 @@ def test_a_resume_is_refused_when_the_holder_renews(tmp_path: Path) -> None:
 
     with pytest.raises(LeaseHeld, match="driver dead00000004 "):
         lease.acquire(str(exp), wait=True, log=renew)
+
+
+def test_a_dead_drivers_lease_on_this_machine_is_taken_over_at_once(tmp_path: Path) -> None:
+    """Same host, boot and pid namespace, and its pid is not running: no need to wait."""
+    import subprocess
+    import sys
+
+    exp = tmp_path / "run"
+    child = subprocess.run(
+        [sys.executable, "-c", "import sys; from amr_ray.results import lease;"
+         f" lease.acquire({str(exp)!r}); sys.stdout.flush(); import os; os._exit(0)"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip  # exits holding the lease, as a SIGKILL would leave it
+    assert child.returncode == 0, child.stderr
+    dead = lease.read_holder(str(exp))
+    assert dead is not None and not dead.stale() and lease.gone_here(dead)
+    assert lease.driver_lost(str(exp / "results"))
+    lines: list[str] = []
+    held = lease.acquire(str(exp), log=lines.append)  # not even a resume: no wait at all
+    try:
+        assert len(lines) == 1 and lines[0].endswith(": that driver is gone"), lines
+        assert lines[0].startswith(
+            f"amr-ray: took over the run lease of {exp} from driver {dead.driver_id}"
+            f" (host {dead.host}, pid {dead.pid}, heartbeat "
+        ), lines
+        assert not lease.gone_here(held.holder)  # this process is alive
+    finally:
+        held.release()

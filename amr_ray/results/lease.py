@@ -8,7 +8,9 @@ it; the other is refused (`LeaseHeld`, one line naming the holder).
 
 A lease whose heartbeat is older than `stale_after_s` (STALE_INTERVALS intervals, recorded
 in the lease so that every reader agrees) belongs to a dead driver (SIGKILL, a lost node, a
-double Ctrl-C): the next driver takes it over and says so. Readers (`driver_lost`) report a
+double Ctrl-C): the next driver takes it over and says so. So does one whose driver ran on
+this machine (same host, boot and pid namespace) and whose pid is not running
+(`gone_here`): that one is known dead at once. Readers (`driver_lost`) report a
 run whose status.json says `running` but whose lease is gone or stale as `stopped (driver
 lost)`. Heartbeats are wall-clock times: the hosts' clocks must agree to well within
 `stale_after_s` (NTP does).
@@ -71,6 +73,10 @@ class Holder:
     heartbeat: float
     interval_s: float
     stale_after_s: float
+    # Where the pid means something: the kernel's boot and the pid namespace (containers with
+    # the host's hostname have their own). "" from a lease that does not say.
+    boot_id: str = ""
+    pid_ns: str = ""
 
     def age(self, now: float | None = None) -> float:
         return (time.time() if now is None else now) - self.heartbeat
@@ -100,9 +106,44 @@ class Holder:
                 heartbeat=float(d["heartbeat"]),
                 interval_s=float(d["interval_s"]),
                 stale_after_s=float(d["stale_after_s"]),
+                boot_id=str(d.get("boot_id", "")),
+                pid_ns=str(d.get("pid_ns", "")),
             )
         except (ValueError, KeyError, TypeError):
             return None
+
+
+def _boot_id() -> str:
+    try:
+        with open("/proc/sys/kernel/random/boot_id") as f:
+            return f.read().strip()
+    except OSError:
+        return ""
+
+
+def _pid_ns() -> str:
+    try:
+        return os.readlink("/proc/self/ns/pid")
+    except OSError:
+        return ""
+
+
+def gone_here(holder: Holder) -> bool:
+    """True if the holder ran in this process space (same host, boot and pid namespace) and
+    its pid is not running: dead for sure, no need to wait for its heartbeat to go stale.
+    A reused pid reads as alive: then the heartbeat decides, as on another host."""
+    if not holder.boot_id or not holder.pid_ns:
+        return False
+    here = (socket.gethostname(), _boot_id(), _pid_ns())
+    if (holder.host, holder.boot_id, holder.pid_ns) != here:
+        return False
+    try:
+        os.kill(holder.pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # another user's live process
+        return False
+    return False
 
 
 class LeaseError(Exception):
@@ -438,7 +479,7 @@ def _await_stale(backend: Any, where: str, holder: Holder, log: Callable[[str], 
     while True:
         current = backend.read()
         now_holder = Holder.from_bytes(current[0]) if current else None
-        if now_holder is None or now_holder.stale():
+        if now_holder is None or now_holder.stale() or gone_here(now_holder):
             return  # gone or stale: the caller creates it or takes it over
         if now_holder != holder:  # renewed, or another driver's now: alive either way
             raise LeaseHeld(where, now_holder)
@@ -466,6 +507,8 @@ def acquire(
         heartbeat=now,
         interval_s=step,
         stale_after_s=STALE_INTERVALS * step,
+        boot_id=_boot_id(),
+        pid_ns=_pid_ns(),
     )
     data = me.to_bytes()
     for _ in range(5):  # the lease may vanish or change between our calls: look again
@@ -477,7 +520,7 @@ def acquire(
             continue  # released in between
         content, stale_token = current
         holder = Holder.from_bytes(content)
-        if holder is not None and not holder.stale():
+        if holder is not None and not holder.stale() and not gone_here(holder):
             if not wait:
                 raise LeaseHeld(where, holder)
             _await_stale(backend, where, holder, log)
@@ -519,4 +562,4 @@ def driver_lost(results_uri: str) -> bool:
     """True when no live driver holds the run of `results_uri`: its lease is gone (a copied
     store, a driver that never released it cleanly being the only other case) or stale."""
     holder = read_holder(experiment_of(results_uri))
-    return holder is None or holder.stale()
+    return holder is None or holder.stale() or gone_here(holder)
