@@ -128,7 +128,8 @@ def test_a_damaged_trial_file_is_named_and_left_out(results, tmp_path, kind):
     # the expected numbers: the same store without that trial
     ref = tmp_path / "ref" / "reacher-test" / "results"
     shutil.copytree(results, ref)
-    (ref / TRIAL).unlink()
+    for table in ("trials", "episodes", "evaluations", "agents"):  # the whole trial gone
+        (ref / TRIAL.replace("trials/", f"{table}/", 1)).unlink()
     want, ref_err = _report(ref)
     assert ref_err == []
 
@@ -190,7 +191,12 @@ def test_damaged_episodes_file_and_manifest(results, pristine):
     ep = results / "episodes/generation=0/g000-baseline-01.parquet"
     ep.write_bytes(ep.read_bytes()[:100])
     got, err = _report(results)
-    assert len(err) == 1 and f"skipped {ep}: not a readable Parquet file" in err[0]
+    assert len(err) == 2 and f"skipped {ep}: not a readable Parquet file" in err[0]
+    row = results / "trials/generation=0/g000-baseline-01.parquet"
+    assert err[1] == (
+        f"amr-ray report: warning: skipped {row}: trial g000-baseline-01 is incomplete"
+        " (episodes file damaged); it is run again on --resume"
+    )
     want, _ = _report(pristine)
     assert _same(got["runs"][0]["per_generation"], want["runs"][0]["per_generation"])
 
@@ -220,7 +226,8 @@ def test_report_cli_prints_no_traceback(results):
 def test_the_dashboards_cache_reports_a_damaged_file_every_time(results):
     cache = FileCache()
     data = (results / TRIAL).read_bytes()
-    (results / TRIAL).unlink()
+    for table in ("trials", "episodes", "evaluations", "agents"):  # not written yet
+        (results / TRIAL.replace("trials/", f"{table}/", 1)).unlink()
     first = Results.open(str(results), cache)
     assert first.damaged == {} and len(first.trials()) == GENS * (POP + BASE) - 1
     first.close()
@@ -261,7 +268,9 @@ def test_scan_and_quarantine_for_resume(results, capsys):
     }
     integrity.resume_hook(str(results))
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all("moved to _damaged/, its trial will be re-run" in e for e in err)
+    assert len(err) == 2 and all(
+        "moved to _damaged/ with the trial's other files" in e for e in err
+    )
     assert (results / "_damaged" / TRIAL).exists() and not (results / TRIAL).exists()
     # the text file is nobody's trial: left where it is (and still named by the readers)
     assert (results / "episodes/generation=1/notes.txt").exists()
@@ -315,3 +324,64 @@ def test_report_of_a_file_or_an_unreachable_store_is_one_line(tmp_path):
     assert p.returncode == 2, p.stderr
     (line,) = p.stderr.strip().splitlines()
     assert line.startswith("amr-ray report: cannot read s3://nobucket/x/results: ")
+
+
+# -- across tables: a trial is whole or it is named (issue 20) --------------------------------
+def _files_of(r: Path, rel_trial: str) -> dict[str, Path]:
+    return {t: r / rel_trial.replace("trials/", f"{t}/", 1)
+            for t in ("trials", "episodes", "evaluations", "agents")}  # fmt: skip
+
+
+@pytest.mark.parametrize("table", ["episodes", "evaluations", "agents"])
+@pytest.mark.parametrize("how", ["missing", "damaged"])
+def test_a_row_without_its_other_files_is_named_and_rerun_on_resume(results, capsys, table, how):
+    files = _files_of(results, TRIAL)
+    if how == "missing":
+        files[table].unlink()
+    else:
+        files[table].write_bytes(files[table].read_bytes()[:60])
+    _, err = _report(results)
+    row_line = (
+        f"amr-ray report: warning: skipped {results / TRIAL}: trial g001-amr-02 is incomplete"
+        f" ({table} file {how}); it is run again on --resume"
+    )
+    assert err[-1] == row_line and len(err) == (1 if how == "missing" else 2), err
+    integrity.resume_hook(str(results))
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert any(line.startswith(f"amr-ray: warning: {results / TRIAL}: trial g001-amr-02 is "
+                               "incomplete") for line in lines), lines  # fmt: skip
+    # nothing of the trial half-remains: every file it had is in _damaged/, its row too, so
+    # the searcher hands it out again and write-once stores the new files
+    for t, f in files.items():
+        assert not f.exists(), t
+        assert (results / "_damaged" / f.relative_to(results)).exists() == (
+            t != table or how == "damaged"
+        ), t
+    assert "g001-amr-02" not in read_trial_values(str(results))
+    assert integrity.scan(str(results)) == []
+
+
+def test_a_deleted_trials_file_is_reported_and_its_trial_rerun(results, capsys):
+    (results / TRIAL).unlink()
+    got, err = _report(results)
+    assert err == [
+        f"amr-ray report: warning: skipped {results / TRIAL}: missing: generation 1 is"
+        " complete and trial g001-amr-02's other files are there (a deleted row?); it is run"
+        " again on --resume"
+    ]
+    assert got["runs"][0]["trials"]["ok"] == GENS * (POP + BASE) - 1
+    integrity.resume_hook(str(results))
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert not any(f.exists() for f in _files_of(results, TRIAL).values())
+    assert integrity.scan(str(results)) == []
+
+
+def test_a_trial_in_flight_is_not_named(results):
+    """A running (or killed) generation: a trial's files before its row are the normal order
+    of writing, not damage."""
+    (results / "generations/generation=2.json").unlink()
+    rel = "trials/generation=2/g002-amr-01.parquet"
+    (results / rel).unlink()
+    _, err = _report(results)
+    assert err == []
+    assert integrity.scan(str(results)) == []

@@ -8,22 +8,40 @@ A file under `trials/`, `episodes/` (or any other table directory) is used only 
   generation is the partition's, `run_id` is the run's (run.json) and a `trials/` file holds
   exactly one row.
 
+Across tables (`incomplete_trials`): every trials/ row has its episodes, evaluations and
+agents files, and every trial of a complete generation whose other files are there has its
+row.
+
 What fails is skipped with a one-line reason (`Damaged.line()`): `amr-ray report` prints it
 as a warning and reports the rest, the dashboard shows it above the run, and `--resume`
-moves it aside with `quarantine` (into `_damaged/`, which readers ignore) so that its trial
-is re-run. Nothing here raises on a bad file.
+moves it aside with `quarantine` (into `_damaged/`, which readers ignore), with the trial's
+files in every other table, so that its trial is re-run whole. Nothing here raises on a bad
+file.
 """
 
 from __future__ import annotations
 
 import re
+import uuid
 from dataclasses import dataclass
 
 import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from amr_ray.results.schema import AGENTS, RUN_MANIFEST, SCHEMAS, TRIALS
+from amr_ray.results.schema import (
+    AGENTS,
+    EPISODES,
+    EVALUATIONS,
+    GENERATIONS,
+    RUN_MANIFEST,
+    SCHEMAS,
+    TRIALS,
+    generation_of,
+    population_of_marker,
+    split_population,
+    trial_file,
+)
 from amr_ray.results.store import Store
 
 QUARANTINE = "_damaged"
@@ -153,19 +171,104 @@ def table_files(store: Store, table: str) -> list[str]:
     return store.list_files(table)
 
 
+# -- across tables: every trial row has its other files, every finished trial its row ---------
+# A trial's files besides its trials/ row, written before it (the row is the commit).
+COMPANIONS = (EPISODES, EVALUATIONS, AGENTS)
+
+
+def file_key(rel: str) -> tuple[str, int, str] | None:
+    """(table, generation, trial key) of `<table>/generation=N/<key>.parquet`, else None."""
+    m = _PATH_RE.match(rel)
+    return None if m is None else (m.group("table"), int(m.group("gen")), m.group("key"))
+
+
+def complete_generations(store: Store) -> set[tuple[str | None, int]]:
+    """(population, generation) of every generation marker (population None: a plain run)."""
+    out = set()
+    for p in store.list_files(GENERATIONS, ".json"):
+        g = generation_of(p)
+        if g is not None:
+            out.add((population_of_marker(p), g))
+    return out
+
+
+def _population(key: str) -> str | None:
+    try:
+        return split_population(key)[0]
+    except ValueError:
+        return None
+
+
+def incomplete_trials(
+    listed: dict[str, list[str]], damaged: dict[str, str], complete: set[tuple[str | None, int]]
+) -> list[Damaged]:
+    """Trials that are not whole, from the file listings of each table (`listed`), the files
+    already found damaged, and the complete generations:
+    - a trials/ row whose episodes, evaluations or agents file is missing or damaged (its
+      numbers stand on nothing: `--resume` runs the trial again);
+    - a trial of a complete generation whose trials/ row is missing while its other files
+      are there (a deleted row: the statistics would silently be over fewer agents).
+
+    A table the store has no file of at all is not asked for (a store written before it
+    existed)."""
+    usable: dict[str, dict[str, tuple[int, str]]] = {}
+    broken: dict[str, set[str]] = {}
+    for table in (TRIALS, *COMPANIONS):
+        usable[table], broken[table] = {}, set()
+        for rel in listed.get(table, []):
+            parsed = file_key(rel)
+            if parsed is None:
+                continue
+            _, gen, key = parsed
+            if rel in damaged:
+                broken[table].add(key)
+            else:
+                usable[table].setdefault(key, (gen, rel))
+    required = [t for t in COMPANIONS if listed.get(t)]
+    out = []
+    for key, (_gen, rel) in sorted(usable[TRIALS].items()):
+        gaps = [t for t in required if key not in usable[t]]
+        if gaps:
+            what = ", ".join(
+                f"{t} file {'damaged' if key in broken[t] else 'missing'}" for t in gaps
+            )
+            out.append(Damaged(rel, f"trial {key} is incomplete ({what}); it is run again"
+                                    " on --resume"))  # fmt: skip
+    committed = set(usable[TRIALS]) | broken[TRIALS]
+    orphans: dict[str, int] = {}
+    for t in COMPANIONS:
+        for key, (gen, _) in usable[t].items():
+            orphans.setdefault(key, gen)
+    for key, gen in sorted(orphans.items()):
+        if key not in committed and (_population(key), gen) in complete:
+            out.append(
+                Damaged(
+                    trial_file(gen, key),
+                    f"missing: generation {gen} is complete and trial {key}'s other files are"
+                    " there (a deleted row?); it is run again on --resume",
+                )
+            )
+    return out
+
+
 def scan(uri: str) -> list[Damaged]:
-    """Every damaged, foreign or stray file of the store at `uri` (reads everything)."""
+    """Every damaged, foreign or stray file of the store at `uri` (reads everything), and
+    every trial that is not whole (`incomplete_trials`)."""
     from amr_ray.results.query import read_checked
 
     store = Store.open(uri)
     run_id, manifest = run_id_of(store)
     out = [manifest] if manifest else []
+    listed: dict[str, list[str]] = {}
     for table in sorted(set(SCHEMAS) | set(_extra_tables(store))):
         schema = SCHEMAS.get(table)
         if schema is None:
             continue
-        _, bad = read_checked(store, table, table_files(store, table), schema, run_id)
+        listed[table] = table_files(store, table)
+        _, bad = read_checked(store, table, listed[table], schema, run_id)
         out += [Damaged(rel, why) for rel, why in sorted(bad.items())]
+    damaged = {d.path: d.reason for d in out}
+    out += incomplete_trials(listed, damaged, complete_generations(store))
     return out
 
 
@@ -180,13 +283,26 @@ def quarantine(uri: str) -> list[Damaged]:
     store = Store.open(uri)
     moved = []
     for d in scan(uri):
-        if d.path == RUN_MANIFEST or not d.path.endswith(".parquet"):
+        parsed = file_key(d.path)
+        if d.path == RUN_MANIFEST or parsed is None:
             continue  # the run's identity, or a stray non-Parquet file: nothing reads it
-        dest = store.path(f"{QUARANTINE}/{d.path}")
-        store.fs.create_dir(dest.rpartition("/")[0], recursive=True)
-        store.fs.move(store.path(d.path), dest)
+        _, gen, key = parsed
+        # the trial's files in every table go together, so that none half-remains and the
+        # re-run writes each of them afresh (write-once would keep an old one)
+        for table in (TRIALS, *COMPANIONS):
+            rel = f"{table}/generation={gen}/{key}.parquet"
+            if store.exists(rel):
+                _move_aside(store, rel)
         moved.append(d)
     return moved
+
+
+def _move_aside(store: Store, rel: str) -> None:
+    dest = f"{QUARANTINE}/{rel}"
+    if store.exists(dest):  # moved aside before (an earlier resume): keep both
+        dest = f"{dest}.{uuid.uuid4().hex[:8]}"
+    store.fs.create_dir(store.path(dest).rpartition("/")[0], recursive=True)
+    store.fs.move(store.path(rel), store.path(dest))
 
 
 def resume_hook(uri: str) -> None:
@@ -196,7 +312,8 @@ def resume_hook(uri: str) -> None:
 
     for d in quarantine(uri):
         print(
-            f"amr-ray: warning: {d.line(uri)}; moved to {QUARANTINE}/, its trial will be re-run",
+            f"amr-ray: warning: {d.line(uri)}; moved to {QUARANTINE}/ with the trial's other"
+            " files, its trial will be re-run",
             file=sys.stderr,
             flush=True,
         )

@@ -36,7 +36,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from amr_ray.results import lease
+from amr_ray.results import integrity, lease
 from amr_ray.results.schema import (
     AGENTS,
     AGENTS_SCHEMA,
@@ -299,6 +299,19 @@ class FileCache:
                 damaged.update(bad)
             return _concat([t for _, t in chunks], schema)
 
+    def footer_problems(
+        self, store: Store, table: str, files: Sequence[str], schema: pa.Schema
+    ) -> dict[str, str]:
+        """{file: why} of the files whose footer does not read (`integrity.check_footer`),
+        each file checked once (files are write-once)."""
+        key = (store.uri, f"{table}:footers")
+        with self._lock:
+            seen = self._bad.setdefault(key, {})
+            for rel in files:
+                if rel not in seen:
+                    seen[rel] = integrity.check_footer(store, table, rel, schema) or ""
+            return {rel: seen[rel] for rel in files if seen[rel]}
+
 
 def _concat(tables: list[pa.Table], schema: pa.Schema) -> pa.Table:
     if len(tables) == 1:
@@ -472,6 +485,16 @@ class Results:
         self._evaluations = _load_table(
             self.store, EVALUATIONS, EVALUATIONS_SCHEMA, cache, **checked
         )
+        # trials that are not whole: a row without its episodes/evaluations/agents file, a
+        # complete generation's row deleted (named like a damaged file; integrity.py)
+        listed = {t: self.store.list_files(t) for t in (TRIALS, *integrity.COMPANIONS)}
+        # agents/ rows are read one at a time (`agent()`); their footers are checked here
+        self.damaged.update(
+            cache.footer_problems(self.store, AGENTS, listed[AGENTS], AGENTS_SCHEMA)
+        )
+        complete = integrity.complete_generations(self.store)
+        for d in integrity.incomplete_trials(listed, self.damaged, complete):
+            self.damaged.setdefault(d.path, d.reason)
         self._status = _read_json(self.store, STATUS) or {}
         marker_files = self.store.list_files(GENERATIONS, ".json")
         self._markers = sorted(
