@@ -219,9 +219,18 @@ def reward_shift_of(row: Mapping[str, Any], reward_scale: float = 1.0) -> float:
 
 
 def pick_genomes(
-    trials: pd.DataFrame, generation: int, top: int, measure: str, reward_scale: float = 1.0
+    trials: pd.DataFrame,
+    generation: int,
+    top: int,
+    measure: str,
+    reward_scale: float = 1.0,
+    *,
+    up_to: bool = False,
 ) -> list[SourceGenome]:
-    """The top-K ok AMR trials of `generation` by `measure` (ties: lower trial id first)."""
+    """The top-K ok AMR trials of `generation` by `measure` (ties: lower trial id first).
+
+    Fewer than K distinct genomes there: a PlanError, or (`up_to`, for a default K rather
+    than one asked for) as many as there are."""
     if measure not in MEASURES:
         raise PlanError(f"--measure: must be one of {', '.join(MEASURES)}, got {measure!r}")
     if top < 1:
@@ -262,6 +271,11 @@ def pick_genomes(
         )
         if len(out) == top:
             break
+    if len(out) < top and not up_to:
+        raise PlanError(
+            f"--top: {top} genomes asked for, but generation {generation} has {len(out)}"
+            f" (distinct genomes of ok AMR trials with a {measure} value)"
+        )
     return out
 
 
@@ -293,8 +307,10 @@ def plan_spec(
     shifts: Sequence[float] = (),
     selection_seeds: int = 10,
     freeze: Sequence[int | str] = (),
+    top_up_to: bool = False,
 ) -> EvaluationSpec:
-    """The spec of a held-out re-run of `trials` (one run's trials/ rows)."""
+    """The spec of a held-out re-run of `trials` (one run's trials/ rows). `top_up_to`: `top`
+    is a default, not asked for: fewer genomes are fine (see `pick_genomes`)."""
     if trials.empty:
         raise PlanError("RESULTS: the source run has no trials")
     values = check_shifts(shifts, selection_seeds)
@@ -304,7 +320,7 @@ def plan_spec(
         raise PlanError(f"--freeze: {e}") from None
     m = selection_seeds if values else 0
     g = default_generation(trials, complete) if generation is None else int(generation)
-    genomes = pick_genomes(trials, g, top, measure, reward_scale)
+    genomes = pick_genomes(trials, g, top, measure, reward_scale, up_to=top_up_to)
     if source_run_id is None and "run_id" in trials.columns:
         ids = trials.run_id.dropna().unique()
         source_run_id = str(ids[0]) if len(ids) else None

@@ -37,6 +37,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from amr_ray.analysis.stats import t_mean_ci
+from amr_ray.results import integrity, lease
 from amr_ray.results.schema import (
     AGENTS,
     AGENTS_SCHEMA,
@@ -296,6 +297,19 @@ class FileCache:
                 damaged.update(bad)
             return _concat([t for _, t in chunks], schema)
 
+    def footer_problems(
+        self, store: Store, table: str, files: Sequence[str], schema: pa.Schema
+    ) -> dict[str, str]:
+        """{file: why} of the files whose footer does not read (`integrity.check_footer`),
+        each file checked once (files are write-once)."""
+        key = (store.uri, f"{table}:footers")
+        with self._lock:
+            seen = self._bad.setdefault(key, {})
+            for rel in files:
+                if rel not in seen:
+                    seen[rel] = integrity.check_footer(store, table, rel, schema) or ""
+            return {rel: seen[rel] for rel in files if seen[rel]}
+
 
 def _concat(tables: list[pa.Table], schema: pa.Schema) -> pa.Table:
     if len(tables) == 1:
@@ -386,6 +400,7 @@ GROUP BY generation
 ORDER BY generation
 """
 
+DRIVER_LOST = "stopped (driver lost)"
 # A running driver rewrites status.json every few seconds; silence this long means it is gone.
 STALE_AFTER_S = 120.0
 
@@ -421,6 +436,16 @@ class Results:
         self._evaluations = _load_table(
             self.store, EVALUATIONS, EVALUATIONS_SCHEMA, cache, **checked
         )
+        # trials that are not whole: a row without its episodes/evaluations/agents file, a
+        # complete generation's row deleted (named like a damaged file; integrity.py)
+        listed = {t: self.store.list_files(t) for t in (TRIALS, *integrity.COMPANIONS)}
+        # agents/ rows are read one at a time (`agent()`); their footers are checked here
+        self.damaged.update(
+            cache.footer_problems(self.store, AGENTS, listed[AGENTS], AGENTS_SCHEMA)
+        )
+        complete = integrity.complete_generations(self.store)
+        for d in integrity.incomplete_trials(listed, self.damaged, complete):
+            self.damaged.setdefault(d.path, d.reason)
         self._status = _read_json(self.store, STATUS) or {}
         marker_files = self.store.list_files(GENERATIONS, ".json")
         self._markers = sorted(
@@ -776,9 +801,19 @@ class Results:
         )
 
     # progress -----------------------------------------------------------------------------
+    def _state(self, st: dict[str, Any]) -> str:
+        """status.json's state, except that a `running` run whose driver holds no live
+        lease (results/lease.py: SIGKILLed, lost, or a copied store) is `stopped (driver
+        lost)`."""
+        state = str(st.get("state", "unknown" if not st else "running"))
+        if state == "running" and lease.driver_lost(self.store.uri):
+            return DRIVER_LOST
+        return state
+
     def progress(self) -> dict[str, Any]:
         """Generation k of G, ok/failed (from the rows), running (from status.json), state."""
         st = self._status
+        state = self._state(st)
         df = self._q(
             "SELECT count(*) FILTER (WHERE status = 'ok') ok,"
             " count(*) FILTER (WHERE status <> 'ok' OR status IS NULL) failed,"
@@ -799,13 +834,13 @@ class Results:
             "generations_complete": len(complete),
             "ok": int(df.ok[0]),
             "failed": int(df.failed[0]),
-            "running": int(st.get("running", 0)) if st.get("state") == "running" else 0,
+            "running": int(st.get("running", 0)) if state == "running" else 0,
             "written": int(df.ok[0]) + int(df.failed[0]),
             "total": planned * tpg if planned and tpg else None,
-            "state": st.get("state", "unknown" if not st else "running"),
+            "state": state,
             "updated_at": st.get("updated_at"),
             "updated_at_unix": st.get("updated_at_unix"),
-            "stale": st.get("state") == "running" and _age(st) > STALE_AFTER_S,
+            "stale": state == "running" and _age(st) > STALE_AFTER_S,
         }
 
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -123,7 +124,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--storage", help="default: the source run's storage root")
     p.add_argument("--name", help="default: <source name>-eval")
     p.add_argument("--resume", action="store_true", help="continue this evaluation")
-    p.add_argument("--local", action="store_true", help="embedded Ray with num_cpus=2")
+    p.add_argument(
+        "--local",
+        action="store_true",
+        help="embedded Ray with num_cpus=2 (ray.num_cpus if the config sets it)",
+    )
     p.add_argument(
         "--set",
         dest="overrides",
@@ -305,6 +310,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             shifts=cfg.controls.shifts,
             selection_seeds=cfg.controls.selection_seeds,
             freeze=cfg.controls.freeze,
+            top_up_to=args.top is None,
         )
         logged = [c for c in LOGGED_CONTROLS if getattr(cfg.controls, c)]
         if logged:
@@ -510,6 +516,7 @@ def run(args: argparse.Namespace) -> int:
     with the evaluation's plan, manifest and console."""
     import time
 
+    from amr_ray.results.lease import LeaseError
     from amr_ray.service import experiment as svc
     from amr_ray.service import preflight
 
@@ -517,6 +524,22 @@ def run(args: argparse.Namespace) -> int:
     try:
         ev = resolve(args)
         preflight.check_storage(ev.cfg)
+        held = svc.take_lease(ev.cfg, resume=bool(args.resume))
+    except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
+        return svc.refuse(e)
+    except LeaseError as e:
+        print(e, file=sys.stderr)
+        return 2
+    with held:
+        return _run_leased(args, t0)
+
+
+def _run_leased(args: argparse.Namespace, t0: float) -> int:
+    """`run` once this driver holds the lease of the evaluate run."""
+    from amr_ray.service import experiment as svc
+
+    try:
+        ev = resolve(args)  # again: what the store says now that no other driver writes it
         recorded = svc.stored_state(ev.cfg, ev.manifest)
     except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
         return svc.refuse(e)

@@ -1,7 +1,8 @@
 """`amr-ray run`: validate the config, start or join Ray, run (or resume) the GA on Tune.
 
 Where Ray comes from:
-- `--local`: an embedded Ray with `ray.init(num_cpus=2)` (the 2-core test mode);
+- `--local`: an embedded Ray with `ray.init(num_cpus=2)` (the 2-core test mode), or
+  `ray.num_cpus` where the config sets it;
 - under `ray job submit` (the job supervisor sets RAY_ADDRESS to the cluster's GCS for the
   entrypoint): join that cluster;
 - otherwise: an embedded local Ray with `ray.num_cpus` (default: all cores).
@@ -53,7 +54,11 @@ _TUNE_ENV = {
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", help="experiment YAML (see tune_configs/)")
-    p.add_argument("--local", action="store_true", help="embedded Ray with num_cpus=2")
+    p.add_argument(
+        "--local",
+        action="store_true",
+        help="embedded Ray with num_cpus=2 (ray.num_cpus if the config sets it)",
+    )
     p.add_argument("--resume", action="store_true", help="continue the experiment of this name")
     p.add_argument(
         "--start-or-resume",
@@ -100,13 +105,23 @@ def _cluster_address() -> str | None:
     return addr if addr and not addr.startswith(("http://", "https://")) else None
 
 
+LOCAL_CPUS = 2  # --local: the 2-core test mode
+
+
+def local_cpus(cfg: ExperimentConfig) -> int:
+    """The CPUs of `--local`'s embedded Ray: `ray.num_cpus` when the config sets it (honoured,
+    not silently dropped), else LOCAL_CPUS."""
+    return cfg.ray.num_cpus or LOCAL_CPUS
+
+
 def _init_ray(cfg: ExperimentConfig, local: bool) -> str:
     import ray
 
     common: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
     if local:
-        ray.init(address="local", num_cpus=2, include_dashboard=False, **common)
-        return "local Ray (num_cpus=2)"
+        n = local_cpus(cfg)
+        ray.init(address="local", num_cpus=n, include_dashboard=False, **common)
+        return f"local Ray (num_cpus={n})"
     addr = _cluster_address()
     if addr:
         ray.init(address=addr, **common)
@@ -370,11 +385,35 @@ def launch(
     return 143 if stop.terminated and code else code
 
 
+def take_lease(cfg: ExperimentConfig, *, resume: bool) -> Any:
+    """The run lease of `<storage>/<name>` (results/lease.py), taken before the store is
+    read; raises LeaseError (one line) when another live driver holds it. A resume waits
+    for a fresh lease to show whether its driver is alive (a SIGKILLed one's goes stale)."""
+    from amr_ray.results import lease
+
+    return lease.acquire(experiment_path(cfg), wait=resume)
+
+
 def run(args: argparse.Namespace) -> int:
+    from amr_ray.results.lease import LeaseError
+
     t0 = time.monotonic()
     try:
         cfg = resolve_config(args)
         preflight.check_storage(cfg)
+        held = take_lease(cfg, resume=args.resume or getattr(args, "start_or_resume", False))
+    except ConfigError as e:
+        return refuse(e)
+    except LeaseError as e:
+        print(e, file=sys.stderr)
+        return 2
+    with held:
+        return _run_leased(args, cfg, t0)
+
+
+def _run_leased(args: argparse.Namespace, cfg: ExperimentConfig, t0: float) -> int:
+    """`run` once this driver holds the lease: the store's verdict, then the run."""
+    try:
         if getattr(args, "start_or_resume", False):
             args.resume = read_manifest(cfg) is not None
         manifest = check_store(cfg, args.resume)
