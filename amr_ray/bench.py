@@ -52,7 +52,10 @@ def bench(
     eval_every: int | None = None,
     eval_episodes: int | None = None,
     profile: bool = False,
+    agent: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
+    """One trial's learner loop on `env_id` for `steps` env steps; `agent`: agent-section
+    settings (`--set agent.algorithm=td3`), validated by the caller."""
     from amr_ray.config import AgentConfig, AMRConfig
     from amr_ray.learner.ddpg import AgentRun
 
@@ -62,8 +65,11 @@ def bench(
     # it falls), so the noise schedule spans `steps` episodes: sigma stays near noise_start.
     # The noise level changes no per-step cost.
     cfg = AgentConfig(
-        episodes=steps,
-        **{k: v for k, v in evals.items() if v is not None},
+        **{
+            "episodes": steps,
+            **{k: v for k, v in evals.items() if v is not None},
+            **(agent or {}),
+        }
     )
     genome = np.random.default_rng(seed).uniform(-1.0, 1.0, 25)
     run = AgentRun(env_id, cfg, AMRConfig(), genome, seed)
@@ -89,6 +95,7 @@ def bench(
     run_s = time.time() - t_run
     out: dict[str, Any] = {
         "env": env_id,
+        "algorithm": cfg.algorithm,
         "steps": run.env_steps,
         "steps_per_s": steady_steps / steady_s if steady_s else float("nan"),
         "warmup_s": (run.agent.first_update_wall or math.nan) - t_start,
@@ -137,11 +144,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="agent.eval_episodes (default: the config's)",
     )
     p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="agent.KEY=VALUE",
+        help="an agent setting, as in `amr-ray run --set` (e.g. agent.algorithm=td3)",
+    )
+    p.add_argument(
         "--profile",
         action="store_true",
         help="also print the time per env step split into simulator, act, AMR features, "
         "replay write, update and other",
     )
+
+
+def _agent_overrides(env: str, overrides: list[str]) -> tuple[dict[str, Any], str | None]:
+    """The agent settings of `--set agent.K=V`, validated as `run` validates them."""
+    from amr_ray.config import ConfigError, apply_overrides, from_dict
+
+    for item in overrides:
+        if not item.startswith("agent."):
+            return {}, f"--set {item!r}: bench takes agent.* settings only"
+    try:
+        data = apply_overrides({"env": env}, overrides)
+        from_dict(data)
+    except ConfigError as e:
+        return {}, str(e)
+    return dict(data.get("agent") or {}), None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -160,7 +190,13 @@ def run(args: argparse.Namespace) -> int:
     ):
         print("bench: --eval-every must be >= 0 and --eval-episodes >= 1", file=sys.stderr)
         return 2
-    out = bench(args.env, args.steps, args.seed, args.eval_every, args.eval_episodes, args.profile)
+    agent, problem = _agent_overrides(args.env, getattr(args, "overrides", []))
+    if problem:
+        print(f"bench: {problem}", file=sys.stderr)
+        return 2
+    out = bench(
+        args.env, args.steps, args.seed, args.eval_every, args.eval_episodes, args.profile, agent
+    )
     if args.json:
         print(json.dumps(strict_json(out), allow_nan=False))
         return 0

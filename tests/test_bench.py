@@ -87,3 +87,17 @@ def test_cli_json_and_text() -> None:
     assert p.returncode == 0, p.stderr
     labels = [line.split(":")[0].strip() for line in p.stdout.splitlines()]
     assert labels[-len(PARTS) - 3 :] == ["profile", *PARTS, "other", "total"]
+
+
+def test_set_takes_agent_settings_as_run_does() -> None:
+    from amr_ray.bench import bench
+
+    out = bench("Pendulum-v1", 400, agent={"algorithm": "td3", "learning_starts": 100})
+    assert out["algorithm"] == "td3" and out["updates"] == 400 - 100 + 1
+    args = [sys.executable, "-m", "amr_ray", "bench", "--env", "Pendulum-v1", "--steps", "10"]
+    for bad, says in (
+        ("ga.population=3", "bench takes agent.* settings only"),
+        ("agent.algorithm=sac", "agent.algorithm"),
+    ):
+        p = subprocess.run([*args, "--set", bad], capture_output=True, text=True, timeout=300)
+        assert p.returncode == 2 and says in p.stderr and len(p.stderr.splitlines()) == 1
