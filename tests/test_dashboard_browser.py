@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from _results_data import reports, trial_config, write_heldout_run, write_run
 
+from amr_ray.results import lease
 from amr_ray.results.writer import write_trial
 from amr_ray.views import dashboard
 
@@ -79,7 +80,7 @@ def _serve(results: str, port: int) -> Iterator[subprocess.Popen]:
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     root = tmp_path_factory.mktemp("store")
     # a run in progress (generation 2 of 3 partly written) and a finished one
     write_run(
@@ -95,7 +96,10 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
     write_run(str(root), name="ant-test", env="Ant-v5", generations=2, population=2, baseline=1)
     write_heldout_run(str(root))  # an `amr-ray evaluate` of reacher-test
-    return root
+    # the run in progress has a live driver: this process holds its lease (results/lease.py),
+    # so the dashboard reads it as running and keeps refreshing it
+    with lease.acquire(str(root / "reacher-test")):
+        yield root
 
 
 @pytest.fixture(scope="module")
