@@ -143,7 +143,7 @@ def test_the_selected_on_section_only_under_augmented_fitness(tmp_path):
     from _results_data import write_run
 
     from amr_ray.results.query import Results
-    from amr_ray.views.room import selected_lines, selected_on
+    from amr_ray.views.selection import selected_lines, selected_on
 
     run = write_run(str(tmp_path), generations=2, population=2, baseline=1, episodes=3)
     res = Results.open(run.results)

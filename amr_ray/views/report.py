@@ -30,7 +30,8 @@ from amr_ray.results.query import (
     store_exists,
     study_summary,
 )
-from amr_ray.views.room import room_dict, room_lines, selected_lines, selected_on
+from amr_ray.views.room import room_dict, room_lines
+from amr_ray.views.selection import selected_lines, selected_on
 
 # The paper's reported improvement of AMR over the baseline after 75 generations (§5).
 PAPER_IMPROVEMENT_PCT: dict[str, float] = {"Reacher": 35.4, "Ant": 18.9}

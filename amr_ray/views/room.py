@@ -67,33 +67,3 @@ def room_dict(res: Results) -> dict[str, Any] | None:
 def room_lines(room: dict[str, Any] | None) -> list[str]:
     """The printed check of a report's `room` entry (none for a run without one)."""
     return [] if room is None else RoomCheck.from_dict(room).lines()
-
-
-def selected_on(res: Results) -> dict[str, Any] | None:
-    """Under `ga.fitness: augmented`: the score the GA selected on, per generation, beside
-    the raw scores (`analysis/selection.py`); None under any other fitness."""
-    from amr_ray.analysis.selection import selected_score_curve
-
-    exp = effective_config(res)
-    if exp is None or exp.ga.fitness != "augmented":
-        return None
-    curve = selected_score_curve(res.trials())
-    return {"fitness": "augmented", "per_generation": curve.to_dict("records")}
-
-
-def selected_lines(sel: dict[str, Any] | None) -> list[str]:
-    if not sel:
-        return []
-    out = [
-        "what the GA selected on (ga.fitness: augmented, the sum of r' = r + beta*A; every"
-        " comparison above is on raw scores):",
-        f"  {'gen':>4} {'AMR augmented':>14} {'AMR raw':>10} {'baseline raw':>13}"
-        f" {'aug - base':>11}",
-    ]
-    for row in sel["per_generation"]:
-        aug, raw, base = row["amr_augmented_mean"], row["amr_raw_mean"], row["baseline_raw_mean"]
-        diff = aug - base if aug == aug and base == base else float("nan")
-        out.append(
-            f"  {row['generation']:>4} {aug:>14.1f} {raw:>10.1f} {base:>13.1f} {diff:>+11.1f}"
-        )
-    return out
