@@ -349,6 +349,9 @@ def test_dashboard_agent_videos(browser: object, agent_store: Path) -> None:
 
         page.get_by_role("button", name="Render side by side").click()
         expect(page.locator("video")).to_have_count(3, timeout=120_000)
+        # the rerun after rendering replaces the "not rendered yet" captions; until it has,
+        # the baseline's title is on the page twice
+        expect(page.get_by_text("not rendered yet", exact=False)).to_have_count(0, timeout=60_000)
         expect(page.get_by_text("g000-baseline-01 (baseline", exact=False)).to_be_visible()
         assert len(list(videos_dir.glob("*.mp4"))) == 2  # the best AMR video is reused
         ARTIFACTS.mkdir(exist_ok=True)
