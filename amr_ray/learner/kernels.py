@@ -271,6 +271,22 @@ def _soft_update(target, source, tau):
         target[i] = target[i] * (1.0 - tau) + tau * source[i]
 
 
+@helper
+def _gather(obs, actions, next_obs, idx):
+    """The minibatch (s, a, s') of the replay rows `idx`, as new contiguous arrays."""
+    n = idx.shape[0]
+    s = np.empty((n, obs.shape[1]))
+    a = np.empty((n, actions.shape[1]))
+    s2 = np.empty((n, next_obs.shape[1]))
+    for i in range(n):
+        for p in range(obs.shape[1]):
+            s[i, p] = obs[idx[i], p]
+            s2[i, p] = next_obs[idx[i], p]
+        for k in range(actions.shape[1]):
+            a[i, k] = actions[idx[i], k]
+    return s, a, s2
+
+
 # -- entry points (what Python calls) ---------------------------------------------------------
 @entry
 def actor_forward(theta, s, n_hidden, low, high):
@@ -348,15 +364,7 @@ def replay_update(
     targets. `rewards` holds the (augmented) reward r', `rewards` and `terminated` are (N, 1).
     Returns (critic_loss, actor_loss)."""
     n = idx.shape[0]
-    s = np.empty((n, obs.shape[1]))
-    a = np.empty((n, actions.shape[1]))
-    s2 = np.empty((n, next_obs.shape[1]))
-    for i in range(n):
-        for p in range(obs.shape[1]):
-            s[i, p] = obs[idx[i], p]
-            s2[i, p] = next_obs[idx[i], p]
-        for k in range(actions.shape[1]):
-            a[i, k] = actions[idx[i], k]
+    s, a, s2 = _gather(obs, actions, next_obs, idx)
 
     # y = r' + gamma (1 - terminated) Q'(s', mu'(s'))
     a2 = _actor_forward(actor_t, s2, ha, low, high)[3]
@@ -413,15 +421,7 @@ def td3_update(
     when it was not updated.
     """
     n = idx.shape[0]
-    s = np.empty((n, obs.shape[1]))
-    a = np.empty((n, actions.shape[1]))
-    s2 = np.empty((n, next_obs.shape[1]))
-    for i in range(n):
-        for p in range(obs.shape[1]):
-            s[i, p] = obs[idx[i], p]
-            s2[i, p] = next_obs[idx[i], p]
-        for k in range(actions.shape[1]):
-            a[i, k] = actions[idx[i], k]
+    s, a, s2 = _gather(obs, actions, next_obs, idx)
 
     a2 = _actor_forward(actor_t, s2, ha, low, high)[3]
     for i in range(n):
