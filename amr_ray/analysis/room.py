@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from scipy.special import ndtr
 
+from amr_ray.analysis.stats import t_mean_ci
 from amr_ray.config import AgentConfig
 from amr_ray.learner.noise import noise_sigma
 
@@ -149,15 +150,10 @@ class RoomCheck:
         return out
 
 
-def _t_interval(values: Sequence[float]) -> tuple[float, float] | None:
-    from scipy import stats
-
-    x = np.asarray(values, dtype=np.float64)
-    if len(x) < 2:
-        return None
-    half = float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
-    m = float(x.mean())
-    return (m - half, m + half)
+def _ci(values: Sequence[float]) -> tuple[float, float] | None:
+    """The 95% Student-t interval of the mean (`stats.t_mean_ci`); None below 2 values."""
+    _, lo, hi, _ = t_mean_ci(list(values))
+    return None if lo is None or hi is None else (lo, hi)
 
 
 def room_check(
@@ -212,7 +208,7 @@ def room_check(
         ceiling_score=ceiling,
         ceiling_pct=pct,
         baseline_final=final,
-        baseline_final_ci=_t_interval(finals),
+        baseline_final_ci=_ci(finals),
         zero_action=zero,
         random_policy=rand,
         paper_pct=paper,
