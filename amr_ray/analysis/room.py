@@ -116,9 +116,21 @@ class RoomCheck:
         ci = d.get("baseline_final_ci")
         return cls(**{**d, "baseline_final_ci": None if ci is None else tuple(ci)})
 
+    @property
+    def title(self) -> str:
+        return f"{self.env_id}, {self.episodes} x {self.episode_steps}-step episodes"
+
     def lines(self) -> list[str]:
-        """The check as printed: one line per measure, then the warnings."""
-        out = [f"room check ({self.env_id}, {self.episodes} x {self.episode_steps}-step episodes):"]
+        """The check as printed: a title, one line per measure, then the warnings."""
+        return [
+            f"room check ({self.title}):",
+            *[f"  {x}" for x in self.measure_lines()],
+            *[f"  WARNING: {w}" for w in self.warnings],
+        ]
+
+    def measure_lines(self) -> list[str]:
+        """One line per measure: the noise ceiling, the learning check."""
+        out: list[str] = []
         if self.ceiling_score is None:
             out.append("  noise ceiling: none (the reward has no known upper bound)")
         elif self.ceiling_pct is None:
@@ -146,8 +158,7 @@ class RoomCheck:
                 f"  learning check: baseline final noise-free return {self.baseline_final:.2f}"
                 f"{ci_text} vs {', '.join(refs) or 'no reference'} (per episode)"
             )
-        out += [f"  WARNING: {w}" for w in self.warnings]
-        return out
+        return [x.removeprefix("  ") for x in out]
 
 
 def _ci(values: Sequence[float]) -> tuple[float, float] | None:

@@ -15,6 +15,7 @@ import altair as alt
 import pandas as pd
 import streamlit as st
 
+from amr_ray.analysis.room import RoomCheck
 from amr_ray.results.query import (
     STUDY_METRICS,
     FileCache,
@@ -27,7 +28,6 @@ from amr_ray.results.query import (
 from amr_ray.results.schema import STATUSES
 from amr_ray.views.dashboard_agents import agents_section
 from amr_ray.views.dashboard_data import paired_help, run_data
-from amr_ray.views.room import room_lines
 
 REFRESH_S = 5.0
 MAX_CURVE_TRIALS = 120  # learning-curve lines drawn at once
@@ -143,15 +143,13 @@ def progress_section(info: RunInfo, data: dict[str, Any]) -> None:
 
 def room_section(data: dict[str, Any]) -> None:
     """SPEC §3b: what effect this run can show at all, before any comparison."""
-    lines = room_lines(data.get("room"))
-    if not lines:
+    if data.get("room") is None:
         return
-    head, *rest = lines
-    body = "\n".join(f"- {x.strip()}" for x in rest if not x.strip().startswith("WARNING"))
-    st.markdown(f"**Room check** — {head.removeprefix('room check ').rstrip(':')}\n\n{body}")
-    for w in rest:
-        if w.strip().startswith("WARNING"):
-            st.warning(w.strip().removeprefix("WARNING: "))
+    check = RoomCheck.from_dict(data["room"])
+    body = "\n".join(f"- {x}" for x in check.measure_lines())
+    st.markdown(f"**Room check** — ({check.title})\n\n{body}")
+    for w in check.warnings:
+        st.warning(w)
 
 
 def fitness_section(data: dict[str, Any]) -> None:
