@@ -257,8 +257,13 @@ class _LocalBackend:
             # A claim whose driver died between claiming and replacing (a window of
             # microseconds) would block every takeover: one older than the lease's stale
             # interval is removed, and the caller looks again.
+            # A claim of a driver of this machine that is gone (SIGKILLed while taking over)
+            # is removed at once, as its lease would be taken over at once.
             with contextlib.suppress(FileNotFoundError):
-                if time.time() - os.stat(claim).st_mtime > self.stale_after_s:
+                with open(claim, "rb") as f:
+                    claimer = Holder.from_bytes(f.read())
+                old = time.time() - os.stat(claim).st_mtime > self.stale_after_s
+                if old or (claimer is not None and gone_here(claimer)):
                     os.unlink(claim)
             return None
         self._claims.append(claim)
