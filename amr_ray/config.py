@@ -127,6 +127,12 @@ class AgentConfig(_Section):
     eval_every: int = Field(20, ge=0)
     # Episodes per evaluation point (the same env seeds at every point).
     eval_episodes: int = Field(5, ge=1)
+    # Floating-point type of the learner's networks, Adam moments, replay rows and
+    # arithmetic: "float32" (as torch and the paper's TensorFlow; about twice the vector
+    # width, so the faster learner) or "float64" (every run before this field existed, bit
+    # for bit). A run keeps the precision it started with: a recorded config (run.json) that
+    # lacks this field ran at float64, and a resume of it runs at float64 (`recorded_config`).
+    precision: Literal["float32", "float64"] = "float32"
 
     @field_validator("learning_starts")
     @classmethod
@@ -597,3 +603,44 @@ def load_run_config(
 
 def to_dict(cfg: ExperimentConfig) -> dict[str, Any]:
     return cfg.model_dump(mode="json")
+
+
+# Fields whose default is not what runs recorded before the field existed ran with: a
+# recorded config (run.json's `config`) that lacks one is read with the value here, so that
+# a resume, an evaluation or a report of an older run uses what it actually ran with.
+RECORDED_BEFORE: dict[str, dict[str, Any]] = {"agent": {"precision": "float64"}}
+
+
+def recorded_config(data: Any) -> Any:
+    """A run's recorded config (run.json's `config`) with `RECORDED_BEFORE`'s values where
+    it lacks the field (a config written before the field existed); anything that is not a
+    mapping is returned as it is."""
+    if not isinstance(data, dict):
+        return data
+    out = dict(data)
+    for section, fields in RECORDED_BEFORE.items():
+        sec = out.get(section)
+        if sec is None or isinstance(sec, dict):
+            out[section] = {**fields, **(sec or {})}
+    return out
+
+
+def resume_config(cfg: ExperimentConfig, recorded: Any) -> ExperimentConfig:
+    """`cfg` for a resume of the run whose recorded config is `recorded` (as stored, before
+    `recorded_config`): a run recorded without a `RECORDED_BEFORE` field continues with the
+    value it ran with, whatever the default or `cfg` says now (float32 trials mixed into a
+    float64 run would make its generations incomparable). Otherwise `cfg` unchanged: a
+    field set differently from the record is then refused as any other change."""
+    if not isinstance(recorded, dict):
+        return cfg
+    data = to_dict(cfg)
+    changed = False
+    for section, fields in RECORDED_BEFORE.items():
+        sec = recorded.get(section)
+        for name, value in fields.items():
+            if (sec is None or (isinstance(sec, dict) and name not in sec)) and data[section][
+                name
+            ] != value:
+                data[section] = {**data[section], name: value}
+                changed = True
+    return from_dict(data) if changed else cfg

@@ -1,4 +1,7 @@
-"""The compiled DDPG math against torch autograd and torch.optim.Adam (float64)."""
+"""The compiled DDPG math against torch autograd and torch.optim.Adam, in both precisions
+(agent.precision): at float64 to ~1e-10 relative (rounding only), at float32 against torch
+in float32 to the tolerances `TOL` states (summation order differs from torch's, so the two
+round differently; a float32 gradient sums ~B * fan-in products)."""
 
 import numpy as np
 import pytest
@@ -10,6 +13,18 @@ from amr_ray.learner.ddpg import init_mlp
 OBS, ACT, HA, HC, B = 5, 2, 7, 9, 6
 LOW = np.array([-2.0, -0.5])
 HIGH = np.array([2.0, 1.5])
+
+# (rtol, atol) of a forward pass or loss, and of a gradient or an updated parameter vector
+TOL = {
+    np.float64: {"value": (1e-12, 0.0), "grad": (1e-10, 1e-14)},
+    np.float32: {"value": (2e-6, 1e-6), "grad": (1e-4, 1e-6)},
+}
+DTYPES = [np.float64, np.float32]
+
+
+def close(actual, desired, dtype, kind="grad"):
+    rtol, atol = TOL[dtype][kind]
+    np.testing.assert_allclose(actual, desired, rtol=rtol, atol=atol)
 
 
 def torch_mlp(theta, n_in, n_hidden, n_out):
@@ -23,7 +38,7 @@ def torch_mlp(theta, n_in, n_hidden, n_out):
 def t_actor(p, s):
     w1, b1, w2, b2 = p
     u = torch.tanh(torch.relu(s @ w1 + b1) @ w2 + b2)
-    low, high = torch.tensor(LOW), torch.tensor(HIGH)
+    low, high = torch.tensor(LOW, dtype=s.dtype), torch.tensor(HIGH, dtype=s.dtype)
     return low + (u + 1) * 0.5 * (high - low)
 
 
@@ -36,15 +51,24 @@ def flat(grads):
     return np.concatenate([g.detach().numpy().ravel() for g in grads])
 
 
+@pytest.fixture(params=DTYPES, ids=lambda d: np.dtype(d).name)
+def dtype(request):
+    return request.param
+
+
 @pytest.fixture
-def nets():
+def nets(dtype):
     rng = np.random.default_rng(3)
-    actor = init_mlp(rng, OBS, HA, ACT)
-    critic = init_mlp(rng, OBS + ACT, HC, 1)
-    s = rng.standard_normal((B, OBS))
-    a = rng.uniform(LOW, HIGH, (B, ACT))
-    y = rng.standard_normal((B, 1))
+    actor = init_mlp(rng, OBS, HA, ACT, dtype)
+    critic = init_mlp(rng, OBS + ACT, HC, 1, dtype)
+    s = rng.standard_normal((B, OBS)).astype(dtype)
+    a = rng.uniform(LOW, HIGH, (B, ACT)).astype(dtype)
+    y = rng.standard_normal((B, 1)).astype(dtype)
     return actor, critic, s, a, y
+
+
+def bounds(dtype):
+    return LOW.astype(dtype), HIGH.astype(dtype)
 
 
 def test_unpack_views_write_through():
@@ -55,61 +79,70 @@ def test_unpack_views_write_through():
     assert theta[-2:].tolist() == [7.0, 7.0]
 
 
-def test_actor_forward_matches_torch_and_bounds(nets):
+def test_actor_forward_matches_torch_and_bounds(nets, dtype):
     actor, _, s, _, _ = nets
-    a = kernels.actor_forward(actor, s, HA, LOW, HIGH)[3]
+    low, high = bounds(dtype)
+    a = kernels.actor_forward(actor, s, HA, low, high)[3]
+    assert a.dtype == dtype
     expected = t_actor(torch_mlp(actor, OBS, HA, ACT), torch.tensor(s)).detach().numpy()
-    np.testing.assert_allclose(a, expected, rtol=1e-12)
-    big = kernels.actor_forward(actor * 100, s, HA, LOW, HIGH)[3]
-    assert np.all(big >= LOW) and np.all(big <= HIGH)
-    np.testing.assert_allclose(kernels.act(actor, s[0], HA, LOW, HIGH), a[0], rtol=1e-12)
+    close(a, expected, dtype, "value")
+    big = kernels.actor_forward(actor * 100, s, HA, low, high)[3]
+    assert np.all(big >= low) and np.all(big <= high)
+    close(kernels.act(actor, s[0], HA, low, high), a[0], dtype, "value")
 
 
-def test_critic_grad_matches_autograd(nets):
+def test_critic_grad_matches_autograd(nets, dtype):
     _, critic, s, a, y = nets
     grad, loss = kernels.critic_grad(critic, np.concatenate([s, a], 1), y, HC)
+    assert grad.dtype == dtype
     p = torch_mlp(critic, OBS + ACT, HC, 1)
     t_loss = ((t_critic(p, torch.tensor(s), torch.tensor(a)) - torch.tensor(y)) ** 2).mean()
     t_loss.backward()
-    assert loss == pytest.approx(t_loss.item(), rel=1e-12)
-    np.testing.assert_allclose(grad, flat(q.grad for q in p), rtol=1e-10, atol=1e-14)
+    close(loss, t_loss.item(), dtype, "value")
+    close(grad, flat(q.grad for q in p), dtype)
 
 
-def test_actor_grad_matches_autograd(nets):
+def test_actor_grad_matches_autograd(nets, dtype):
     actor, critic, s, _, _ = nets
-    grad, loss = kernels.actor_grad(actor, critic, s, HA, HC, LOW, HIGH)
+    low, high = bounds(dtype)
+    grad, loss = kernels.actor_grad(actor, critic, s, HA, HC, low, high)
+    assert grad.dtype == dtype
     pa = torch_mlp(actor, OBS, HA, ACT)
     pc = torch_mlp(critic, OBS + ACT, HC, 1)
     st = torch.tensor(s)
     j = -t_critic(pc, st, t_actor(pa, st)).mean()
     j.backward()
-    assert loss == pytest.approx(j.item(), rel=1e-12)
-    np.testing.assert_allclose(grad, flat(q.grad for q in pa), rtol=1e-10, atol=1e-14)
+    close(loss, j.item(), dtype, "value")
+    close(grad, flat(q.grad for q in pa), dtype)
 
 
-def test_adam_matches_torch():
+@pytest.mark.parametrize("dtype", DTYPES, ids=lambda d: np.dtype(d).name)
+def test_adam_matches_torch(dtype):
     rng = np.random.default_rng(0)
-    theta = rng.standard_normal(11)
-    m, v = np.zeros(11), np.zeros(11)
+    theta = rng.standard_normal(11).astype(dtype)
+    m, v = np.zeros(11, dtype), np.zeros(11, dtype)
     tp = torch.tensor(theta.copy(), requires_grad=True)
     opt = torch.optim.Adam([tp], lr=0.01)
     for step in range(1, 6):
-        g = rng.standard_normal(11)
+        g = rng.standard_normal(11).astype(dtype)
         kernels.adam_step(theta, g, m, v, step, 0.01)
         tp.grad = torch.tensor(g)
         opt.step()
-    np.testing.assert_allclose(theta, tp.detach().numpy(), rtol=1e-12)
+    assert theta.dtype == dtype
+    close(theta, tp.detach().numpy(), dtype, "value")
 
 
-def test_soft_update():
-    target, source = np.zeros(3), np.ones(3)
+@pytest.mark.parametrize("dtype", DTYPES, ids=lambda d: np.dtype(d).name)
+def test_soft_update(dtype):
+    target, source = np.zeros(3, dtype), np.ones(3, dtype)
     kernels.soft_update(target, source, 0.01)
-    np.testing.assert_allclose(target, 0.01)
+    close(target, np.full(3, 0.01), dtype, "value")
 
 
-def test_td_error_by_hand(nets):
+def test_td_error_by_hand(nets, dtype):
     actor, critic, s, a, _ = nets
-    actor_t, critic_t = actor * 0.5, critic * 0.7
+    low, high = bounds(dtype)
+    actor_t, critic_t = actor * dtype(0.5), critic * dtype(0.7)
     pa, pc, pct = (
         torch_mlp(actor_t, OBS, HA, ACT),
         torch_mlp(critic, OBS + ACT, HC, 1),
@@ -120,19 +153,20 @@ def test_td_error_by_hand(nets):
         q2 = t_critic(pct, s1, t_actor(pa, s1)).item()
         expected = 0.3 + 0.9 * (1 - term) * q2 - t_critic(pc, s0, a0).item()
         got = kernels.td_error(
-            actor_t, critic, critic_t, s[0], a[0], 0.3, s[1], term, HA, HC, LOW, HIGH, 0.9
+            actor_t, critic, critic_t, s[0], a[0], 0.3, s[1], term, HA, HC, low, high, 0.9
         )
-        assert got == pytest.approx(expected, rel=1e-12)
+        close(got, expected, dtype, "value")
 
 
-def test_ddpg_update_order_critic_actor_targets(nets):
+def test_ddpg_update_order_critic_actor_targets(nets, dtype):
     """One update equals: critic Adam step, then actor step on the *new* critic, then targets."""
     actor, critic, s, a, _ = nets
+    low, high = bounds(dtype)
     rng = np.random.default_rng(1)
-    r = rng.standard_normal((B, 1))
-    term = np.array([[0.0], [1.0], [0.0], [0.0], [1.0], [0.0]])
-    s2 = rng.standard_normal((B, OBS))
-    at, ct = actor + 0.01, critic - 0.01
+    r = rng.standard_normal((B, 1)).astype(dtype)
+    term = np.array([[0.0], [1.0], [0.0], [0.0], [1.0], [0.0]], dtype)
+    s2 = rng.standard_normal((B, OBS)).astype(dtype)
+    at, ct = actor + dtype(0.01), critic - dtype(0.01)
     zeros = [
         np.zeros_like(actor),
         np.zeros_like(actor),
@@ -141,7 +175,7 @@ def test_ddpg_update_order_critic_actor_targets(nets):
     ]
     got = [x.copy() for x in (actor, critic, at, ct)]
     closs, aloss = kernels.ddpg_update(
-        *got, *zeros, 1, s, a, r, s2, term, HA, HC, LOW, HIGH, 0.9, 0.01, 1e-3, 2e-3
+        *got, *zeros, 1, s, a, r, s2, term, HA, HC, low, high, 0.9, 0.01, 1e-3, 2e-3
     )
 
     # the same step by hand with torch
@@ -161,12 +195,14 @@ def test_ddpg_update_order_critic_actor_targets(nets):
     aopt.zero_grad()
     la.backward()
     aopt.step()
-    assert closs == pytest.approx(lc.item(), rel=1e-12)
-    assert aloss == pytest.approx(la.item(), rel=1e-10)
-    np.testing.assert_allclose(got[0], flat(pa), rtol=1e-10)
-    np.testing.assert_allclose(got[1], flat(pc), rtol=1e-10)
-    np.testing.assert_allclose(got[2], 0.99 * at + 0.01 * flat(pa), rtol=1e-10)
-    np.testing.assert_allclose(got[3], 0.99 * ct + 0.01 * flat(pc), rtol=1e-10)
+    close(closs, lc.item(), dtype, "value")
+    close(aloss, la.item(), dtype)
+    for mine in got:
+        assert mine.dtype == dtype
+    close(got[0], flat(pa), dtype)
+    close(got[1], flat(pc), dtype)
+    close(got[2], 0.99 * at + 0.01 * flat(pa), dtype)
+    close(got[3], 0.99 * ct + 0.01 * flat(pc), dtype)
 
 
 # --- compiling and caching (amr_ray/learner/jit.py, precompile.py) ---------------------------

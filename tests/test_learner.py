@@ -146,7 +146,10 @@ def test_augmentation_reaches_replay_but_return_stays_raw():
         assert a.augmented_return == pytest.approx(b.ret + 5.0 * a.steps)
         assert a.mean_abs_aug == pytest.approx(5.0) and b.mean_abs_aug == 0.0
     n = len(amr.agent.replay)
-    np.testing.assert_allclose(amr.agent.replay.rewards[:n], base.agent.replay.rewards[:n] + 5.0)
+    # float32 replay (agent.precision's default): r + 5 and r are each rounded to float32
+    np.testing.assert_allclose(
+        amr.agent.replay.rewards[:n], base.agent.replay.rewards[:n] + 5.0, rtol=0, atol=1e-6
+    )
     assert amr.result().fitness == pytest.approx(sum(r.ret for r in ra))
 
 

@@ -1,10 +1,24 @@
-"""TD3 (agent.algorithm: td3, Fujimoto et al. 2018) against a torch TD3 update (float64), and
-the learner's TD3 bookkeeping."""
+"""TD3 (agent.algorithm: td3, Fujimoto et al. 2018) against a torch TD3 update in both
+precisions (float64 to 1e-9, float32 against torch in float32 to test_kernels.TOL), and the
+learner's TD3 bookkeeping."""
 
 import numpy as np
 import pytest
 import torch
-from test_kernels import ACT, HA, HC, HIGH, LOW, OBS, flat, t_actor, t_critic, torch_mlp
+from test_kernels import (
+    ACT,
+    DTYPES,
+    HA,
+    HC,
+    HIGH,
+    LOW,
+    OBS,
+    TOL,
+    flat,
+    t_actor,
+    t_critic,
+    torch_mlp,
+)
 
 from amr_ray.config import AgentConfig, AMRConfig
 from amr_ray.learner import kernels
@@ -18,7 +32,7 @@ def _torch_td3_step(p, r, term, s, a, s2, smoothing, opts, update_actor, gamma, 
     pa, pc1, pc2, pat, pct1, pct2 = p
     st, at, s2t = torch.tensor(s), torch.tensor(a), torch.tensor(s2)
     with torch.no_grad():
-        low, high = torch.tensor(LOW), torch.tensor(HIGH)
+        low, high = torch.tensor(LOW, dtype=st.dtype), torch.tensor(HIGH, dtype=st.dtype)
         a2 = torch.clamp(t_actor(pat, s2t) + torch.tensor(smoothing), low, high)
         qmin = torch.minimum(t_critic(pct1, s2t, a2), t_critic(pct2, s2t, a2))
         y = torch.tensor(r) + gamma * (1 - torch.tensor(term)) * qmin
@@ -43,12 +57,15 @@ def _torch_td3_step(p, r, term, s, a, s2, smoothing, opts, update_actor, gamma, 
     return 0.5 * (losses[0] + losses[1]), la
 
 
-def test_td3_update_matches_torch_over_a_delayed_and_a_full_step():
+@pytest.mark.parametrize("dtype", DTYPES, ids=lambda d: np.dtype(d).name)
+def test_td3_update_matches_torch_over_a_delayed_and_a_full_step(dtype):
+    rel, tol = (1e-9, 1e-12) if dtype == np.float64 else TOL[dtype]["grad"]
     rng = np.random.default_rng(5)
-    actor = init_mlp(rng, OBS, HA, ACT)
-    c1 = init_mlp(rng, OBS + ACT, HC, 1)
-    c2 = init_mlp(rng, OBS + ACT, HC, 1)
-    nets = [actor, c1, c2, actor + 0.01, c1 - 0.01, c2 + 0.02]
+    actor = init_mlp(rng, OBS, HA, ACT, dtype)
+    c1 = init_mlp(rng, OBS + ACT, HC, 1, dtype)
+    c2 = init_mlp(rng, OBS + ACT, HC, 1, dtype)
+    c2 = init_mlp(rng, OBS + ACT, HC, 1, dtype)
+    nets = [actor, c1, c2, actor + dtype(0.01), c1 - dtype(0.01), c2 + dtype(0.02)]
     got = [x.copy() for x in nets]
     moments = [np.zeros_like(x) for x in (actor, actor, c1, c1, c2, c2)]
     p = [torch_mlp(x, *shape) for x, shape in zip(
@@ -60,27 +77,31 @@ def test_td3_update_matches_torch_over_a_delayed_and_a_full_step():
     acts = rng.uniform(LOW, HIGH, (n, ACT))
     rew = rng.standard_normal((n, 1))
     term = (rng.random((n, 1)) < 0.3).astype(np.float64)
+    obs, nxt, acts, rew, term = (x.astype(dtype) for x in (obs, nxt, acts, rew, term))
+    low, high = LOW.astype(dtype), HIGH.astype(dtype)
     for step, update_actor in ((1, False), (2, True)):
         idx = rng.integers(0, n, B)
         half = 0.5 * (HIGH - LOW)
         smoothing = np.clip(rng.standard_normal((B, ACT)) * 0.2, -0.5, 0.5) * half
+        smoothing = smoothing.astype(dtype)
         closs, aloss = kernels.td3_update(
             *got, *moments, step, 1, obs, acts, rew, nxt, term, idx, smoothing,
-            HA, HC, LOW, HIGH, 0.9, 0.01, 1e-3, 2e-3, update_actor,
+            HA, HC, low, high, 0.9, 0.01, 1e-3, 2e-3, update_actor,
         )  # fmt: skip
         tl, ta = _torch_td3_step(
             p, rew[idx], term[idx], obs[idx], acts[idx], nxt[idx], smoothing, opts,
             update_actor, 0.9, 0.01,
         )  # fmt: skip
-        assert closs == pytest.approx(tl, rel=1e-9)
+        assert closs == pytest.approx(tl, rel=rel)
         if update_actor:
-            assert aloss == pytest.approx(ta, rel=1e-9)
+            assert aloss == pytest.approx(ta, rel=rel)
         else:
             assert np.isnan(aloss)
             for mine, before in zip(got[3:], nets[3:], strict=True):  # no target moves yet
                 np.testing.assert_array_equal(mine, before)
         for mine, theirs in zip(got, p, strict=True):
-            np.testing.assert_allclose(mine, flat(theirs), rtol=1e-9, atol=1e-12)
+            assert mine.dtype == dtype
+            np.testing.assert_allclose(mine, flat(theirs), rtol=rel, atol=tol)
 
 
 def test_td3_learner_delays_the_actor_and_restores_exactly():

@@ -62,15 +62,20 @@ from amr_ray.learner.replay import ReplayBuffer
 CHECKPOINT_VERSION = 2
 
 
-def init_mlp(rng: np.random.Generator, n_in: int, n_hidden: int, n_out: int) -> np.ndarray:
-    """torch.nn.Linear's default init: every weight and bias ~ U(-1/sqrt(fan_in), +)."""
+def init_mlp(
+    rng: np.random.Generator, n_in: int, n_hidden: int, n_out: int, dtype: Any = np.float64
+) -> np.ndarray:
+    """torch.nn.Linear's default init: every weight and bias ~ U(-1/sqrt(fan_in), +).
+
+    Drawn in float64 whatever `dtype` (then rounded to it): the same seed starts a float32
+    and a float64 learner from the same weights, and draws the same numbers after them."""
     theta = np.empty(kernels.mlp_size(n_in, n_hidden, n_out))
     w1, b1, w2, b2 = kernels.unpack(theta, n_in, n_hidden, n_out)
     for w, b, fan_in in ((w1, b1, n_in), (w2, b2, n_hidden)):
         bound = 1.0 / math.sqrt(fan_in)
         w[:] = rng.uniform(-bound, bound, size=w.shape)
         b[:] = rng.uniform(-bound, bound, size=b.shape)
-    return theta
+    return theta.astype(dtype, copy=False)
 
 
 class DDPGAgent:
@@ -97,17 +102,20 @@ class DDPGAgent:
         # amr.freeze: inputs of the AMR at their running mean (learner/controls.py)
         self.frozen = FeatureFreeze(amr.freeze) if amr.freeze and genome is not None else None
         self.rng = rng
-        self.low = np.ascontiguousarray(low, dtype=np.float64)
-        self.high = np.ascontiguousarray(high, dtype=np.float64)
+        # agent.precision: the dtype of every array the kernels compute on (they compile
+        # once per dtype); observations are converted to it as they arrive (AgentRun)
+        self.dtype = np.dtype(cfg.precision)
+        self.low = np.ascontiguousarray(low, dtype=self.dtype)
+        self.high = np.ascontiguousarray(high, dtype=self.dtype)
         act_dim = self.low.shape[0]
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.actor = init_mlp(rng, obs_dim, cfg.actor_hidden, act_dim)
-        self.critic = init_mlp(rng, obs_dim + act_dim, cfg.critic_hidden, 1)
+        self.actor = init_mlp(rng, obs_dim, cfg.actor_hidden, act_dim, self.dtype)
+        self.critic = init_mlp(rng, obs_dim + act_dim, cfg.critic_hidden, 1, self.dtype)
         self.actor_target = self.actor.copy()
         self.critic_target = self.critic.copy()
         nets = ["actor", "critic"]
         if cfg.algorithm == "td3":  # the second critic, drawn after the first (fixed order)
-            self.critic2 = init_mlp(rng, obs_dim + act_dim, cfg.critic_hidden, 1)
+            self.critic2 = init_mlp(rng, obs_dim + act_dim, cfg.critic_hidden, 1, self.dtype)
             self.critic2_target = self.critic2.copy()
             nets.append("critic2")
         self.nets = tuple(nets)
@@ -120,7 +128,7 @@ class DDPGAgent:
         self.updates = 0
         self.actor_updates = 0  # TD3's delayed policy updates (DDPG: = updates)
         self.first_update_wall: float | None = None  # time.time() when the first update ended
-        self.replay = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
+        self.replay = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim, self.dtype)
 
     def act(self, s: np.ndarray, sigma: float) -> np.ndarray:
         noise = sigma * self.rng.standard_normal(self.low.shape[0])
@@ -195,6 +203,7 @@ class DDPGAgent:
         half = 0.5 * (self.high - self.low)
         eps = self.rng.standard_normal((cfg.batch_size, self.act_dim)) * cfg.target_noise
         smoothing = np.clip(eps, -cfg.target_noise_clip, cfg.target_noise_clip) * half
+        smoothing = np.asarray(smoothing, dtype=self.dtype)  # float64: the same array
         update_actor = self.updates % cfg.policy_delay == 0
         if update_actor:
             self.actor_updates += 1
@@ -346,7 +355,8 @@ class AgentRun:
         sigma = first_sigma = noise_sigma(cfg, e, agent.updates)
         scale = cfg.reward_scale
         obs, _ = env.reset(seed=episode_seed(self.seed, e))
-        s = np.asarray(obs, dtype=np.float64).ravel()
+        dtype = agent.dtype  # the learner's precision: every row it stores and computes on
+        s = np.asarray(obs, dtype=dtype).ravel()
         ret = aug_ret = abs_aug = closs = aloss = 0.0
         steps = updates = actor_updates = 0
         while True:
@@ -356,7 +366,7 @@ class AgentRun:
             obs, r, terminated, truncated, _ = env.step(a)
             r = float(r)
             r_s = r * scale  # what the agent sees (exact at 1.0); the score stays r
-            s2 = np.asarray(obs, dtype=np.float64).ravel()
+            s2 = np.asarray(obs, dtype=dtype).ravel()
             aug = agent.remember(s, a, r_s, s2, terminated)
             ret += r
             aug_ret += agent.stored_reward(r_s, aug)
@@ -473,6 +483,7 @@ class AgentRun:
             "control": None if agent.control is None else agent.control.to_dict(),
             "freeze": [] if agent.frozen is None else agent.frozen.frozen.tolist(),
             "algorithm": self.cfg.algorithm,
+            "precision": self.cfg.precision,
         }
 
     def state_dict(self) -> dict[str, Any]:
@@ -493,6 +504,7 @@ class AgentRun:
         changed."""
         want = self._identity()
         got = {**{k: state[k] for k in want if k in state}, "version": state.get("version", 1)}
+        got.setdefault("precision", "float64")  # a checkpoint from before agent.precision
         diff = [f"{k} {got[k]!r} (expected {v!r})" for k, v in want.items() if got.get(k, v) != v]
         if diff:
             raise ValueError("checkpoint does not fit this agent: " + ", ".join(diff))

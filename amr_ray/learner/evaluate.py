@@ -137,7 +137,7 @@ def policy_episode(
     zero = np.zeros(low.shape[0])  # sigma = 0: the noise term of DDPGAgent.act, drawn as 0
     half, mid = (high - low) / 2.0, (high + low) / 2.0
     obs, _ = env.reset(seed=seed)
-    s0 = s = np.asarray(obs, dtype=np.float64).ravel()
+    s0 = s = np.asarray(obs, dtype=actor.dtype).ravel()  # the learner's precision
     ret = disc = 0.0
     discount = 1.0
     steps = saturated = 0
@@ -151,7 +151,7 @@ def policy_episode(
         steps += 1
         if terminated or truncated:
             return PolicyEpisode(s0, ret, steps, disc, saturated / (steps * low.shape[0]))
-        s = np.asarray(obs, dtype=np.float64).ravel()
+        s = np.asarray(obs, dtype=actor.dtype).ravel()
 
 
 def evaluate(

@@ -22,12 +22,15 @@ from typing import ClassVar
 import numba as nb
 from numba.core import caching
 from numba.core import config as nb_config
+from numba.extending import overload
 
 from amr_ray.learner import compile_cache
 from amr_ray.learner.compile_cache import cache_dir, source_digest
 
-__all__ = ["cache_dir", "entry", "helper", "inlined", "source_digest"]
+__all__ = ["cache_dir", "entry", "helper", "inlined", "like", "source_digest"]
 
+# No fastmath: it lets LLVM reassociate sums, and every sum here has one fixed order, so a
+# float64 run stays bit for bit what it was (and float32 and float64 run the same code).
 _FLAGS = {"fastmath": False, "error_model": "numpy"}
 
 
@@ -109,3 +112,21 @@ helper = nb.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **_FLAGS)
 # A few lines of calls: copied into each caller's numba IR, so no library of its own is
 # optimised and emitted. (Inlining large bodies this way compiles much slower than `helper`.)
 inlined = nb.njit(inline="always", **_FLAGS)
+
+
+def like(x, arr):
+    """`x` as a scalar of `arr`'s dtype (or of the scalar `arr`'s type), in compiled code.
+
+    Why: a kernel compiles once per dtype (agent.precision), and a Python float literal is
+    float64 in numba, so `u + 1.0` on float32 data would compute in float64 and convert back
+    on every element (and stop the loop vectorising 8-wide). At float64 `like(1.0, u)` is
+    1.0 itself: the float64 kernels do exactly the arithmetic they did with literals."""
+    return x
+
+
+@overload(like, jit_options={"no_cpython_wrapper": True})
+def _like(x, arr):
+    from numba import types
+
+    dtype = arr.dtype if isinstance(arr, types.Array) else arr  # an array or a scalar
+    return lambda x, arr: dtype(x)

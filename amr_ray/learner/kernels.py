@@ -1,29 +1,39 @@
-"""The DDPG math as numba-compiled kernels over flat float64 parameter vectors.
+"""The DDPG math as numba-compiled kernels over flat parameter vectors, in float32 or
+float64 (agent.precision: each kernel compiles once per dtype; `jit.like` gives literals the
+data's dtype).
 
 Why not torch: the paper's networks are tiny (30 and 50 hidden units, batch 32), so an eager
 torch update is ~40 small ops at several microseconds of dispatch each, and the learner, not
 the simulator, dominates the run. Here every update is one call into compiled code, and
-`tests/test_kernels.py` checks every gradient and the Adam step against torch autograd.
+`tests/test_kernels.py` checks every gradient and the Adam step against torch autograd (in
+both dtypes).
 
 Layout of a one-hidden-layer MLP `n_in -> n_hidden -> n_out` in its flat vector `theta`:
 `W1 (n_in, n_hidden) | b1 (n_hidden) | W2 (n_hidden, n_out) | b2 (n_out)`, so a layer is
 `x @ W + b` on row-vector batches. The critic's input is x = [s, a]: the first obs rows of
 its W1 take s, the rest take a.
 
+Inside the kernels a batch is held transposed (`*_t`: one row per feature or unit, one
+column per batch row; `_xw_acc` says why): the forward passes vectorise along the batch.
+Every sum adds its terms in one fixed order (no fastmath, which would let LLVM reorder
+them), the same order as the row-at-a-time float64 kernels this layout replaced: at float64
+a run is the same bit for bit.
+
 Written to compile in a few seconds on a fresh worker (see `jit.py`): the matrix products
-are explicit loops, one batch row at a time (numba's `@` goes through BLAS wrappers whose
-shape checks and error messages took most of the ~25 s the array-expression version of this
-file needed), and the call graph is shallow: the entry points Python calls (`explore`,
-`act`, `replay_update`; `amr.transition_augmentation`) call the forward and backward passes,
-which call only `_unpack`. numba optimises and emits each function together with everything
-it calls, so every level of calls would compile the levels below it again.
+are explicit loops (numba's `@` goes through BLAS wrappers whose shape checks and error
+messages took most of the ~25 s the array-expression version of this file needed), and the
+call graph is shallow: the entry points Python calls (`explore`, `act`, `replay_update`;
+`amr.transition_augmentation`) call the forward and backward passes (the updates through
+`_critic_step` / `_actor_step`), which call only small helpers. numba optimises and emits
+each function together with everything it calls, so every level of calls would compile the
+levels below it again.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from amr_ray.learner.jit import entry, helper, inlined
+from amr_ray.learner.jit import entry, helper, inlined, like
 
 ADAM_BETA1 = 0.9
 ADAM_BETA2 = 0.999
@@ -60,63 +70,69 @@ def _unpack(theta, n_in, n_hidden, n_out):
 @helper
 def _relu(z):
     """max(z, 0), NaN kept (as np.maximum)."""
-    return 0.0 if z <= 0.0 else z
+    zero = like(0.0, z)
+    return zero if z <= zero else z
 
 
 # -- the two matrix products that carry the work, unrolled by 4 ------------------------------
+# Layout: a batch of vectors is held transposed, one row per feature and one column per batch
+# row (`x_t` is (features, B)), so that the forward passes' inner loops run along the batch:
+# contiguous, a multiple of the vector width at the paper's B = 32, and with no sums across
+# the loop (each batch row's sums are independent), so they vectorise. The weight gradients
+# sum over the batch; their inner loops run along a layer's units instead (`d` row-major).
 @helper
-def _xw_acc(z, x, w):
-    """z += x @ W for z (B, nh), x (B, k) and W (k, nh) flat.
+def _xw_acc(z_t, x_t, w):
+    """z_t += (x @ W).T for z_t (nh, B), x_t (k, B) and W (k, nh) flat.
 
     Four rows of W per pass over z (then two, then one): a quarter of the loads and stores of
-    z a plain loop needs.
-    """
-    n, k = x.shape
-    nh = z.shape[1]
+    z a plain loop needs. Each z[j, i] adds its terms in this order whatever the loop order:
+    the float64 results are those of the row-at-a-time kernels this replaced, bit for bit."""
+    k, n = x_t.shape
+    nh = z_t.shape[0]
     p = 0
     while p + 4 <= k:
-        o0 = p * nh
-        o1 = o0 + nh
-        o2 = o1 + nh
-        o3 = o2 + nh
-        for i in range(n):
-            x0, x1, x2, x3 = x[i, p], x[i, p + 1], x[i, p + 2], x[i, p + 3]
-            for j in range(nh):
-                z[i, j] += x0 * w[o0 + j] + x1 * w[o1 + j] + x2 * w[o2 + j] + x3 * w[o3 + j]
+        x0, x1, x2, x3 = x_t[p], x_t[p + 1], x_t[p + 2], x_t[p + 3]
+        for j in range(nh):
+            w0, w1 = w[p * nh + j], w[(p + 1) * nh + j]
+            w2, w3 = w[(p + 2) * nh + j], w[(p + 3) * nh + j]
+            zj = z_t[j]
+            for i in range(n):
+                zj[i] += x0[i] * w0 + x1[i] * w1 + x2[i] * w2 + x3[i] * w3
         p += 4
     if p + 2 <= k:
-        o0 = p * nh
-        o1 = o0 + nh
-        for i in range(n):
-            x0, x1 = x[i, p], x[i, p + 1]
-            for j in range(nh):
-                z[i, j] += x0 * w[o0 + j] + x1 * w[o1 + j]
+        x0, x1 = x_t[p], x_t[p + 1]
+        for j in range(nh):
+            w0, w1 = w[p * nh + j], w[(p + 1) * nh + j]
+            zj = z_t[j]
+            for i in range(n):
+                zj[i] += x0[i] * w0 + x1[i] * w1
         p += 2
     if p < k:
-        o0 = p * nh
-        for i in range(n):
-            x0 = x[i, p]
-            for j in range(nh):
-                z[i, j] += x0 * w[o0 + j]
+        x0 = x_t[p]
+        for j in range(nh):
+            w0 = w[p * nh + j]
+            zj = z_t[j]
+            for i in range(n):
+                zj[i] += x0[i] * w0
 
 
 @helper
-def _xtd_acc(g, x, d):
-    """G += x.T @ d for x (B, k), d (B, nh) and the first k rows of a flat G (rows of nh).
-
-    Four batch rows per pass over a row of G (as `_xw_acc`)."""
-    n, k = x.shape
+def _xtd_acc(g, x_t, d):
+    """G += x.T @ d for x_t (k, B) (x transposed), d (B, nh) and the first k rows of a flat G
+    (rows of nh). Four batch rows per pass over a row of G (as `_xw_acc`)."""
+    k, n = x_t.shape
     nh = d.shape[1]
     for p in range(k):
         o = p * nh
+        xp = x_t[p]
         i = 0
         while i + 4 <= n:
-            x0, x1, x2, x3 = x[i, p], x[i + 1, p], x[i + 2, p], x[i + 3, p]
+            x0, x1, x2, x3 = xp[i], xp[i + 1], xp[i + 2], xp[i + 3]
             for j in range(nh):
                 g[o + j] += x0 * d[i, j] + x1 * d[i + 1, j] + x2 * d[i + 2, j] + x3 * d[i + 3, j]
             i += 4
         while i < n:
-            x0 = x[i, p]
+            x0 = xp[i]
             for j in range(nh):
                 g[o + j] += x0 * d[i, j]
             i += 1
@@ -124,192 +140,244 @@ def _xtd_acc(g, x, d):
 
 # -- forward passes ----------------------------------------------------------------------------
 @helper
-def _actor_forward(theta, s, n_hidden, low, high):
-    """mu(s) for a batch s (B, obs). Returns (z1, h, u, a):
+def _actor_forward(theta, s_t, n_hidden, low, high):
+    """mu(s) for a batch s_t (obs, B), transposed. Returns (z1_t, h_t, u_t, a_t), transposed:
     z1 = s W1 + b1, h = relu(z1), u = tanh(h W2 + b2), a = low + (u + 1) (high - low) / 2."""
-    n, n_obs = s.shape
+    n_obs, n = s_t.shape
     n_act = low.shape[0]
+    dt = theta.dtype
     w1, b1, w2, b2 = _unpack(theta, n_obs, n_hidden, n_act)
-    z1 = np.empty((n, n_hidden))
-    h = np.empty((n, n_hidden))
-    u = np.empty((n, n_act))
-    a = np.empty((n, n_act))
-    for i in range(n):
-        for j in range(n_hidden):
-            z1[i, j] = b1[j]
-    _xw_acc(z1, s, w1)
-    for i in range(n):
-        for j in range(n_hidden):
-            h[i, j] = _relu(z1[i, j])
-        for k in range(n_act):
-            acc = b2[k]
-            for j in range(n_hidden):
-                acc += h[i, j] * w2[j * n_act + k]
-            u[i, k] = np.tanh(acc)
-            a[i, k] = low[k] + (u[i, k] + 1.0) * (0.5 * (high[k] - low[k]))
-    return z1, h, u, a
+    z1_t = np.empty((n_hidden, n), dt)
+    h_t = np.empty((n_hidden, n), dt)
+    u_t = np.empty((n_act, n), dt)
+    a_t = np.empty((n_act, n), dt)
+    for j in range(n_hidden):
+        for i in range(n):
+            z1_t[j, i] = b1[j]
+    _xw_acc(z1_t, s_t, w1)
+    for j in range(n_hidden):
+        for i in range(n):
+            h_t[j, i] = _relu(z1_t[j, i])
+    one, half = like(1.0, theta), like(0.5, theta)
+    for k in range(n_act):
+        uk = u_t[k]
+        for i in range(n):
+            uk[i] = b2[k]
+        for j in range(n_hidden):  # sum_j h[:, j] W2[j, k] from b2[k], in j order
+            w = w2[j * n_act + k]
+            hj = h_t[j]
+            for i in range(n):
+                uk[i] += hj[i] * w
+        scale = half * (high[k] - low[k])
+        for i in range(n):
+            uk[i] = np.tanh(uk[i])
+            a_t[k, i] = low[k] + (uk[i] + one) * scale
+    return z1_t, h_t, u_t, a_t
 
 
 @helper
-def _critic_forward(theta, s, a, n_hidden):
-    """Q([s, a]) for a batch of s (B, obs) and a (B, act). Returns (z, h, q), q (B, 1):
-    z = [s, a] W1 + b1, h = relu(z), q = h W2 + b2."""
-    n, n_obs = s.shape
-    n_act = a.shape[1]
-    w1, b1, w2, b2 = _unpack(theta, n_obs + n_act, n_hidden, np.int64(1))
-    x = np.empty((n, n_obs + n_act))  # [s, a]: one pass of _xw_acc over z, not two
-    z = np.empty((n, n_hidden))
-    h = np.empty((n, n_hidden))
-    q = np.empty((n, 1))
+def _stack(s_t, a_t):
+    """The critic's input x_t = [s, a] (obs + act, B) of s_t (obs, B) and a_t (act, B)."""
+    n_obs = s_t.shape[0]
+    x_t = np.empty((n_obs + a_t.shape[0], s_t.shape[1]), s_t.dtype)
+    x_t[:n_obs] = s_t
+    x_t[n_obs:] = a_t
+    return x_t
+
+
+@helper
+def _critic_forward(theta, x_t, n_hidden):
+    """Q(x) for a batch x_t = [s, a] (obs + act, B), transposed. Returns (z_t, h_t, q),
+    q (B,): z = x W1 + b1, h = relu(z), q = h W2 + b2."""
+    n_in, n = x_t.shape
+    dt = theta.dtype
+    w1, b1, w2, b2 = _unpack(theta, n_in, n_hidden, np.int64(1))
+    z_t = np.empty((n_hidden, n), dt)
+    h_t = np.empty((n_hidden, n), dt)
+    q = np.empty(n, dt)
+    for j in range(n_hidden):
+        for i in range(n):
+            z_t[j, i] = b1[j]
+    _xw_acc(z_t, x_t, w1)
     for i in range(n):
-        for p in range(n_obs):
-            x[i, p] = s[i, p]
-        for p in range(n_act):
-            x[i, n_obs + p] = a[i, p]
-        for j in range(n_hidden):
-            z[i, j] = b1[j]
-    _xw_acc(z, x, w1)
-    for i in range(n):
-        acc = b2[0]
-        for j in range(n_hidden):
-            h[i, j] = _relu(z[i, j])
-            acc += h[i, j] * w2[j]
-        q[i, 0] = acc
-    return z, h, q
+        q[i] = b2[0]
+    for j in range(n_hidden):  # sum_j h[:, j] W2[j] from b2, in j order
+        w = w2[j]
+        for i in range(n):
+            h_t[j, i] = _relu(z_t[j, i])
+            q[i] += h_t[j, i] * w
+    return z_t, h_t, q
+
+
+@helper
+def _column(v):
+    """A vector as a batch of one, transposed: (len, 1), the same memory."""
+    return v.reshape((v.shape[0], 1))
 
 
 @inlined
 def _td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma):
-    s2b = s2.reshape((1, s2.shape[0]))
+    s2b = _column(s2)
     a2 = _actor_forward(actor_t, s2b, ha, low, high)[3]
-    q2 = _critic_forward(critic_t, s2b, a2, hc)[2][0, 0]
-    q = _critic_forward(critic, s.reshape((1, s.shape[0])), a.reshape((1, a.shape[0])), hc)[2]
-    return r + gamma * (1.0 - terminated) * q2 - q[0, 0]
+    q2 = _critic_forward(critic_t, _stack(s2b, a2), hc)[2][0]
+    q = _critic_forward(critic, _stack(_column(s), _column(a)), hc)[2][0]
+    return r + gamma * (1.0 - terminated) * q2 - q
 
 
 # -- backward passes -----------------------------------------------------------------------------
 @helper
-def _critic_backward(critic, s, a, z, h, q, y, hc):
+def _critic_backward(critic, x_t, z_t, h_t, q, y, hc):
     """Gradient of L = mean((q - y)^2) w.r.t. the flat critic vector, and L, given the forward
-    pass (z, h, q) of [s, a]. Per row: dq = 2 (q - y) / B, dW2 = h^T dq, db2 = dq,
-    dz = dq W2^T * (z > 0), dW1 = [s, a]^T dz, db1 = dz."""
-    n, n_obs = s.shape
-    n_act = a.shape[1]
-    w2 = _unpack(critic, n_obs + n_act, hc, np.int64(1))[2]
-    grad = np.zeros(critic.shape[0])
-    g_w1, g_b1, g_w2, g_b2 = _unpack(grad, n_obs + n_act, hc, np.int64(1))
-    dz = np.empty((n, hc))
-    loss = 0.0
-    for i in range(n):
-        err = q[i, 0] - y[i, 0]
+    pass (z_t, h_t, q) of x_t = [s, a] (transposed). Per row: dq = 2 (q - y) / B,
+    dW2 = h^T dq, db2 = dq, dz = dq W2^T * (z > 0), dW1 = [s, a]^T dz, db1 = dz."""
+    n_in, n = x_t.shape
+    w2 = _unpack(critic, n_in, hc, np.int64(1))[2]
+    grad = np.zeros(critic.shape[0], critic.dtype)
+    g_w1, g_b1, g_w2, g_b2 = _unpack(grad, n_in, hc, np.int64(1))
+    dz = np.empty((n, hc), critic.dtype)  # row-major: _xtd_acc's loop runs along the units
+    zero = like(0.0, critic)
+    scale = like(2.0 / n, critic)
+    loss = zero
+    for i in range(n):  # the sums over the batch, in batch order
+        err = q[i] - y[i]
         loss += err * err
-        dq = err * (2.0 / n)
+        dq = err * scale
         g_b2[0] += dq
         for j in range(hc):
-            g_w2[j] += h[i, j] * dq
-            dz[i, j] = dq * w2[j] if z[i, j] > 0.0 else 0.0
+            g_w2[j] += h_t[j, i] * dq
+            dz[i, j] = dq * w2[j] if z_t[j, i] > zero else zero
             g_b1[j] += dz[i, j]
-    _xtd_acc(g_w1, s, dz)
-    _xtd_acc(g_w1[n_obs * hc :], a, dz)
-    return grad, loss / n
+    _xtd_acc(g_w1, x_t, dz)
+    return grad, loss / like(n, critic)
 
 
 @helper
-def _actor_backward(actor, critic, s, z1, h, u, z, q, ha, hc, low, high):
+def _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, q, ha, hc, low, high):
     """Gradient of J = -mean(Q(s, mu(s))) w.r.t. the flat actor vector, and J, given the
-    actor's forward pass (z1, h, u) of s and the critic's (z, q) of [s, mu(s)]. Per row:
-    dq = -1/B, dzc = dq W2c^T * (z > 0), da = dzc W1c[act rows]^T,
-    du = da (high - low) / 2 (1 - u^2), dW2 = h^T du, db2 = du,
+    actor's forward pass (z1_t, h_t, u_t) of s_t and the critic's (zc_t, q) of [s, mu(s)]
+    (all transposed). Per row: dq = -1/B, dzc = dq W2c^T * (z > 0),
+    da = dzc W1c[act rows]^T, du = da (high - low) / 2 (1 - u^2), dW2 = h^T du, db2 = du,
     dz1 = du W2^T * (z1 > 0), dW1 = s^T dz1, db1 = dz1."""
-    n, n_obs = s.shape
+    n_obs, n = s_t.shape
     n_act = low.shape[0]
+    dt = actor.dtype
     cw1, _, cw2, _ = _unpack(critic, n_obs + n_act, hc, np.int64(1))
     w2 = _unpack(actor, n_obs, ha, n_act)[2]
-    grad = np.zeros(actor.shape[0])
+    grad = np.zeros(actor.shape[0], dt)
     g_w1, g_b1, g_w2, g_b2 = _unpack(grad, n_obs, ha, n_act)
-    dq = -1.0 / n
-    dzc = np.empty(hc)
-    du = np.empty(n_act)
-    dz1 = np.empty((n, ha))
-    q_sum = 0.0
-    for i in range(n):
-        q_sum += q[i, 0]
+    zero, one, half = like(0.0, actor), like(1.0, actor), like(0.5, actor)
+    dq = like(-1.0 / n, actor)
+    # da and du for all rows at once, along the batch (sums over units, in unit order)
+    du_t = np.empty((n_act, n), dt)
+    for k in range(n_act):
+        dk = du_t[k]
+        for i in range(n):
+            dk[i] = zero
         for j in range(hc):
-            dzc[j] = dq * cw2[j] if z[i, j] > 0.0 else 0.0
+            w = dq * cw2[j]
+            c = cw1[(n_obs + k) * hc + j]
+            zj = zc_t[j]
+            for i in range(n):
+                dk[i] += (w if zj[i] > zero else zero) * c
+        scale = half * (high[k] - low[k])
+        uk = u_t[k]
+        for i in range(n):
+            dk[i] = dk[i] * scale * (one - uk[i] * uk[i])
+    dz1 = np.empty((n, ha), dt)  # row-major, for _xtd_acc
+    q_sum = zero
+    for i in range(n):  # the sums over the batch, in batch order
+        q_sum += q[i]
         for k in range(n_act):
-            da = 0.0
-            for j in range(hc):
-                da += dzc[j] * cw1[(n_obs + k) * hc + j]
-            du[k] = da * (0.5 * (high[k] - low[k])) * (1.0 - u[i, k] * u[i, k])
-            g_b2[k] += du[k]
+            g_b2[k] += du_t[k, i]
         for j in range(ha):
-            d = 0.0
+            d = zero
             for k in range(n_act):
-                g_w2[j * n_act + k] += h[i, j] * du[k]
-                d += du[k] * w2[j * n_act + k]
-            dz1[i, j] = d if z1[i, j] > 0.0 else 0.0
+                g_w2[j * n_act + k] += h_t[j, i] * du_t[k, i]
+                d += du_t[k, i] * w2[j * n_act + k]
+            dz1[i, j] = d if z1_t[j, i] > zero else zero
             g_b1[j] += dz1[i, j]
-    _xtd_acc(g_w1, s, dz1)
-    return grad, -q_sum / n
+    _xtd_acc(g_w1, s_t, dz1)
+    return grad, -q_sum / like(n, actor)
 
 
 # -- optimiser -------------------------------------------------------------------------------------
 @helper
 def _adam_step(theta, grad, m, v, step, lr):
+    # the bias corrections in float64 (as torch, which computes them as Python floats), then
+    # in theta's dtype
     bias1 = 1.0 - ADAM_BETA1**step
     bias2_sqrt = np.sqrt(1.0 - ADAM_BETA2**step)
+    beta1, beta2 = like(ADAM_BETA1, theta), like(ADAM_BETA2, theta)
+    c1, c2 = like(1.0 - ADAM_BETA1, theta), like(1.0 - ADAM_BETA2, theta)
+    step_size, b2_sqrt, eps = (
+        like(lr / bias1, theta),
+        like(bias2_sqrt, theta),
+        like(ADAM_EPS, theta),
+    )
     for i in range(theta.shape[0]):
         g = grad[i]
-        m[i] = m[i] * ADAM_BETA1 + (1.0 - ADAM_BETA1) * g
-        v[i] = v[i] * ADAM_BETA2 + (1.0 - ADAM_BETA2) * g * g
-        theta[i] -= (lr / bias1) * m[i] / (np.sqrt(v[i]) / bias2_sqrt + ADAM_EPS)
+        m[i] = m[i] * beta1 + c1 * g
+        v[i] = v[i] * beta2 + c2 * g * g
+        theta[i] -= step_size * m[i] / (np.sqrt(v[i]) / b2_sqrt + eps)
 
 
 @helper
 def _soft_update(target, source, tau):
+    keep, take = like(1.0 - tau, target), like(tau, target)
     for i in range(target.shape[0]):
-        target[i] = target[i] * (1.0 - tau) + tau * source[i]
+        target[i] = target[i] * keep + take * source[i]
 
 
 @helper
 def _gather(obs, actions, next_obs, idx):
-    """The minibatch (s, a, s') of the replay rows `idx`, as new contiguous arrays."""
+    """The minibatch (s, a, s') of the replay rows `idx`, transposed: s_t (obs, B) etc."""
     n = idx.shape[0]
-    s = np.empty((n, obs.shape[1]))
-    a = np.empty((n, actions.shape[1]))
-    s2 = np.empty((n, next_obs.shape[1]))
+    s_t = np.empty((obs.shape[1], n), obs.dtype)
+    a_t = np.empty((actions.shape[1], n), actions.dtype)
+    s2_t = np.empty((next_obs.shape[1], n), next_obs.dtype)
     for i in range(n):
         for p in range(obs.shape[1]):
-            s[i, p] = obs[idx[i], p]
-            s2[i, p] = next_obs[idx[i], p]
+            s_t[p, i] = obs[idx[i], p]
+            s2_t[p, i] = next_obs[idx[i], p]
         for k in range(actions.shape[1]):
-            a[i, k] = actions[idx[i], k]
-    return s, a, s2
+            a_t[k, i] = actions[idx[i], k]
+    return s_t, a_t, s2_t
+
+
+@helper
+def _rows(x_t):
+    """A transposed batch back to rows (B, features), for callers outside the kernels."""
+    return np.ascontiguousarray(x_t.T)
 
 
 # -- entry points (what Python calls) ---------------------------------------------------------
 @entry
 def actor_forward(theta, s, n_hidden, low, high):
-    """mu(s) for a batch s (B, obs): tanh output scaled to [low, high]. Returns (z1, h, u, a)."""
-    return _actor_forward(theta, s, n_hidden, low, high)
+    """mu(s) for a batch s (B, obs): tanh output scaled to [low, high]. Returns (z1, h, u, a),
+    each (B, .)."""
+    z1_t, h_t, u_t, a_t = _actor_forward(theta, _rows(s), n_hidden, low, high)
+    return _rows(z1_t), _rows(h_t), _rows(u_t), _rows(a_t)
 
 
 @entry
 def critic_forward(theta, x, n_hidden):
     """Q(x) for x = [s, a] (B, obs+act). Returns (z, h, q) with q (B, 1)."""
-    return _critic_forward(theta, x, np.empty((x.shape[0], 0)), n_hidden)
+    z_t, h_t, q = _critic_forward(theta, _rows(x), n_hidden)
+    return _rows(z_t), _rows(h_t), q.reshape((q.shape[0], 1))
 
 
 @entry
 def act(theta, obs, n_hidden, low, high):
     """The deterministic action mu(s) for one observation."""
-    return _actor_forward(theta, obs.reshape((1, obs.shape[0])), n_hidden, low, high)[3][0]
+    a_t = _actor_forward(theta, _column(obs), n_hidden, low, high)[3]
+    return a_t.reshape(a_t.shape[0])
 
 
 @entry
 def explore(theta, obs, noise, n_hidden, low, high):
     """clip(mu(s) + noise, low, high) for one observation."""
-    a = _actor_forward(theta, obs.reshape((1, obs.shape[0])), n_hidden, low, high)[3][0]
+    a_t = _actor_forward(theta, _column(obs), n_hidden, low, high)[3]
+    a = a_t.reshape(a_t.shape[0])
     for k in range(a.shape[0]):  # NaN stays NaN, as with np.minimum/np.maximum
         a[k] += noise[k]
         if a[k] < low[k]:
@@ -327,18 +395,19 @@ def td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, hi
 
 @entry
 def critic_grad(critic, x, y, hc):
-    """Gradient of L = mean((Q(x) - y)^2) w.r.t. the flat critic vector, and L."""
-    none = np.empty((x.shape[0], 0))
-    z, h, q = _critic_forward(critic, x, none, hc)
-    return _critic_backward(critic, x, none, z, h, q, y, hc)
+    """Gradient of L = mean((Q(x) - y)^2) w.r.t. the flat critic vector, and L; y (B, 1)."""
+    x_t = _rows(x)
+    z_t, h_t, q = _critic_forward(critic, x_t, hc)
+    return _critic_backward(critic, x_t, z_t, h_t, q, y.reshape(y.shape[0]), hc)
 
 
 @entry
 def actor_grad(actor, critic, s, ha, hc, low, high):
     """Gradient of J = -mean(Q(s, mu(s))) w.r.t. the flat actor vector, and J."""
-    z1, h, u, a = _actor_forward(actor, s, ha, low, high)
-    z, _, q = _critic_forward(critic, s, a, hc)
-    return _actor_backward(actor, critic, s, z1, h, u, z, q, ha, hc, low, high)
+    s_t = _rows(s)
+    z1_t, h_t, u_t, a_t = _actor_forward(actor, s_t, ha, low, high)
+    zc_t, _, q = _critic_forward(critic, _stack(s_t, a_t), hc)
+    return _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, q, ha, hc, low, high)
 
 
 @entry
@@ -353,6 +422,36 @@ def soft_update(target, source, tau):
     _soft_update(target, source, tau)
 
 
+@helper
+def _targets(rewards, terminated, idx, q_next, gamma):
+    """y = r' + gamma (1 - terminated) q_next for the replay rows `idx`."""
+    n = idx.shape[0]
+    y = np.empty(n, q_next.dtype)
+    g, one = like(gamma, q_next), like(1.0, q_next)
+    for i in range(n):
+        y[i] = rewards[idx[i], 0] + g * (one - terminated[idx[i], 0]) * q_next[i]
+    return y
+
+
+@helper
+def _critic_step(critic, m, v, step, lr, x_t, y, hc):
+    """The critic's Adam step on mean (y - Q(x))^2; returns the loss."""
+    z_t, h_t, q = _critic_forward(critic, x_t, hc)
+    grad, loss = _critic_backward(critic, x_t, z_t, h_t, q, y, hc)
+    _adam_step(critic, grad, m, v, step, lr)
+    return loss
+
+
+@helper
+def _actor_step(actor, critic, m, v, step, lr, s_t, ha, hc, low, high):
+    """The actor's Adam step on -mean Q(s, mu(s)) (with `critic` as it is now); returns -J."""
+    z1_t, h_t, u_t, mu_t = _actor_forward(actor, s_t, ha, low, high)
+    zc_t, _, qc = _critic_forward(critic, _stack(s_t, mu_t), hc)
+    grad, loss = _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, qc, ha, hc, low, high)
+    _adam_step(actor, grad, m, v, step, lr)
+    return loss
+
+
 @entry
 def replay_update(
     actor, critic, actor_t, critic_t,
@@ -363,24 +462,17 @@ def replay_update(
     """One DDPG update (Algorithm 1) on the replay rows `idx`: critic, then actor, then both
     targets. `rewards` holds the (augmented) reward r', `rewards` and `terminated` are (N, 1).
     Returns (critic_loss, actor_loss)."""
-    n = idx.shape[0]
-    s, a, s2 = _gather(obs, actions, next_obs, idx)
-
+    s_t, a_t, s2_t = _gather(obs, actions, next_obs, idx)
     # y = r' + gamma (1 - terminated) Q'(s', mu'(s'))
-    a2 = _actor_forward(actor_t, s2, ha, low, high)[3]
-    q2 = _critic_forward(critic_t, s2, a2, hc)[2]
-    y = np.empty((n, 1))
-    for i in range(n):
-        y[i, 0] = rewards[idx[i], 0] + gamma * (1.0 - terminated[idx[i], 0]) * q2[i, 0]
+    a2_t = _actor_forward(actor_t, s2_t, ha, low, high)[3]
+    q2 = _critic_forward(critic_t, _stack(s2_t, a2_t), hc)[2]
+    y = _targets(rewards, terminated, idx, q2, gamma)
     # critic: Adam step on mean (y - Q(s, a))^2
-    z, h, q = _critic_forward(critic, s, a, hc)
-    g_critic, critic_loss = _critic_backward(critic, s, a, z, h, q, y, hc)
-    _adam_step(critic, g_critic, m_critic, v_critic, step, critic_lr)
+    critic_loss = _critic_step(critic, m_critic, v_critic, step, critic_lr, _stack(s_t, a_t), y, hc)
     # actor: Adam step on -mean Q(s, mu(s)), with the critic just updated
-    z1, h1, u, mu = _actor_forward(actor, s, ha, low, high)
-    zc, _, qc = _critic_forward(critic, s, mu, hc)
-    g_actor, actor_loss = _actor_backward(actor, critic, s, z1, h1, u, zc, qc, ha, hc, low, high)
-    _adam_step(actor, g_actor, m_actor, v_actor, step, actor_lr)
+    actor_loss = _actor_step(
+        actor, critic, m_actor, v_actor, step, actor_lr, s_t, ha, hc, low, high
+    )
     # targets
     _soft_update(critic_t, critic, tau)
     _soft_update(actor_t, actor, tau)
@@ -421,33 +513,27 @@ def td3_update(
     when it was not updated.
     """
     n = idx.shape[0]
-    s, a, s2 = _gather(obs, actions, next_obs, idx)
+    s_t, a_t, s2_t = _gather(obs, actions, next_obs, idx)
 
-    a2 = _actor_forward(actor_t, s2, ha, low, high)[3]
+    a2_t = _actor_forward(actor_t, s2_t, ha, low, high)[3]
+    for k in range(a2_t.shape[0]):
+        for i in range(n):
+            x = a2_t[k, i] + smoothing[i, k]
+            a2_t[k, i] = low[k] if x < low[k] else (high[k] if x > high[k] else x)
+    x2_t = _stack(s2_t, a2_t)
+    q1t = _critic_forward(critic1_t, x2_t, hc)[2]
+    q2t = _critic_forward(critic2_t, x2_t, hc)[2]
     for i in range(n):
-        for k in range(a2.shape[1]):
-            x = a2[i, k] + smoothing[i, k]
-            a2[i, k] = low[k] if x < low[k] else (high[k] if x > high[k] else x)
-    q1t = _critic_forward(critic1_t, s2, a2, hc)[2]
-    q2t = _critic_forward(critic2_t, s2, a2, hc)[2]
-    y = np.empty((n, 1))
-    for i in range(n):
-        qmin = q1t[i, 0] if q1t[i, 0] < q2t[i, 0] else q2t[i, 0]
-        y[i, 0] = rewards[idx[i], 0] + gamma * (1.0 - terminated[idx[i], 0]) * qmin
-    z, h, q = _critic_forward(critic1, s, a, hc)
-    g1, loss1 = _critic_backward(critic1, s, a, z, h, q, y, hc)
-    _adam_step(critic1, g1, m_critic1, v_critic1, critic_step, critic_lr)
-    z, h, q = _critic_forward(critic2, s, a, hc)
-    g2, loss2 = _critic_backward(critic2, s, a, z, h, q, y, hc)
-    _adam_step(critic2, g2, m_critic2, v_critic2, critic_step, critic_lr)
+        q1t[i] = q1t[i] if q1t[i] < q2t[i] else q2t[i]  # min(Q1', Q2')
+    y = _targets(rewards, terminated, idx, q1t, gamma)
+    x_t = _stack(s_t, a_t)
+    loss1 = _critic_step(critic1, m_critic1, v_critic1, critic_step, critic_lr, x_t, y, hc)
+    loss2 = _critic_step(critic2, m_critic2, v_critic2, critic_step, critic_lr, x_t, y, hc)
     actor_loss = np.nan
     if update_actor:
-        z1, h1, u, mu = _actor_forward(actor, s, ha, low, high)
-        zc, _, qc = _critic_forward(critic1, s, mu, hc)
-        g_actor, actor_loss = _actor_backward(
-            actor, critic1, s, z1, h1, u, zc, qc, ha, hc, low, high
+        actor_loss = _actor_step(
+            actor, critic1, m_actor, v_actor, actor_step, actor_lr, s_t, ha, hc, low, high
         )
-        _adam_step(actor, g_actor, m_actor, v_actor, actor_step, actor_lr)
         _soft_update(critic1_t, critic1, tau)
         _soft_update(critic2_t, critic2, tau)
         _soft_update(actor_t, actor, tau)

@@ -9,9 +9,9 @@ the kernels (`service/warm_up.py`), and holds the cache's compile lock meanwhile
 The Docker image runs this at build time; a worker that finds the cache (same code, same
 numba, same CPU) loads it in well under a second. Calling this is never required: the
 kernels compile on their first call anyway. The dummy arguments below have exactly the
-types the learner passes (float64 C-contiguous arrays, int64 indices, Python ints and
-floats), which is all a compiled signature depends on; `tests/test_kernels.py` checks that
-a short real run adds no signature to these.
+types the learner passes (C-contiguous arrays of agent.precision's dtype, float64 noise and
+genome, int64 indices, Python ints and floats), which is all a compiled signature depends
+on; `tests/test_kernels.py` checks that a short real run adds no signature to these.
 """
 
 from __future__ import annotations
@@ -34,21 +34,29 @@ TRIAL_KERNELS = (
 
 
 def compile_all() -> float:
-    """Compile every kernel in TRIAL_KERNELS for the learner's argument types; seconds taken."""
+    """Compile every kernel in TRIAL_KERNELS for the learner's argument types, in both
+    precisions (agent.precision); seconds taken."""
     t0 = time.perf_counter()
+    for dtype in (np.float64, np.float32):
+        _compile(np.dtype(dtype))
+    return time.perf_counter() - t0
+
+
+def _compile(dtype: np.dtype) -> None:
     n_obs, n_act, ha, hc, n = 3, 2, 4, 5, 8
-    actor = np.zeros(kernels.mlp_size(n_obs, ha, n_act))
-    critic = np.zeros(kernels.mlp_size(n_obs + n_act, hc, 1))
-    low, high = -np.ones(n_act), np.ones(n_act)
-    s, a = np.zeros(n_obs), np.zeros(n_act)
-    kernels.explore(actor, s, np.zeros(n_act), ha, low, high)
+    actor = np.zeros(kernels.mlp_size(n_obs, ha, n_act), dtype)
+    critic = np.zeros(kernels.mlp_size(n_obs + n_act, hc, 1), dtype)
+    low, high = -np.ones(n_act, dtype), np.ones(n_act, dtype)
+    s, a = np.zeros(n_obs, dtype), np.zeros(n_act, dtype)
+    noise = np.zeros(n_act)  # float64 in both precisions: Generator.standard_normal's
+    kernels.explore(actor, s, noise, ha, low, high)
     kernels.act(actor, s, ha, low, high)
-    genome = np.zeros(amr.GENOME_SIZE)
+    genome = np.zeros(amr.GENOME_SIZE)  # float64 in both: the GA's genes
     amr.transition_augmentation(
         genome, actor, critic, critic, s, a, 0.0, s, 0.0, ha, hc, low, high, 0.99
     )
     moments = [np.zeros_like(x) for x in (actor, actor, critic, critic)]
-    rows = [np.zeros((n, d)) for d in (n_obs, n_act, 1, n_obs, 1)]
+    rows = [np.zeros((n, d), dtype) for d in (n_obs, n_act, 1, n_obs, 1)]
     idx = np.zeros(4, dtype=np.int64)
     kernels.replay_update(
         actor.copy(), critic.copy(), actor.copy(), critic.copy(), *moments, 1,
@@ -56,10 +64,9 @@ def compile_all() -> float:
     )  # fmt: skip
     kernels.td3_update(
         actor.copy(), critic.copy(), critic.copy(), actor.copy(), critic.copy(), critic.copy(),
-        *moments, *moments[2:], 1, 1, *rows, idx, np.zeros((4, n_act)),
+        *moments, *moments[2:], 1, 1, *rows, idx, np.zeros((4, n_act), dtype),
         ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3, True,
     )  # fmt: skip
-    return time.perf_counter() - t0
 
 
 def compiled_here() -> list[str]:

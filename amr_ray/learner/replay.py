@@ -8,19 +8,20 @@ import numpy as np
 
 
 class ReplayBuffer:
-    """A ring buffer of transitions (s, a, r', s', terminated) in preallocated float64 arrays.
+    """A ring buffer of transitions (s, a, r', s', terminated) in preallocated arrays of the
+    learner's precision (`dtype`: agent.precision).
 
     `rewards` holds the reward as stored for learning, i.e. the augmented r' under AMR.
     `rewards` and `terminated` are (capacity, 1) so a gathered batch is ready for the kernels.
     """
 
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int) -> None:
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, dtype: Any = np.float64) -> None:
         self.capacity = capacity
-        self.obs = np.zeros((capacity, obs_dim))
-        self.actions = np.zeros((capacity, act_dim))
-        self.rewards = np.zeros((capacity, 1))
-        self.next_obs = np.zeros((capacity, obs_dim))
-        self.terminated = np.zeros((capacity, 1))
+        self.obs = np.zeros((capacity, obs_dim), dtype)
+        self.actions = np.zeros((capacity, act_dim), dtype)
+        self.rewards = np.zeros((capacity, 1), dtype)
+        self.next_obs = np.zeros((capacity, obs_dim), dtype)
+        self.terminated = np.zeros((capacity, 1), dtype)
         self.pos = 0  # next row to write: the oldest row once the buffer is full
         self.size = 0
 

@@ -37,6 +37,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from amr_ray.analysis.stats import t_mean_ci
+from amr_ray.config import recorded_config
 from amr_ray.results import integrity, lease
 from amr_ray.results.schema import (
     AGENTS,
@@ -117,6 +118,8 @@ def _run_name(store: Store, manifest: dict[str, Any]) -> str:
 
 def _run_info(store: Store) -> RunInfo:
     m = _read_json(store, RUN_MANIFEST) or {}
+    if "config" in m:  # with what an older run ran with where its record lacks a field
+        m = {**m, "config": recorded_config(m["config"])}
 
     def num(key: str) -> int | None:
         v = m.get(key)

@@ -37,7 +37,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from amr_ray.config import ConfigError, ExperimentConfig, apply_overrides, from_dict, to_dict
+from amr_ray.config import (
+    ConfigError,
+    ExperimentConfig,
+    apply_overrides,
+    from_dict,
+    recorded_config,
+    to_dict,
+)
 from amr_ray.results.schema import RUN_MANIFEST, TRIALS, results_uri
 
 EVALUATE_KEY = "evaluate"  # run.json: config.evaluate = {source, spec}
@@ -368,7 +375,8 @@ def plan_resume(args: argparse.Namespace, manifest: Mapping[str, Any]) -> Evalua
     """The recorded evaluation of `manifest` (run.json of the evaluate run)."""
     from amr_ray.analysis.evaluation import EvaluationSpec
 
-    config = dict(manifest.get("config") or {})
+    # a record without agent.precision ran at float64 and continues so (recorded_config)
+    config = recorded_config(dict(manifest.get("config") or {}))
     record = config.pop(EVALUATE_KEY, None)
     if not isinstance(record, dict) or "spec" not in record:
         raise ConfigError("config error: --resume: this run is not an evaluate run")

@@ -35,7 +35,15 @@ import uuid
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from amr_ray.config import ConfigError, ExperimentConfig, from_dict, load_run_config, to_dict
+from amr_ray.config import (
+    ConfigError,
+    ExperimentConfig,
+    from_dict,
+    load_run_config,
+    recorded_config,
+    resume_config,
+    to_dict,
+)
 from amr_ray.results import integrity
 from amr_ray.results.schema import RUN_MANIFEST, TRIALS, results_uri
 from amr_ray.service import preflight
@@ -167,7 +175,23 @@ def config_changes(old: Mapping[str, Any], new: ExperimentConfig) -> list[str]:
     return diff
 
 
-def read_manifest(cfg: ExperimentConfig) -> dict[str, Any] | None:
+def resumed(cfg: ExperimentConfig) -> ExperimentConfig:
+    """`cfg` for a resume: with what the run ran with where its record predates a field
+    (`config.resume_config`: a run.json without agent.precision continues at float64)."""
+    raw = read_manifest(cfg, upgrade=False)
+    out = resume_config(cfg, (raw or {}).get("config"))
+    if out is not cfg:
+        print(
+            "amr-ray: the run was recorded before agent.precision existed; it continues at "
+            f"{out.agent.precision}, the precision it ran with",
+            file=sys.stderr,
+        )
+    return out
+
+
+def read_manifest(cfg: ExperimentConfig, upgrade: bool = True) -> dict[str, Any] | None:
+    """run.json of the run, None if there is none; its config as `recorded_config` reads it
+    (what an older run ran with where it lacks a field), unless not `upgrade`."""
     from amr_ray.results.store import Store
 
     store = Store.open(results_path(cfg))
@@ -182,6 +206,8 @@ def read_manifest(cfg: ExperimentConfig) -> dict[str, Any] | None:
         raise ConfigError(
             f"results error: {store.path(RUN_MANIFEST)}: damaged run manifest"
         ) from None
+    if upgrade and "config" in manifest:
+        manifest["config"] = recorded_config(manifest["config"])
     return manifest
 
 
@@ -416,6 +442,8 @@ def _run_leased(args: argparse.Namespace, cfg: ExperimentConfig, t0: float) -> i
     try:
         if getattr(args, "start_or_resume", False):
             args.resume = read_manifest(cfg) is not None
+        if args.resume:
+            cfg = resumed(cfg)
         manifest = check_store(cfg, args.resume)
         recorded = stored_state(cfg, manifest)
     except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
