@@ -339,3 +339,31 @@ def test_a_kernel_waits_for_the_precompiler_then_loads_its_code(tmp_path, monkey
     from amr_ray.service import warm_up
 
     assert warm_up.start() is None  # a warm cache: nothing to start
+
+
+def test_float32_tanh_is_within_one_ulp():
+    """jit.tanh at float32 (the actor's output, computed through float64 exp) against tanh
+    correctly rounded to float32; at float64 it is libm's (the golden check of a run)."""
+    import numba
+
+    from amr_ray.learner.jit import tanh
+
+    @numba.njit
+    def apply(x, out):
+        for i in range(x.shape[0]):
+            out[i] = tanh(x[i])
+
+    rng = np.random.default_rng(0)
+    scales = (1e-6, 1e-4, 2.0**-12, 1e-3, 0.1, 1.0, 5.0, 20.0)
+    x = np.concatenate([rng.standard_normal(20_000) * s for s in scales]).astype(np.float32)
+    x = np.concatenate([x, np.float32([0.0, 2.0**-12, -(2.0**-12), 1e-38, 100.0, -100.0])])
+    got = np.empty_like(x)
+    apply(x, got)
+    want = np.tanh(x.astype(np.float64)).astype(np.float32)
+    ulps = np.abs(got.view(np.int32).astype(np.int64) - want.view(np.int32).astype(np.int64))
+    assert ulps.max() <= 1
+    special = np.float32([np.nan, np.inf, -np.inf, -0.0])
+    out = np.empty_like(special)
+    apply(special, out)
+    assert np.isnan(out[0]) and out[1] == 1.0 and out[2] == -1.0
+    assert out[3] == 0.0 and np.signbit(out[3])

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from amr_ray.learner.jit import entry, helper, inlined, like
+from amr_ray.learner.jit import entry, helper, inlined, like, tanh
 
 ADAM_BETA1 = 0.9
 ADAM_BETA2 = 0.999
@@ -170,7 +170,7 @@ def _actor_forward(theta, s_t, n_hidden, low, high):
                 uk[i] += hj[i] * w
         scale = half * (high[k] - low[k])
         for i in range(n):
-            uk[i] = np.tanh(uk[i])
+            uk[i] = tanh(uk[i])
             a_t[k, i] = low[k] + (uk[i] + one) * scale
     return z1_t, h_t, u_t, a_t
 
