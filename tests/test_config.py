@@ -233,3 +233,53 @@ def test_start_or_resume_takes_the_path_the_store_says(tmp_path, capsys):
     (results / "run.json").write_text(json.dumps({"run_id": "abc", "config": cfg}))
     assert main([*args, "--set", "agent.tau=0.5"]) == 2
     assert "differs from the run's in agent.tau" in capsys.readouterr().err
+
+
+# --- agent.precision: a run keeps the precision it ran with ------------------------------------
+def test_precision_defaults_to_float32_and_older_records_read_as_float64():
+    from amr_ray.config import recorded_config, resume_config, to_dict
+
+    cfg = from_dict({})
+    assert cfg.agent.precision == "float32"
+    legacy = to_dict(cfg)
+    del legacy["agent"]["precision"]  # a run.json written before the field existed
+    assert from_dict(recorded_config(legacy)).agent.precision == "float64"
+    assert recorded_config(to_dict(cfg))["agent"]["precision"] == "float32"  # recorded: kept
+    assert resume_config(cfg, legacy).agent.precision == "float64"
+    assert resume_config(cfg, to_dict(cfg)) is cfg
+
+
+def test_resume_of_a_run_recorded_before_precision_continues_at_float64(tmp_path, capsys):
+    from amr_ray.config import load_config, to_dict
+    from amr_ray.service.experiment import check_store, resumed
+
+    smoke = str(ROOT / "tune_configs" / "smoke.yaml")
+    results = tmp_path / "smoke" / "results"
+    results.mkdir(parents=True)
+    cfg = load_config(smoke, ["storage=" + str(tmp_path)])
+    legacy = to_dict(cfg)
+    del legacy["agent"]["precision"]
+    (results / "run.json").write_text(json.dumps({"run_id": "abc", "config": legacy}))
+    again = resumed(cfg)  # the same config file as then: precision not set, default float32
+    assert again.agent.precision == "float64"
+    assert "continues at float64" in capsys.readouterr().err
+    assert check_store(again, resume=True) is not None  # no change: it resumes
+    args = ["run", smoke, "--storage", str(tmp_path), "--resume", "--set", "agent.gamma=0.5"]
+    assert main(args) == 2
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .endswith("differs from the run's in agent.gamma (only ga.generations may grow)")
+    )
+
+
+def test_resume_of_a_float64_run_under_the_float32_default_is_refused(tmp_path, capsys):
+    from amr_ray.config import load_config, to_dict
+
+    smoke = str(ROOT / "tune_configs" / "smoke.yaml")
+    results = tmp_path / "smoke" / "results"
+    results.mkdir(parents=True)
+    cfg = to_dict(load_config(smoke, ["agent.precision=float64"]))
+    (results / "run.json").write_text(json.dumps({"run_id": "abc", "config": cfg}))
+    assert main(["run", smoke, "--storage", str(tmp_path), "--resume"]) == 2
+    assert "differs from the run's in agent.precision" in capsys.readouterr().err

@@ -220,3 +220,29 @@ def test_genome_size_agrees_across_layers():
     from amr_ray.results import schema
 
     assert genetics.GENOME_SIZE == GENOME_SIZE == schema.GENOME_LENGTH == 25
+
+
+def test_a_checkpoint_restores_only_into_its_precision():
+    """A float64 checkpoint (or one from before agent.precision, which ran at float64) never
+    loads into a float32 agent: the values would be rounded silently."""
+    f64 = FAST.model_copy(update={"precision": "float64"})
+    run = AgentRun("Pendulum-v1", f64, AMRConfig(), None, 1)
+    state = run.state_dict()
+    assert run.agent.actor.dtype == np.float64 and run.agent.replay.obs.dtype == np.float64
+    with pytest.raises(ValueError, match="precision"):
+        AgentRun("Pendulum-v1", FAST, AMRConfig(), None, 1).load_state_dict(state)
+    legacy = {k: v for k, v in state.items() if k != "precision"}
+    AgentRun("Pendulum-v1", f64, AMRConfig(), None, 1).load_state_dict(legacy)
+    with pytest.raises(ValueError, match="precision"):
+        AgentRun("Pendulum-v1", FAST, AMRConfig(), None, 1).load_state_dict(legacy)
+
+
+def test_float32_and_float64_learners_start_from_the_same_draws():
+    """The same seed: the same initial weights (rounded to float32) and the same random
+    stream after them, so the two precisions can be compared on paired seeds."""
+    f64 = FAST.model_copy(update={"precision": "float64"})
+    a = AgentRun("Pendulum-v1", FAST, AMRConfig(), None, 3).agent
+    b = AgentRun("Pendulum-v1", f64, AMRConfig(), None, 3).agent
+    assert a.actor.dtype == np.float32 and a.replay.rewards.dtype == np.float32
+    np.testing.assert_array_equal(a.actor, b.actor.astype(np.float32))
+    assert a.rng.random() == b.rng.random()
