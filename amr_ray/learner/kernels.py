@@ -283,6 +283,20 @@ def _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, q, ha, hc, low, hi
         uk = u_t[k]
         for i in range(n):
             dk[i] = dk[i] * scale * (one - uk[i] * uk[i])
+    # dz1 = du W2^T * (z1 > 0), along the batch too (each sum over k from 0, in k order)
+    d_t = np.empty((ha, n), dt)
+    for j in range(ha):
+        dj = d_t[j]
+        for i in range(n):
+            dj[i] = zero
+        for k in range(n_act):
+            w = w2[j * n_act + k]
+            dk = du_t[k]
+            for i in range(n):
+                dj[i] += dk[i] * w
+        zj = z1_t[j]
+        for i in range(n):
+            dj[i] = dj[i] if zj[i] > zero else zero
     dz1 = np.empty((n, ha), dt)  # row-major, for _xtd_acc
     q_sum = zero
     for i in range(n):  # the sums over the batch, in batch order
@@ -290,11 +304,10 @@ def _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, q, ha, hc, low, hi
         for k in range(n_act):
             g_b2[k] += du_t[k, i]
         for j in range(ha):
-            d = zero
+            h = h_t[j, i]
             for k in range(n_act):
-                g_w2[j * n_act + k] += h_t[j, i] * du_t[k, i]
-                d += du_t[k, i] * w2[j * n_act + k]
-            dz1[i, j] = d if z1_t[j, i] > zero else zero
+                g_w2[j * n_act + k] += h * du_t[k, i]
+            dz1[i, j] = d_t[j, i]
             g_b1[j] += dz1[i, j]
     _xtd_acc(g_w1, s_t, dz1)
     return grad, -q_sum / like(n, actor)
