@@ -15,8 +15,15 @@ GENOME = [((7 * i) % 11 - 5) / 5.0 for i in range(25)]  # a fixed, non-trivial A
 
 
 @functools.cache
-def trained_run(env_id: str = "Reacher-v5", genome: tuple[float, ...] | None = tuple(GENOME)):
-    """A real AgentRun after 3 short episodes with learning on (cached per process)."""
+def trained_run(
+    env_id: str = "Reacher-v5",
+    genome: tuple[float, ...] | None = tuple(GENOME),
+    precision: str = "float64",
+):
+    """A real AgentRun after 3 short episodes with learning on (cached per process).
+
+    float64 by default: the exported torch modules are float64, so they reproduce a float64
+    learner to rounding (1e-9); a float32 one only to float32's (test_export checks both)."""
     cfg = load_config(
         None,
         [
@@ -24,6 +31,7 @@ def trained_run(env_id: str = "Reacher-v5", genome: tuple[float, ...] | None = t
             "agent.episodes=3",
             "agent.max_episode_steps=40",
             "agent.learning_starts=32",
+            f"agent.precision={precision}",
         ],
     )
     run = AgentRun(env_id, cfg.agent, cfg.amr, None if genome is None else list(genome), seed=3)

@@ -68,6 +68,28 @@ def test_actor_equals_learner_on_random_observations(run) -> None:
         assert np.abs(tm.actor_module(bad)(torch.as_tensor(obs)).numpy() - want).max() > 1e-3
 
 
+def test_actor_of_a_float32_learner_equals_it_to_float32_rounding() -> None:
+    """The torch actor is float64; a float32 learner's actions (its parameters are exact in
+    float64) agree to float32's rounding of the learner's own arithmetic."""
+    run = trained_run(precision="float32")
+    rec = agent_record(run)
+    assert rec["precision"] == "float32"
+    agent = run.agent
+    obs = np.random.default_rng(0).normal(0.0, 3.0, size=(256, rec["obs_dim"]))
+    want = np.array(
+        [
+            kernels.act(
+                agent.actor, o.astype(np.float32), run.cfg.actor_hidden, agent.low, agent.high
+            )
+            for o in obs
+        ]
+    )
+    with torch.no_grad():
+        got = tm.actor_module(rec)(torch.as_tensor(obs.astype(np.float32))).numpy()
+    assert np.abs(got - want).max() <= 1e-5
+    assert np.ptp(want, axis=0).min() > 0.05
+
+
 def test_amr_equals_learner_augmentation_on_random_features() -> None:
     amr = tm.amr_module(GENOME, beta=0.7)
     rng = np.random.default_rng(1)

@@ -35,14 +35,21 @@ def check_agent(agent: Mapping[str, Any]) -> dict[str, Any]:
             raise ValueError(f"agent record: {k} must be > 0, got {v}")
         out[k] = v
     n_in, hid, n_out = out["obs_dim"], out["actor_hidden"], out["act_dim"]
+    # the learner's precision (run.json's agent.precision, float64 for older runs): the
+    # actor and its bounds in that dtype act exactly as the learner's evaluations did
+    precision = agent.get("precision") or "float64"
+    if precision not in ("float32", "float64"):
+        raise ValueError(f"agent record: precision must be float32 or float64, got {precision!r}")
+    out["precision"] = precision
+    dtype = np.dtype(precision)
     for k in ("action_low", "action_high"):
-        a = np.asarray(agent[k], dtype=np.float64).reshape(-1)
+        a = np.asarray(agent[k], dtype=dtype).reshape(-1)
         if a.shape != (n_out,) or not np.all(np.isfinite(a)):
             raise ValueError(f"agent record: {k} must be {n_out} finite floats")
         out[k] = a
     if not np.all(out["action_low"] < out["action_high"]):
         raise ValueError("agent record: action_low must be < action_high")
-    theta = np.ascontiguousarray(agent["actor"], dtype=np.float64).reshape(-1)
+    theta = np.ascontiguousarray(agent["actor"], dtype=dtype).reshape(-1)
     want = actor_size(n_in, hid, n_out)
     if theta.shape != (want,):
         raise ValueError(f"agent record: actor must have {want} floats, got {theta.size}")
@@ -89,5 +96,6 @@ def agent_from_learner(run: Any, **ids: Any) -> dict[str, Any]:
         "actor": agent.actor.tolist(),
         "genome": None if agent.genome is None else agent.genome.tolist(),
         "beta": float(agent.beta),
+        "precision": run.cfg.precision,
         **ids,
     }

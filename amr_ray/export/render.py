@@ -199,7 +199,7 @@ def policy_frames(
     try:
         for k, seed in enumerate(seeds):
             obs, _ = env.reset(seed=int(seed))
-            s = np.asarray(obs, dtype=np.float64).ravel()
+            s = np.asarray(obs, dtype=theta.dtype).ravel()
             if s.shape[0] != a["obs_dim"]:
                 raise ValueError(f"{env_id} has {s.shape[0]} observations, the actor expects "
                                  f"{a['obs_dim']}")  # fmt: skip
@@ -211,7 +211,7 @@ def policy_frames(
                 obs, r, terminated, truncated, _ = env.step(act)
                 ret += float(r)
                 steps += 1
-                s = np.asarray(obs, dtype=np.float64).ravel()
+                s = np.asarray(obs, dtype=theta.dtype).ravel()
                 done = terminated or truncated
                 tail = "  (final)" if done else ""
                 yield caption(env.render(), f"{head}  step {steps}  return {ret:.2f}{tail}")

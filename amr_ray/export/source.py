@@ -42,6 +42,15 @@ def run_settings(res: Results) -> RunSettings:
     )
 
 
+def trial_precision(cfg: dict[str, Any], row: dict[str, Any]) -> str:
+    """agent.precision the trial learned at: its population's override, else the run's
+    (run.json as `config.recorded_config` reads it: float64 for a run recorded before the
+    field existed)."""
+    pops = {p.get("name"): p for p in cfg.get("populations") or [] if isinstance(p, dict)}
+    own = (pops.get(row.get("population")) or {}).get("agent") or {}
+    return str(own.get("precision") or (cfg.get("agent") or {}).get("precision") or "float64")
+
+
 def open_results(uri: str) -> Results:
     res = Results.open(uri)
     if not res.store.exists() or res.empty:
@@ -91,6 +100,7 @@ def trial_agent(uri: str, trial: str) -> tuple[dict[str, Any], dict[str, Any], R
         )
     rec = dict(rec)
     rec.setdefault("trial_id", tid)
+    rec.setdefault("precision", trial_precision(settings.config, row))
     for k in ("run_id", "generation", "member", "arm", "env_id"):
         if rec.get(k) is None:
             rec[k] = row.get(k)

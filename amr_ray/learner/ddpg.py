@@ -26,7 +26,8 @@ Read this top to bottom against Algorithm 1 (and SPEC §1-§2):
             noise-free evaluation of mu on the run's evaluation seeds       (evaluate.py)
     fitness = sum over episodes of the raw return (never r')
 
-The arithmetic lives in `kernels.py` (compiled); this module holds the algorithm's flow and
+The arithmetic lives in `kernels.py` (compiled, in agent.precision: float32 by default,
+float64 bit for bit as before that field existed); this module holds the algorithm's flow and
 all of its state, which `state_dict`/`load_state_dict` capture exactly, so a trial restored
 from a checkpoint continues bit for bit as if it had never stopped. The evaluation
 (`evaluate.py`) reads the actor and nothing else: a run learns the same with or without it.
