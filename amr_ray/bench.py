@@ -96,6 +96,7 @@ def bench(
     out: dict[str, Any] = {
         "env": env_id,
         "algorithm": cfg.algorithm,
+        "precision": cfg.precision,  # agent.precision: the figures depend on it
         "steps": run.env_steps,
         "steps_per_s": steady_steps / steady_s if steady_s else float("nan"),
         "warmup_s": (run.agent.first_update_wall or math.nan) - t_start,

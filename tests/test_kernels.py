@@ -258,7 +258,7 @@ def _probe(pkg_root, cache):
     ).stdout.split()
     hits, misses, file = out[-3:]
     assert file.startswith(str(pkg_root))  # the copy, not the checkout
-    assert int(hits) + int(misses) == 1
+    assert int(hits) + int(misses) == 2  # explore's two signatures: one per agent.precision
     return int(hits)
 
 
@@ -332,7 +332,7 @@ def test_a_kernel_waits_for_the_precompiler_then_loads_its_code(tmp_path, monkey
         out, _ = probe.communicate(timeout=300)
         assert holder.wait(timeout=300) == 0
         hits, misses, _file = out.split()[-3:]
-        assert int(hits) == 1 and int(misses) == 0
+        assert int(hits) == 2 and int(misses) == 0  # both precisions' signatures
     finally:
         holder.kill()
     assert compile_cache.is_warm()
