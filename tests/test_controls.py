@@ -184,7 +184,10 @@ def test_logged_controls_refuse_what_they_cannot_fit() -> None:
 
 # --- the learner's hook (learner/controls.py) ----------------------------------------------
 def test_reward_control_transforms_what_replay_stores_and_scores_stay_raw() -> None:
-    cfg = AgentConfig(episodes=3, max_episode_steps=20, learning_starts=10_000, eval_every=0)
+    # float64: replay then holds r' exactly as computed, which the check below recomputes
+    cfg = AgentConfig(
+        episodes=3, max_episode_steps=20, learning_starts=10_000, eval_every=0, precision="float64"
+    )
     base = AgentRun("Pendulum-v1", cfg, AMRConfig(), None, 7)
     shifts = (0.5, -1.0, 2.0)
     ctl = RewardControl(gain=-0.25, episode_shifts=shifts)
@@ -262,7 +265,10 @@ def test_a_frozen_feature_is_its_running_mean_including_the_current_one() -> Non
     assert f.count == 3 and list(f.sums) == list(xs.sum(axis=0))
 
 
-FREEZE_CFG = AgentConfig(episodes=2, max_episode_steps=40, learning_starts=10_000, eval_every=0)
+# float64: the check recomputes A from replay's rows, which float32 would have rounded
+FREEZE_CFG = AgentConfig(
+    episodes=2, max_episode_steps=40, learning_starts=10_000, eval_every=0, precision="float64"
+)
 FREEZE_GENOME = np.random.default_rng(5).uniform(-1, 1, 25)
 
 
@@ -412,8 +418,9 @@ def test_evaluation_records_q0_discounted_return_and_saturation() -> None:
     )  # fmt: skip
     assert again == recs  # the learner's own records are these
     for rec, ep in zip(recs, env.episodes, strict=True):
-        a0 = kernels.act(ag.actor, ep["s0"], cfg.actor_hidden, ag.low, ag.high)
-        x = np.concatenate([ep["s0"], a0])[None, :]
+        s0 = np.asarray(ep["s0"], dtype=ag.dtype)  # as the evaluation sees it
+        a0 = kernels.act(ag.actor, s0, cfg.actor_hidden, ag.low, ag.high)
+        x = np.concatenate([s0, a0])[None, :]
         assert rec.q0 == kernels.critic_forward(ag.critic, x, cfg.critic_hidden)[2][0, 0]
         expected = sum(0.9**t * 0.5 * r for t, r in enumerate(ep["r"]))
         assert rec.discounted_return == pytest.approx(expected, rel=1e-12)

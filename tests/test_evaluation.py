@@ -99,6 +99,7 @@ def test_evaluation_is_noise_free_and_leaves_the_learner_untouched():
     assert [r.ret for r in again] == [r.ret for r in recs]  # deterministic
     assert len(env.pairs) == 5 * 50
     for s, a in env.pairs:
+        s = np.asarray(s, dtype=ag.dtype)  # the observation as the policy sees it
         np.testing.assert_array_equal(
             a, kernels.act(ag.actor, s, FAST.actor_hidden, ag.low, ag.high)
         )
@@ -240,7 +241,10 @@ def test_checkpoint_carries_a_version_and_mismatches_are_named():
 
 # --- reward shift --------------------------------------------------------------------------------
 def test_reward_shift_is_stored_in_replay_and_scores_stay_raw():
-    cfg = AgentConfig(episodes=2, max_episode_steps=30, learning_starts=10_000, eval_every=1)
+    # float64: replay holds r + 2.5 exactly (float32 would round r and r + 2.5 each)
+    cfg = AgentConfig(
+        episodes=2, max_episode_steps=30, learning_starts=10_000, eval_every=1, precision="float64"
+    )
     base = AgentRun("Pendulum-v1", cfg, AMRConfig(), None, 7)
     shift = AgentRun("Pendulum-v1", cfg, AMRConfig(), None, 7, reward_shift=2.5)
     rb, rs = list(base), list(shift)
