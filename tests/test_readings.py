@@ -33,7 +33,10 @@ def _history(cfg: AgentConfig, genome=GENOME, env="Pendulum-v1", seed=7):
 
 
 def test_defaults_match_the_run_before_the_fields_existed():
-    cfg = AgentConfig(episodes=3, learning_starts=100, eval_every=2, eval_episodes=2)
+    # that run was float64, as every run before agent.precision (whose default is float32)
+    cfg = AgentConfig(
+        episodes=3, learning_starts=100, eval_every=2, eval_episodes=2, precision="float64"
+    )
     _, hist = _history(cfg)
     got = [x for r, a, _, _ in hist for x in (r, a)]
     assert got == pytest.approx([x for pair in BEFORE["amr"][0] for x in pair], rel=1e-9)
@@ -109,8 +112,11 @@ def test_linear_schedule_is_unchanged():
 
 
 def test_reward_scale_scales_what_the_agent_sees_and_nothing_else():
-    # no update (learning_starts > steps): the networks are fixed, so A can be recomputed
-    cfg = AgentConfig(episodes=1, max_episode_steps=40, learning_starts=500, eval_every=0)
+    # no update (learning_starts > steps): the networks are fixed, so A can be recomputed;
+    # float64, so that replay holds r_s + A as computed (float32 would round it)
+    cfg = AgentConfig(
+        episodes=1, max_episode_steps=40, learning_starts=500, eval_every=0, precision="float64"
+    )
     scaled = cfg.model_copy(update={"reward_scale": 0.1})
     _, plain = _history(cfg)
     run, hist = _history(scaled)

@@ -118,8 +118,9 @@ def test_round_trip_from_a_real_learner(tmp_path: Path) -> None:
 
     # the stored actor re-evaluated on the stored seeds gives the stored returns
     env = gym.make("Pendulum-v1", max_episode_steps=20)
-    actor = np.array(ag["actor"])
-    low, high = np.array(ag["action_low"]), np.array(ag["action_high"])
+    dtype = runs["g000-amr-00"].agent.dtype  # the run's agent.precision (run.json's)
+    actor = np.array(ag["actor"], dtype=dtype)
+    low, high = np.array(ag["action_low"], dtype), np.array(ag["action_high"], dtype)
     last = ev[(ev.trial_id == "g000-amr-00") & (ev.eval_index == 1)]
     for seed, ret in zip(last.env_seed, last["return"], strict=True):
         assert run_policy(env, actor, ag["actor_hidden"], low, high, int(seed))[0] == ret
