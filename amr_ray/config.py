@@ -243,6 +243,25 @@ class FaultRule(_Section):
     population: str | None = None
 
 
+class HeldoutConfig(_Section):
+    """The held-out stage a run attaches to itself (issue 16): once the GA is over, each
+    population's top genomes are re-run on fresh seeds exactly as `amr-ray evaluate RESULTS
+    --population P --top K --seeds N` would (with the run's `controls`), one evaluate run per
+    population, `<name>-<population>-eval` (`<name>-eval` for a plain run) beside the run.
+    So one `amr-ray run` of a study of GA seeds is the whole experiment, its replicates the
+    unit of inference; `--resume` continues whichever stage the store says is unfinished."""
+
+    # genomes per population (the top K of its last complete generation by `measure`)
+    top: int = Field(3, ge=1)
+    # fresh trial seeds per genome (and per control arm), none of them used by the GA
+    seeds: int = Field(20, ge=1)
+    # what "top" ranks by; None: the run's ga.fitness (as `amr-ray evaluate --measure`)
+    measure: Literal["score", "eval_final", "eval_auc", "augmented"] | None = None
+    # Fault injection for tests, in the held-out runs (as the run's `faults`, which the
+    # evaluate runs never inherit); a rule's `population` names the replicate it applies to.
+    faults: list[FaultRule] = Field(default_factory=list)
+
+
 # A population's name prefixes its member keys (`reacher-s1.g003-amr-07`) and so its result
 # files: letters, digits, '-' and '_', starting with a letter or digit, no '.' (the separator).
 POPULATION_NAME = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"
@@ -296,6 +315,8 @@ class ExperimentConfig(_Section):
     faults: list[FaultRule] = Field(default_factory=list)
     # A study: several independent populations in one run (empty: one, named after the run).
     populations: list[PopulationConfig] = Field(default_factory=list)
+    # The held-out stage of every population, run after the GA (None: none; HeldoutConfig).
+    heldout: HeldoutConfig | None = None
 
     @field_validator("env")
     @classmethod
@@ -321,6 +342,13 @@ class ExperimentConfig(_Section):
         if len(v) > MAX_NAME:
             raise ValueError(f"at most {MAX_NAME} characters")
         return v
+
+    # before _populations: a population too small for heldout.top is named as such, not as
+    # the population's own config's "the run has ..."
+    @model_validator(mode="after")
+    def _heldout_fits(self) -> ExperimentConfig:
+        _check_heldout(self)
+        return self
 
     @model_validator(mode="after")
     def _populations(self) -> ExperimentConfig:
@@ -382,6 +410,15 @@ def _population_config(cfg: ExperimentConfig, pop: PopulationConfig) -> Experime
     data["faults"] = [
         {**f, "population": None} for f in data["faults"] if f["population"] in (None, pop.name)
     ]
+    if data.get("heldout"):  # its held-out rules likewise
+        data["heldout"] = {
+            **data["heldout"],
+            "faults": [
+                {**f, "population": None}
+                for f in data["heldout"]["faults"]
+                if f["population"] in (None, pop.name)
+            ],
+        }
     return ExperimentConfig.model_validate(data)
 
 
@@ -417,6 +454,28 @@ def _check_populations(cfg: ExperimentConfig) -> None:
             raise ValueError(f"faults[{i}].population: no population named {rule.population!r}")
     if not cfg.populations:  # a study's rules are checked in each population's config
         _check_fault_members(cfg)
+
+
+def _check_heldout(cfg: ExperimentConfig) -> None:
+    """A held-out stage every population can give: K distinct genomes need K AMR members
+    (the stage fails only after the GA otherwise), and its fault rules name a replicate."""
+    h = cfg.heldout
+    if h is None:
+        return
+    # sizes from the overrides as given (the populations' own configs are validated later)
+    sizes = {p.name: p.ga.get("population", cfg.ga.population) for p in cfg.populations}
+    pops = sizes or {cfg.name: cfg.ga.population}
+    for name, size in pops.items():
+        if isinstance(size, int) and h.top > size:
+            where = f"population {name!r}" if cfg.populations else "the run"
+            raise ValueError(
+                f"heldout.top: {h.top} genomes, but {where} has {size} AMR members per generation"
+            )
+    for i, rule in enumerate(h.faults):
+        if rule.population is not None and rule.population not in pops:
+            raise ValueError(
+                f"heldout.faults[{i}].population: no population named {rule.population!r}"
+            )
 
 
 def _check_fault_members(cfg: ExperimentConfig) -> None:

@@ -47,3 +47,67 @@ def test_shapes_are_checked():
     with pytest.raises(ValueError, match="r0"):
         across_replicates([ReplicateHeldout("r0", amr=[[1, 2]], control=[1])],
                           np.random.default_rng(0))  # fmt: skip
+
+
+# -- from an evaluate run's trials/ rows (analysis/replicates.heldout_replicate) ------------
+def _eval_trials(pop: str, amr: dict[str, list], baseline: list, bestshift: list | None = None):
+    """trials/ rows of one evaluate run: AMR genome k (its source trial id) on seed s is
+    member k*N + s, the controls member s; None = a failed trial."""
+    import pandas as pd
+
+    n = len(baseline)
+    rows = []
+
+    def add(arm, member, s, value, source=None):
+        rows.append({
+            "trial_id": f"{pop}:{arm}-{member}", "population": pop, "generation": 0,
+            "arm": arm, "member": member, "seed": 100 + s, "episodes": 10,
+            "status": "ok" if value is not None else "error", "fitness": value,
+            "source_trial_id": source,
+        })  # fmt: skip
+
+    for k, (source, values) in enumerate(amr.items()):
+        for s, v in enumerate(values):
+            add("amr", k * n + s, s, v, source)
+    for s, v in enumerate(baseline):
+        add("baseline", s, s, v)
+    for s, v in enumerate(bestshift or []):
+        add("bestshift", s, s, v)
+    return pd.DataFrame(rows)
+
+
+def test_replicate_from_trials_keeps_the_seeds_every_genome_has():
+    from amr_ray.analysis.replicates import heldout_replicate
+
+    t = _eval_trials("s1", {"g000-amr-01": [3, 5, 7], "g000-amr-04": [1, 3, None]},
+                     baseline=[1, 2, 3], bestshift=[2, 2, 2])  # fmt: skip
+    r = heldout_replicate("s1", t, "baseline")
+    # seed 2 is dropped for both genomes (genome 2 failed there): d = [2 - 1, 4 - 2]
+    assert r.amr == [[3.0, 5.0], [1.0, 3.0]] and r.control == [1.0, 2.0]
+    assert r.seed_differences().tolist() == [1.0, 2.0]
+    b = heldout_replicate("s1", t, "bestshift")
+    assert b.seed_differences().tolist() == [0.0, 2.0]
+    assert (
+        heldout_replicate("s1", t.assign(arm=t.arm.replace("bestshift", "x")), "bestshift") is None
+    )
+
+
+def test_replicate_summary_hand_worked():
+    from amr_ray.analysis.replicates import replicate_summary
+
+    by = {
+        "s1": _eval_trials("s1", {"a": [3, 5, 7], "b": [1, 3, None]}, baseline=[1, 2, 3]),
+        "s2": _eval_trials("s2", {"c": [0, 0]}, baseline=[1, 1]),  # g = -1
+        "s3": _eval_trials("s3", {"d": [1, 1]}, baseline=[5, 5], bestshift=[0, 0]),
+    }
+    s = replicate_summary(by, against="baseline", measure="score",
+                          rng=np.random.default_rng(0), n_resamples=200)  # fmt: skip
+    got = {r["replicate"]: (r["gain"], r["seeds"], r["genomes"]) for r in s["replicates"]}
+    assert got == {"s1": (1.5, 2, 2), "s2": (-1.0, 2, 1), "s3": (-4.0, 2, 1)}
+    assert s["iqm"] == pytest.approx(np.mean([-4.0, -1.0, 1.5]))  # 3 values: none trimmed
+    assert s["positive"] == 1 and s["n_replicates"] == 3 and s["without_pairs"] == []
+    # only s3 has a best shift: the others are listed as without pairs, not averaged in
+    b = replicate_summary(by, against="bestshift", measure="score",
+                          rng=np.random.default_rng(0), n_resamples=200)  # fmt: skip
+    assert [r["replicate"] for r in b["replicates"]] == ["s3"] and b["iqm"] == 1.0
+    assert b["without_pairs"] == ["s1", "s2"]

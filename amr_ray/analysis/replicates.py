@@ -90,3 +90,78 @@ def across_replicates(
         positive=int((gains > 0).sum()),
         n_replicates=len(replicates),
     )
+
+
+# -- from an evaluate run's trials/ rows ----------------------------------------------------
+# The controls a replicate's gain is taken against: plain DDPG, and the best constant shift
+# of a sweep (chosen on selection seeds, confirmed on the evaluation seeds).
+REPLICATE_CONTROLS: tuple[str, ...] = ("baseline", "bestshift")
+
+
+def heldout_replicate(
+    name: str, trials: Any, against: str, measure: str = "score"
+) -> ReplicateHeldout | None:
+    """One replicate's held-out scores from its evaluate run's trials/ rows: per source
+    genome (`compare.genome_ids`), its AMR trials paired by seed with `against` through the
+    one pairing function (`compare.heldout_pairs`); kept are the seeds on which every genome
+    has a pair (a failed trial drops its seed from the replicate, not just one genome's
+    pair, so that d_rs is a mean over the same K genomes on every seed). None when no seed
+    is left (or the run has no such control)."""
+    from amr_ray.analysis.compare import genome_ids, heldout_pairs
+
+    genomes = genome_ids(trials)
+    if not genomes:
+        return None
+    per = [heldout_pairs(trials, measure, "amr", against, g).set_index("seed") for g in genomes]
+    common = sorted(set.intersection(*(set(p.index) for p in per)))
+    if not common:
+        return None
+    return ReplicateHeldout(
+        name=name,
+        amr=[p.loc[common, "x"].to_numpy(float).tolist() for p in per],
+        control=per[0].loc[common, "y"].to_numpy(float).tolist(),
+    )
+
+
+def replicate_summary(
+    by_replicate: dict[str, Any],
+    *,
+    against: str,
+    measure: str,
+    rng: np.random.Generator,
+    level: float = CI_LEVEL,
+    n_resamples: int = 2_000,
+) -> dict[str, Any] | None:
+    """Per replicate (name -> its evaluate run's trials) the held-out gain over `against`,
+    and across them `across_replicates`; None when no replicate has such pairs. A replicate
+    without pairs is listed (seeds 0) and left out of the across-replicates figures."""
+    reps: list[ReplicateHeldout] = []
+    missing: list[str] = []
+    for name, trials in by_replicate.items():
+        r = heldout_replicate(name, trials, against, measure)
+        if r is None:
+            missing.append(name)
+        else:
+            reps.append(r)
+    if not reps:
+        return None
+    a = across_replicates(reps, rng, level=level, n_resamples=n_resamples)
+    rows = [
+        {
+            "replicate": r.name,
+            "genomes": len(r.amr),
+            "seeds": len(r.control),
+            "gain": a.gains[r.name],
+            "gain_pct": a.gains_pct[r.name],
+            "control_mean": float(np.mean(r.control)),
+        }
+        for r in reps
+    ]
+    return {
+        "measure": measure,
+        "against": against,
+        "level": level,
+        "replicates": rows,
+        "without_pairs": missing,
+        **{k: v for k, v in a.to_dict().items() if k not in ("gains", "gains_pct")},
+    }

@@ -290,6 +290,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
     if args.env:
         data["env"] = args.env
     data["faults"] = []  # the source's test faults are not the evaluation's
+    data["heldout"] = None  # nor its held-out stage (service/heldout.py): this run is one
     data = apply_overrides(data, list(args.overrides))
     data["controls"] = _controls(data.get("controls") or {}, args)
     cfg = from_dict(data)  # validates --env, --seed, --set, the controls before anything else

@@ -159,7 +159,8 @@ def config_changes(old: Mapping[str, Any], new: ExperimentConfig) -> list[str]:
     with contextlib.suppress(ConfigError):  # fill in defaults the recorded config may lack
         old = to_dict(from_dict(dict(old)))
     a, b = _flat(old), _flat(to_dict(new))
-    free = lambda k: k.split(".")[0] in _RESUME_FREE  # noqa: E731
+    # the held-out stage's fault rules too (tests); its plan fields are checked by evaluate
+    free = lambda k: k.split(".")[0] in _RESUME_FREE or k == "heldout.faults"  # noqa: E731
     diff = sorted(k for k in a.keys() | b.keys() if not free(k) and a.get(k) != b.get(k))
     g_old, g_new = a.get("ga.generations"), b.get("ga.generations")
     if "ga.generations" in diff and isinstance(g_old, int) and g_new > g_old:
@@ -421,26 +422,49 @@ def _run_leased(args: argparse.Namespace, cfg: ExperimentConfig, t0: float) -> i
     except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
         return refuse(e)
 
+    from amr_ray.service import heldout
+
     def announce(where: str) -> list[str]:
         if cfg.is_study:
-            return _study_lines(cfg, manifest is not None, where, len(recorded))
+            lines = _study_lines(cfg, manifest is not None, where, len(recorded))
+            return lines + heldout.describe(cfg)
         total = cfg.ga.generations * cfg.trials_per_generation
         return [
             f"amr-ray: {'resuming' if manifest else 'starting'} {cfg.name!r} on {cfg.env}: "
             f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
             f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
             f"{cfg.agent.episodes} episodes, on {where}"
-            + (f"; {len(recorded)} already in the store" if manifest else "")
+            + (f"; {len(recorded)} already in the store" if manifest else ""),
+            *heldout.describe(cfg),
         ]
 
-    return launch(
-        cfg,
-        local=args.local,
-        t0=t0,
-        recorded=recorded,
-        write_manifest=lambda: _write_manifest(cfg, manifest),
-        announce=announce,
-    )
+    if cfg.heldout is not None and manifest is not None and _ga_finished(cfg, recorded):
+        # the store holds the whole GA: straight to the held-out stage (no Ray for nothing)
+        print(
+            f"amr-ray: the GA of {cfg.name!r} is complete in the store ({len(recorded)} trials)",
+            flush=True,
+        )
+        code = 0
+    else:
+        code = launch(
+            cfg,
+            local=args.local,
+            t0=t0,
+            recorded=recorded,
+            write_manifest=lambda: _write_manifest(cfg, manifest),
+            announce=announce,
+        )
+    if code != 0 or cfg.heldout is None:
+        return code
+    return heldout.run_stage(cfg, local=args.local)
+
+
+def _ga_finished(cfg: ExperimentConfig, recorded: Mapping[str, float]) -> bool:
+    """Every generation of every population has its fitness in the store (the plan replayed
+    from it is finished), so the GA has nothing left to run."""
+    from amr_ray.evolution.study import Study, replay
+
+    return replay(Study.from_config(cfg), recorded).finished
 
 
 # -- studies ---------------------------------------------------------------------------------

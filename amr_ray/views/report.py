@@ -171,11 +171,17 @@ def _clean_dict(d: dict[str, Any]) -> dict[str, Any]:
 
 def link_heldout(reports: Sequence[dict[str, Any]]) -> None:
     """Give each GA run's report the held-out evaluations of it (by source run id)."""
-    by_run = {r["run_id"]: r for r in reports if r.get("run_id") and r.get("heldout") is None}
+    # by run id and population: a study's populations share its run id, and an evaluate
+    # run of one of them names it (source.population)
+    by_run = {
+        (r["run_id"], r.get("population")): r
+        for r in reports
+        if r.get("run_id") and r.get("heldout") is None
+    }
     for r in reports:
         h = r.get("heldout")
         src = (h or {}).get("source") or {}
-        target = by_run.get(src.get("run_id"))
+        target = by_run.get((src.get("run_id"), src.get("population")))
         if h is None or target is None:
             continue
         target["heldout_runs"].append(
@@ -753,10 +759,13 @@ def run_report(
         finally:
             res.close()
     link_heldout(reports)
+    replicates = replicate_reports(runs, seed=seed)
     if fmt == "json":
         doc: dict[str, Any] = {"results": results, "runs": reports}
         if studies:
             doc["studies"] = studies
+        if replicates:
+            doc["replicates"] = replicates
         stdout.write(json.dumps(doc, indent=2, allow_nan=False))
         stdout.write("\n")
     elif not reports:
@@ -766,7 +775,42 @@ def run_report(
         if studies:
             render = render_study_text if fmt == "text" else render_study_markdown
             stdout.write("\n" + render(studies))
+        if replicates:
+            stdout.write("\n" + render_replicates(replicates, markdown=fmt == "markdown"))
     return 0
+
+
+def replicate_reports(runs: Sequence[RunInfo], *, seed: int = 0) -> list[dict[str, Any]]:
+    """The held-out stage across replicates (views/replicates.py) of every GA run under the
+    root that is a study or has a `heldout` stage, and has an evaluate run beside it."""
+    from amr_ray.views.replicates import evaluations_of, replicate_report
+
+    out = []
+    for info in runs:
+        config = info.manifest.get("config") or {}
+        if config.get("evaluate") or not (config.get("populations") or config.get("heldout")):
+            continue
+        evals = evaluations_of(info, runs)
+        if not evals:
+            continue
+        names = [str(p["name"]) for p in config.get("populations") or []] or [info.name]
+        found = {n: (evals[n].uri if n in evals else None) for n in names}
+        out.append(replicate_report(info.uri, found, seed=seed))
+    return out
+
+
+def render_replicates(reps: Sequence[dict[str, Any]], *, markdown: bool = False) -> str:
+    from amr_ray.views.replicates import replicate_lines
+
+    lines: list[str] = []
+    for rep in reps:
+        body = replicate_lines(rep)
+        if markdown:
+            lines += [f"## {body[0][0].upper()}{body[0][1:]}", ""]
+            lines += [f"- {x.strip()}" for x in body[1:]] + [""]
+        else:
+            lines += [f"== {body[0]} ==", *body[1:], ""]
+    return "\n".join(lines).rstrip() + "\n"
 
 
 # -- studies ---------------------------------------------------------------------------------

@@ -1,0 +1,153 @@
+"""The held-out stage across GA replicates (issue 16), for `amr-ray report` and the driver of
+a run with `heldout:`: reads only.
+
+A GA run's replicates are its populations of one protocol (`query.study_summary`'s grouping:
+the env and settings but the seed); a plain run is one replicate. Each replicate's held-out
+run is an `amr-ray evaluate` run of it, found by its manifest's source (run id and
+population). Per protocol, measure and control (plain DDPG, the best shift), the figures are
+`analysis/replicates.py`'s: per replicate the mean over its seeds of (mean over its K genomes
+of AMR - control), then the IQM over replicates with a stratified bootstrap CI (seeds
+resampled within each replicate) and P(gain > 0).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from amr_ray.results.query import Results, RunInfo, list_runs, study_summary
+
+# the measures shown: the paper's learning score and the final noise-free return (issue 16
+# asks about both); others stay in each evaluate run's own table
+MEASURES: tuple[str, ...] = ("score", "eval_final")
+
+
+def evaluations_of(source: RunInfo, runs: Sequence[RunInfo]) -> dict[str, RunInfo]:
+    """population (the run's name for a plain run) -> its held-out run among `runs`: an
+    evaluate run whose manifest names `source`'s run id (and the population). Several of one
+    population: the one with evaluate's default name, else the first by name."""
+    found: dict[str, list[RunInfo]] = {}
+    for r in runs:
+        ev = (r.manifest.get("config") or {}).get("evaluate") or {}
+        src = ev.get("source") or {}
+        if source.run_id is None or src.get("run_id") != source.run_id:
+            continue
+        found.setdefault(str(src.get("population") or source.name), []).append(r)
+    out = {}
+    for pop, cands in found.items():
+        default = f"{source.name}-{pop}-eval" if pop != source.name else f"{source.name}-eval"
+        cands = sorted(cands, key=lambda r: (r.name != default, r.name))
+        out[pop] = cands[0]
+    return out
+
+
+def _protocols(res: Results) -> dict[str, str]:
+    """population -> its protocol label (a plain run: its env)."""
+    if not res.is_study:
+        return {res.info.name: res.info.env_id or "unknown"}
+    pops = study_summary(res)["populations"]
+    if pops.empty:
+        return {}
+    return dict(zip(pops.population, pops.protocol, strict=True))
+
+
+def replicate_report(
+    source: str, evals: Mapping[str, str | None], *, seed: int = 0, n_resamples: int = 2_000
+) -> dict[str, Any]:
+    """Per replicate (population -> its held-out run's results dir, None: none known) its
+    state, and per protocol the across-replicates summaries. JSON-ready."""
+    from amr_ray.analysis.replicates import REPLICATE_CONTROLS, replicate_summary
+
+    res = Results.open(source)
+    try:
+        info = res.info
+        protocols = _protocols(res)
+    finally:
+        res.close()
+    replicates: list[dict[str, Any]] = []
+    trials: dict[str, Any] = {}
+    for pop, uri in evals.items():
+        row: dict[str, Any] = {"population": pop, "protocol": protocols.get(pop), "results": uri}
+        runs = list_runs(uri) if uri is not None else []
+        if not runs or runs[0].run_id is None:
+            replicates.append({**row, "run": None, "state": "not run"})
+            continue
+        ev = Results.open(runs[0].uri)
+        try:
+            prog = ev.progress()
+            trials[pop] = ev.trials()
+        finally:
+            ev.close()
+        done = prog["generations_complete"] >= (prog["generations"] or 1)
+        replicates.append({**row, "run": runs[0].name, "state": "complete" if done else "partial"})
+    groups = []
+    for i, proto in enumerate(dict.fromkeys(protocols.get(p) for p in evals)):
+        members = {p: t for p, t in trials.items() if protocols.get(p) == proto}
+        summaries = []
+        for j, measure in enumerate(MEASURES):
+            for k, against in enumerate(REPLICATE_CONTROLS):
+                s = replicate_summary(
+                    members,
+                    against=against,
+                    measure=measure,
+                    rng=np.random.default_rng([seed, i, j, k]),
+                    n_resamples=n_resamples,
+                )
+                if s is not None:
+                    summaries.append(s)
+        groups.append({"protocol": proto, "summaries": summaries})
+    return {
+        "name": info.name,
+        "run_id": info.run_id,
+        "results": source,
+        "replicates": replicates,
+        "groups": groups,
+    }
+
+
+def _num(x: float | None, spec: str = "+.2f") -> str:
+    return "n/a" if x is None else format(x, spec)
+
+
+def replicate_lines(rep: Mapping[str, Any]) -> list[str]:
+    """The text of `replicate_report`: the replicates' held-out runs, then per protocol one
+    line per (measure, control)."""
+    from amr_ray.analysis.compare import ARM_LABELS, MEASURE_LABELS
+
+    lines = [
+        f"held out across GA replicates: run {rep['name']} (run_id {rep['run_id']}),"
+        f" {len(rep['replicates'])} replicate(s)"
+    ]
+    for r in rep["replicates"]:
+        lines.append(
+            f"  {r['population']}: {r['run'] or r['results'] or 'no held-out run'} ({r['state']})"
+            + (f", protocol {r['protocol']}" if r.get("protocol") else "")
+        )
+    for g in rep["groups"]:
+        if not g["summaries"]:
+            lines.append(f"  {g['protocol']}: no held-out pairs yet")
+            continue
+        for s in g["summaries"]:
+            per = ", ".join(
+                f"{x['replicate']} {_num(x['gain'])}"
+                f" ({_num(x['gain_pct'], '+.1f')}%, {x['genomes']} x {x['seeds']})"
+                for x in s["replicates"]
+            )
+            lo, hi = s["ci_low"], s["ci_high"]
+            lines.append(
+                f"  {g['protocol']}, {MEASURE_LABELS.get(s['measure'], s['measure'])},"
+                f" AMR - {ARM_LABELS.get(s['against'], s['against'])}: per replicate"
+                f" (genomes x seeds) {per}; IQM over {s['n_replicates']}"
+                f" {_num(s['iqm'])} [{round(s['level'] * 100)}% CI {_num(lo)}, {_num(hi)}],"
+                f" P(gain > 0) {s['p_gain_positive']:.2f}, gain > 0 in"
+                f" {s['positive']}/{s['n_replicates']}"
+                + (f"; no pairs: {', '.join(s['without_pairs'])}" if s["without_pairs"] else "")
+            )
+    lines.append(
+        "  gain of a replicate: mean over its seeds of (mean over its genomes of AMR - control"
+        " on that seed); IQM over replicates; CI: stratified bootstrap (seeds resampled within"
+        " each replicate), percentile; P(gain > 0): share of bootstrap IQMs above 0"
+    )
+    return lines
