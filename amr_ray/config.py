@@ -160,6 +160,12 @@ class AgentConfig(_Section):
 
 
 class AMRConfig(_Section):
+    # What the GA evolves (issue 16's compute-matched search baseline). "network": the
+    # paper's AMR, 25 weights of the 4-4-1 network, r' = r + beta*A(|delta|, r, H(s), H(s'))
+    # (SPEC §2). "affine": 2 genes (c, k) of r' = (1 + k) r + c, no network, no beta: the
+    # same GA (population, generations, seeds, selection, init and mutation) spending its
+    # budget on a constant shift and a scale instead. Held out like the AMR.
+    kind: Literal["network", "affine"] = "network"
     beta: float = 1.0
     # Which entropy feature: softmax entropy of the raw observation (SPEC §2).
     entropy: Literal["softmax"] = "softmax"
@@ -175,6 +181,12 @@ class AMRConfig(_Section):
         from amr_ray.learner.features import feature_index
 
         return sorted({feature_index(f) for f in v})
+
+    @model_validator(mode="after")
+    def _inputs_of_a_network(self) -> AMRConfig:
+        if self.kind == "affine" and self.freeze:
+            raise ValueError("freeze: kind 'affine' has no AMR inputs to freeze")
+        return self
 
 
 class ControlsConfig(_Section):
@@ -353,6 +365,12 @@ class ExperimentConfig(_Section):
     @model_validator(mode="after")
     def _populations(self) -> ExperimentConfig:
         _check_populations(self)
+        return self
+
+    @model_validator(mode="after")
+    def _freeze_needs_a_network(self) -> ExperimentConfig:
+        if self.amr.kind == "affine" and self.controls.freeze:
+            raise ValueError("controls.freeze: amr.kind 'affine' has no AMR inputs to freeze")
         return self
 
     @model_validator(mode="after")

@@ -130,6 +130,7 @@ class EvaluationSpec:
     selection_seeds: tuple[int, ...] = ()  # the sweep's M seeds, disjoint from `seeds`
     controls: tuple[str, ...] = ()  # of LOGGED_CONTROLS, in that order
     freeze: tuple[int, ...] = ()  # AMR inputs with a freeze arm each (sorted indices)
+    genome_size: int = GENOME_SIZE  # genetics.GENOME_SIZES[amr.kind] of the source run
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -146,6 +147,7 @@ class EvaluationSpec:
             "selection_seeds": list(self.selection_seeds),
             "controls": list(self.controls),
             "freeze": list(self.freeze),
+            "genome_size": self.genome_size,
         }
 
     @classmethod
@@ -164,6 +166,7 @@ class EvaluationSpec:
             selection_seeds=tuple(int(s) for s in d.get("selection_seeds") or ()),
             controls=tuple(str(c) for c in d.get("controls") or ()),
             freeze=tuple(int(i) for i in d.get("freeze") or ()),
+            genome_size=int(d.get("genome_size") or GENOME_SIZE),  # records before amr.kind
         )
 
     @property
@@ -226,6 +229,7 @@ def pick_genomes(
     reward_scale: float = 1.0,
     *,
     up_to: bool = False,
+    genome_size: int = GENOME_SIZE,
 ) -> list[SourceGenome]:
     """The top-K ok AMR trials of `generation` by `measure` (ties: lower trial id first).
 
@@ -254,7 +258,7 @@ def pick_genomes(
     seen: set[tuple[float, ...]] = set()
     for row in ok.to_dict("records"):
         genome = tuple(float(g) for g in row["genome"])
-        if len(genome) != GENOME_SIZE:
+        if len(genome) != genome_size:
             raise PlanError(f"RESULTS: trial {row['trial_id']} has a genome of {len(genome)}")
         if genome in seen:  # the same genome twice (elites): it is one genome
             continue
@@ -308,6 +312,7 @@ def plan_spec(
     selection_seeds: int = 10,
     freeze: Sequence[int | str] = (),
     top_up_to: bool = False,
+    genome_size: int = GENOME_SIZE,
 ) -> EvaluationSpec:
     """The spec of a held-out re-run of `trials` (one run's trials/ rows). `top_up_to`: `top`
     is a default, not asked for: fewer genomes are fine (see `pick_genomes`)."""
@@ -320,7 +325,9 @@ def plan_spec(
         raise PlanError(f"--freeze: {e}") from None
     m = selection_seeds if values else 0
     g = default_generation(trials, complete) if generation is None else int(generation)
-    genomes = pick_genomes(trials, g, top, measure, reward_scale, up_to=top_up_to)
+    genomes = pick_genomes(
+        trials, g, top, measure, reward_scale, up_to=top_up_to, genome_size=genome_size
+    )
     if source_run_id is None and "run_id" in trials.columns:
         ids = trials.run_id.dropna().unique()
         source_run_id = str(ids[0]) if len(ids) else None
@@ -343,6 +350,7 @@ def plan_spec(
         shifts=values,
         selection_seeds=tuple(drawn[seeds:]),
         freeze=frozen,
+        genome_size=genome_size,
     )
 
 
@@ -510,7 +518,7 @@ def build_members(spec: EvaluationSpec) -> list[Member]:
         )
     rng = _rng(spec.seed, _RANDOM_GENOME_STREAM)
     for s, trial_seed in enumerate(spec.seeds):
-        genome = tuple(float(x) for x in random_genome(spec.init_range, rng))
+        genome = tuple(float(x) for x in random_genome(spec.init_range, rng, spec.genome_size))
         out.append(
             Member(
                 key=member_key(0, "random", s),

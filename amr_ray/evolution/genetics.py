@@ -31,6 +31,8 @@ import numpy.typing as npt
 from amr_ray.config import GAConfig
 
 GENOME_SIZE = 25  # W1 (4x4, row = hidden unit), b1 (4), W2 (4), b2 (1)
+# genes per amr.kind: the network's weights, or (c, k) of r' = (1 + k) r + c
+GENOME_SIZES = {"network": GENOME_SIZE, "affine": 2}
 EPS = 1e-8  # the eps of the crossover weights w_i = f_i - min_j f_j + eps
 SEED_BOUND = 2**31  # trial seeds are ints in [0, 2**31)
 
@@ -222,8 +224,10 @@ def mutate(
     return np.where(hit, g + noise, g), int(hit.sum())
 
 
-def random_genome(init_range: float, rng: np.random.Generator) -> FloatArray:
-    return rng.uniform(-init_range, init_range, GENOME_SIZE)
+def random_genome(
+    init_range: float, rng: np.random.Generator, size: int = GENOME_SIZE
+) -> FloatArray:
+    return rng.uniform(-init_range, init_range, size)
 
 
 def trial_seeds(n: int, rng: np.random.Generator) -> list[int]:
@@ -279,11 +283,11 @@ def baseline_members(ga: GAConfig, seed: int, generation: int) -> list[Member]:
     return [m for m in _members(ga, generation, seeds, []) if m.arm == "baseline"]
 
 
-def initial_generation(ga: GAConfig, seed: int) -> list[Member]:
+def initial_generation(ga: GAConfig, seed: int, genome_size: int = GENOME_SIZE) -> list[Member]:
     """Generation 0: P genomes uniform in [-init_range, init_range], then B baselines."""
     rng = generation_rng(seed, 0)
     seeds = trial_seeds(seed_count(ga), rng)
-    amr = [(random_genome(ga.init_range, rng), (), 0) for _ in range(ga.population)]
+    amr = [(random_genome(ga.init_range, rng, genome_size), (), 0) for _ in range(ga.population)]
     return _members(ga, 0, seeds, amr)
 
 
@@ -293,8 +297,11 @@ def next_generation(
     generation: int,
     previous: Sequence[Member],
     fitness: Mapping[str, float],
+    genome_size: int = GENOME_SIZE,
 ) -> list[Member]:
     """Breed `generation` from the AMR members of the previous one and their fitness.
+    (`genome_size` matters only where a generation is drawn afresh: children have their
+    parents' length.)
 
     A key missing from `fitness`, or with a non-finite value, counts as failed (-inf).
     Members 0..elites-1 are the elites (best first), the rest are children.
@@ -325,7 +332,7 @@ def next_generation(
         elif parents:  # a single valid parent: mutated copies of it
             genome, lineage = genomes[0], (parents[0].key,)
         else:  # no valid parent at all: start afresh
-            children.append((random_genome(ga.init_range, rng), (), 0))
+            children.append((random_genome(ga.init_range, rng, genome_size), (), 0))
             continue
         genome, mutated = mutate(genome, ga.mutation_rate, ga.mutation_scale, rng)
         children.append((genome, lineage, mutated))
@@ -388,11 +395,12 @@ class Evolution(MemberPlan):
     The state (`to_state`) is plain JSON: failed fitness (-inf) is stored as null.
     """
 
-    def __init__(self, ga: GAConfig, seed: int) -> None:
+    def __init__(self, ga: GAConfig, seed: int, genome_size: int = GENOME_SIZE) -> None:
         self.ga = ga
         self.seed = seed
+        self.genome_size = genome_size  # GENOME_SIZES[amr.kind]
         self.generation = 0
-        self.members: list[Member] = initial_generation(ga, seed)
+        self.members: list[Member] = initial_generation(ga, seed, genome_size)
         self.fitness: dict[str, float] = {}  # of the current generation, -inf = failed
         self.summaries: list[dict[str, Any]] = []  # one per completed generation
 
@@ -434,13 +442,16 @@ class Evolution(MemberPlan):
         self.members = (
             []
             if self.finished
-            else next_generation(self.ga, self.seed, self.generation, previous, fitness)
+            else next_generation(
+                self.ga, self.seed, self.generation, previous, fitness, self.genome_size
+            )
         )
 
     def to_state(self) -> dict[str, Any]:
         return {
             "ga": self.ga.model_dump(mode="json"),
             "seed": self.seed,
+            "genome_size": self.genome_size,
             "generation": self.generation,
             "members": [m.to_dict() for m in self.members],
             "fitness": {k: (v if math.isfinite(v) else None) for k, v in self.fitness.items()},
@@ -452,6 +463,7 @@ class Evolution(MemberPlan):
         evo = cls.__new__(cls)
         evo.ga = GAConfig.model_validate(state["ga"])
         evo.seed = int(state["seed"])
+        evo.genome_size = int(state.get("genome_size", GENOME_SIZE))  # states before amr.kind
         evo.generation = int(state["generation"])
         evo.members = [Member.from_dict(m) for m in state["members"]]
         evo.fitness = {k: as_fitness(v) for k, v in state["fitness"].items()}

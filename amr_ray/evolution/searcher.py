@@ -35,7 +35,13 @@ from typing import Any, Protocol
 
 from ray.tune.search import Searcher
 
-from amr_ray.evolution.genetics import FITNESS_FIELDS, Evolution, Member, fitness_of
+from amr_ray.evolution.genetics import (
+    FITNESS_FIELDS,
+    GENOME_SIZES,
+    Evolution,
+    Member,
+    fitness_of,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -252,7 +258,7 @@ class EvolutionSearcher(PlanSearcher):
             experiment if isinstance(experiment, ExperimentConfig) else from_dict(dict(experiment))
         )
         measure = str(getattr(cfg.ga, "fitness", "score"))  # one per study (config.py)
-        plan: Any = Evolution(cfg.ga, cfg.seed)
+        plan: Any = Evolution(cfg.ga, cfg.seed, GENOME_SIZES[cfg.amr.kind])
         if cfg.is_study:  # several populations, interleaved (evolution/study.py)
             from amr_ray.evolution.study import Study
 

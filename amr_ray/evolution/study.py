@@ -36,7 +36,7 @@ from dataclasses import replace
 from typing import Any, Protocol
 
 from amr_ray.config import ExperimentConfig, GAConfig
-from amr_ray.evolution.genetics import Evolution, Member, study_key
+from amr_ray.evolution.genetics import GENOME_SIZES, Evolution, Member, study_key
 
 STATE_KIND = "study"
 STATE_VERSION = 1
@@ -82,17 +82,21 @@ class Study:
     """Several independent populations (name -> Evolution) handed out as one plan."""
 
     def __init__(
-        self, populations: Mapping[str, tuple[GAConfig, int]], *, prefix: bool = True
+        self,
+        populations: Mapping[str, tuple[GAConfig, int] | tuple[GAConfig, int, int]],
+        *,
+        prefix: bool = True,
     ) -> None:
-        """`populations`: name -> (GA config, seed), in the order work is preferred;
-        `prefix`: member keys carry the population name (always, in a study of several)."""
+        """`populations`: name -> (GA config, seed[, genome size]), in the order work is
+        preferred; `prefix`: member keys carry the population name (always, in a study of
+        several)."""
         if not populations:
             raise ValueError("a study needs at least one population")
         if not prefix and len(populations) > 1:
             raise ValueError("several populations need prefixed keys")
         self.prefix = prefix
         self.evolutions: dict[str, Evolution] = {
-            name: Evolution(ga, seed) for name, (ga, seed) in populations.items()
+            name: Evolution(*spec) for name, spec in populations.items()
         }
         self._index: dict[str, tuple[str, Member]] | None = None
         self._ahead: dict[str, tuple[str, Member]] | None = None
@@ -101,7 +105,10 @@ class Study:
     def from_config(cls, cfg: ExperimentConfig) -> Study:
         """The study of a config: its `populations`, or one population named after it."""
         pops = cfg.population_configs()
-        return cls({n: (c.ga, c.seed) for n, c in pops.items()}, prefix=cfg.is_study)
+        return cls(
+            {n: (c.ga, c.seed, GENOME_SIZES[c.amr.kind]) for n, c in pops.items()},
+            prefix=cfg.is_study,
+        )
 
     # -- naming -------------------------------------------------------------------------
     def key(self, population: str, key: str) -> str:

@@ -67,6 +67,14 @@ class RewardControl:
         return cls(gain=gain, episode_shifts=shifts)
 
 
+def affine_genome(genome: Any) -> tuple[float, RewardControl]:
+    """amr.kind 'affine' (the compute-matched search baseline): a genome (c, k) is plain DDPG
+    learning from r' = (1 + k) r + c, so (the agent's reward_shift c, the control of k);
+    there is no network and no beta. The same transform as the affine control's."""
+    c, k = (float(x) for x in genome)
+    return c, RewardControl(gain=k)
+
+
 class FeatureFreeze:
     """amr.freeze: the AMR network gets features `frozen` (indices of x = [|delta|, r, H(s),
     H(s')]) as their running mean over the trial's transitions so far, the current one

@@ -276,6 +276,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
         plan_spec,
         with_logged_controls,
     )
+    from amr_ray.evolution.genetics import GENOME_SIZES
 
     population = getattr(args, "population", None)
     info, src_config, trials, complete = _source(args.results, population)
@@ -312,6 +313,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             selection_seeds=cfg.controls.selection_seeds,
             freeze=cfg.controls.freeze,
             top_up_to=args.top is None,
+            genome_size=GENOME_SIZES[src.amr.kind],  # amr.kind 'affine': genomes (c, k)
         )
         logged = [c for c in LOGGED_CONTROLS if getattr(cfg.controls, c)]
         if logged:

@@ -32,7 +32,7 @@ from ray import tune
 
 from amr_ray.config import ExperimentConfig, FaultRule, from_dict
 from amr_ray.learner import precompile
-from amr_ray.learner.controls import RewardControl
+from amr_ray.learner.controls import RewardControl, affine_genome
 from amr_ray.learner.ddpg import AgentRun
 from amr_ray.service.checkpoints import Checkpoints, checkpoints_uri
 from amr_ray.threads import single_thread
@@ -105,10 +105,14 @@ def _new_run(exp: ExperimentConfig, member: dict[str, Any]) -> AgentRun:
     amr = exp.amr
     if member.get("freeze"):  # an evaluate freeze arm: its own amr.freeze
         amr = amr.model_copy(update={"freeze": [int(i) for i in member["freeze"]]})
+    genome, shift = member["genome"], float(member.get("reward_shift") or 0.0)
+    control = RewardControl.of_member(member)
+    if amr.kind == "affine" and genome is not None:  # (c, k): no network (learner/controls)
+        c, control = affine_genome(genome)
+        genome, shift = None, shift + c
     return AgentRun(
-        exp.env, exp.agent, amr, member["genome"], member["seed"],
-        eval_seed=exp.seed, reward_shift=float(member.get("reward_shift") or 0.0),
-        control=RewardControl.of_member(member),
+        exp.env, exp.agent, amr, genome, member["seed"],
+        eval_seed=exp.seed, reward_shift=shift, control=control,
     )  # fmt: skip
 
 
