@@ -164,3 +164,30 @@ def test_sigkill_in_the_heldout_stage_then_resume_records_every_arm_once(tmp_pat
         assert got[pop].seed.tolist() == ref[pop].seed.tolist()
         np.testing.assert_allclose(got[pop].fitness, ref[pop].fitness, rtol=1e-12)
     assert "held out across GA replicates: run hs" in p.stdout
+
+
+def test_the_affine_search_runs_and_is_held_out_like_the_amr(tmp_path):
+    """`amr.kind: affine` (the compute-matched search baseline) through Tune: the GA evolves
+    2 genes, its held-out stage re-runs them with the same controls, the report reads both."""
+    config = _config(tmp_path, name="aff", amr={"kind": "affine"}, populations=[],
+                     controls={})  # fmt: skip
+    with ray_tmpdir() as tmp:
+        p = run_amr("run", str(config), "--local", "--storage", str(tmp_path), tmp=tmp)
+    assert p.returncode == 0, p.stdout + p.stderr
+    ga = table(tmp_path / "aff" / "results", "trials")
+    assert len(ga) == G * (P + B) and (ga.status == "ok").all()
+    assert {len(g) for g in ga[ga.arm == "amr"].genome} == {2}
+    ev = table(tmp_path / "aff-eval" / "results", "trials")
+    arms = {"amr": K * N, "baseline": N, "random": N, "shift": K * N}
+    assert ev.trial_id.is_unique and ev.arm.value_counts().to_dict() == arms
+    assert (ev.status == "ok").all()
+    assert {len(g) for g in ev[ev.arm.isin(["amr", "random"])].genome} == {2}
+    # the held-out AMR arm ran the source genomes' (c, k): r' = (1 + k) r + c, on its steps
+    src = ga.set_index("trial_id").genome
+    for row in ev[ev.arm == "amr"].itertuples():
+        c, k = src[row.source_trial_id]
+        assert row.augmented_fitness == pytest.approx((1 + k) * row.fitness + c * row.env_steps)
+    assert "held out across GA replicates: run aff" in p.stdout
+    rep = run_amr("report", str(tmp_path), tmp=str(tmp_path))
+    assert rep.returncode == 0, rep.stderr
+    assert "aff: aff-eval (complete)" in rep.stdout
