@@ -28,12 +28,11 @@ def evaluations_of(source: RunInfo, runs: Sequence[RunInfo]) -> dict[str, RunInf
     """population (the run's name for a plain run) -> its held-out run among `runs`: an
     evaluate run whose manifest names `source`'s run id (and the population). Several of one
     population: the one with evaluate's default name, else the first by name."""
+    from amr_ray.results.heldout import heldout_runs_of, source_of
+
     found: dict[str, list[RunInfo]] = {}
-    for r in runs:
-        ev = (r.manifest.get("config") or {}).get("evaluate") or {}
-        src = ev.get("source") or {}
-        if source.run_id is None or src.get("run_id") != source.run_id:
-            continue
+    for r in heldout_runs_of(runs, source.run_id):
+        src = source_of(r) or {}
         found.setdefault(str(src.get("population") or source.name), []).append(r)
     out = {}
     for pop, cands in found.items():
