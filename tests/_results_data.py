@@ -271,6 +271,7 @@ def write_heldout_run(
     seeds: tuple[int, ...] = HELDOUT_SEEDS,
     failed: tuple[str, ...] = HELDOUT_FAILED,
     shift: float = 0.0,
+    source_population: str | None = None,
 ) -> str:
     """An evaluate run's store, written by the real writer: every trial's measures are
     `heldout_value` (five episodes; three evaluation points of two episodes whose means
@@ -282,7 +283,8 @@ def write_heldout_run(
     exp = experiment(name, env, generations=1, population=len(members) - len(seeds),
                      baseline=len(seeds), episodes=5, storage=storage)  # fmt: skip
     evaluate = {
-        "source": {"name": source_name, "run_id": source_run_id, "results": "src/results"},
+        "source": {"name": source_name, "run_id": source_run_id, "results": "src/results",
+                   **({"population": source_population} if source_population else {})},
         "spec": {
             "source_run_id": source_run_id,
             "generation": 2,

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from amr_ray.analysis.stats import CI_LEVEL, iqm, stratified_bootstrap
+from amr_ray.analysis.stats import CI_LEVEL, MIN_N, bca_ci, iqm, stratified_bootstrap
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -34,6 +34,7 @@ class ReplicateHeldout:
     name: str
     amr: Sequence[Sequence[float]]
     control: Sequence[float]
+    genomes: Sequence[str] = ()  # the K genomes' names (source trial ids), where known
 
     def seed_differences(self) -> FloatArray:
         a = np.asarray(self.amr, dtype=np.float64)
@@ -120,7 +121,16 @@ def heldout_replicate(
         name=name,
         amr=[p.loc[common, "x"].to_numpy(float).tolist() for p in per],
         control=per[0].loc[common, "y"].to_numpy(float).tolist(),
+        genomes=tuple(genomes),
     )
+
+
+def _mean_ci(d: FloatArray, rng: np.random.Generator, level: float) -> dict[str, Any]:
+    """The mean of paired differences with its BCa CI (`stats.bca_ci`), none below MIN_N
+    (the report's rule for a paired CI)."""
+    small = d.size < MIN_N
+    lo, hi = (None, None) if small else bca_ci(d, rng, level=level)
+    return {"diff": float(d.mean()), "n": int(d.size), "ci_low": lo, "ci_high": hi}
 
 
 def replicate_summary(
@@ -146,17 +156,27 @@ def replicate_summary(
     if not reps:
         return None
     a = across_replicates(reps, rng, level=level, n_resamples=n_resamples)
-    rows = [
-        {
-            "replicate": r.name,
-            "genomes": len(r.amr),
-            "seeds": len(r.control),
-            "gain": a.gains[r.name],
-            "gain_pct": a.gains_pct[r.name],
-            "control_mean": float(np.mean(r.control)),
-        }
-        for r in reps
-    ]
+    rows = []
+    for r in reps:  # after the across-replicates bootstrap: its draws stay what they were
+        amr, control = np.asarray(r.amr, float), np.asarray(r.control, float)
+        gain = _mean_ci(r.seed_differences(), rng, level)
+        rows.append(
+            {
+                "replicate": r.name,
+                "genomes": len(r.amr),
+                "seeds": len(r.control),
+                "gain": a.gains[r.name],
+                "gain_pct": a.gains_pct[r.name],
+                "control_mean": float(np.mean(r.control)),
+                "ci_low": gain["ci_low"],
+                "ci_high": gain["ci_high"],
+                # per genome: AMR_k - control on the replicate's seeds (the forest's rows)
+                "per_genome": [
+                    {"genome": str(name), **_mean_ci(amr[k] - control, rng, level)}
+                    for k, name in enumerate(r.genomes or [f"#{k}" for k in range(len(amr))])
+                ],
+            }
+        )
     return {
         "measure": measure,
         "against": against,

@@ -657,7 +657,7 @@ def _population_progress(name: str, s: dict[str, Any], pops: pd.DataFrame) -> di
     }
 
 
-def study_view(info: RunInfo) -> None:
+def study_view(info: RunInfo, runs: list[RunInfo]) -> None:
     data = load_study(info.uri)
     st.subheader(f"Study {info.name}: {len(data['names'])} populations")
     if "populations" not in data:
@@ -713,8 +713,73 @@ def study_view(info: RunInfo) -> None:
         )
         st.markdown(f"**{env}**: AMR and baseline mean per generation, 95% CI over replicates")
         show_chart((band + line).properties(height=300))
+    replicates_section(info, runs)
     with st.expander("Per-population numbers"):
         show_table(pops)
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def _load_replicates(
+    uri: str, evals: tuple[tuple[str, str | None], ...], fp: tuple[Any, ...]
+) -> dict[str, Any]:  # fp: the stores' fingerprints, part of the cache key
+    from amr_ray.views.replicates import replicate_report
+
+    return replicate_report(uri, dict(evals))
+
+
+def replicates_section(info: RunInfo, runs: list[RunInfo]) -> None:
+    """The held-out stage across GA replicates (views/replicates.py, as the report prints
+    it): AMR - control per genome, per replicate and the IQM over them, as a forest plot."""
+    from amr_ray.views.replicates import evaluations_of, forest_rows, replicate_lines
+
+    found = evaluations_of(info, runs)
+    if not found:
+        return
+    names = load_study(info.uri)["names"]
+    evals = tuple((n, found[n].uri if n in found else None) for n in names)
+    fp = (fingerprint(info.uri), *(fingerprint(u) for _, u in evals if u is not None))
+    rep = _load_replicates(info.uri, evals, fp)
+    lines = replicate_lines(rep)
+    st.markdown(f"**Held out across GA replicates** — {len(found)} of {len(names)} replicates"
+                " have a held-out run")  # fmt: skip
+    rows = pd.DataFrame(forest_rows(rep))
+    if rows.empty:
+        st.info("No held-out pairs yet.")
+        return
+    measure = st.radio("held-out measure", list(dict.fromkeys(rows.measure)), horizontal=True,
+                       key=f"replicates-measure-{info.uri}")  # fmt: skip
+    for proto in rows.protocol.drop_duplicates():
+        sub = rows[(rows.protocol == proto) & (rows.measure == measure)]
+        st.markdown(f"**{proto}**: AMR - control per genome, per replicate and across (IQM)")
+        show_chart(_forest_chart(sub))
+    st.caption(" ".join(x.strip() for x in lines[-1:]))
+    with st.expander("Per replicate and across, as the report prints it"):
+        st.code("\n".join(lines), language=None)
+
+
+def _forest_chart(df: pd.DataFrame) -> alt.TopLevelMixin:
+    """Point (AMR - control) and 95% CI (rule, where n allows) per row, a colour per control."""
+    base = alt.Chart(df).encode(
+        y=alt.Y("row:N", title=None, sort=list(dict.fromkeys(df.row)),
+                axis=alt.Axis(labelLimit=400)),
+        yOffset=alt.YOffset("against:N"),
+        color=alt.Color("against:N", title="contrast"),
+    )  # fmt: skip
+    tooltip = ["row", "against", "level", alt.Tooltip("diff:Q", format="+.2f"),
+               alt.Tooltip("ci_low:Q", format="+.2f"),
+               alt.Tooltip("ci_high:Q", format="+.2f")]  # fmt: skip
+    rules = (
+        base.transform_filter("isValid(datum.ci_low)")
+        .mark_rule(strokeWidth=2)
+        .encode(x=alt.X("ci_low:Q", title="AMR - control (95% CI)"), x2="ci_high:Q")
+    )
+    points = base.mark_point(filled=True, size=70).encode(
+        x="diff:Q",
+        shape=alt.Shape("level:N", title=None),
+        tooltip=tooltip,
+    )
+    zero = alt.Chart(pd.DataFrame({"x": [0.0]})).mark_rule(color="black").encode(x="x:Q")
+    return (zero + rules + points).properties(height=max(160, 30 * df.row.nunique()))
 
 
 def main() -> None:
@@ -761,7 +826,7 @@ def main() -> None:
         auto = st.toggle("auto-refresh", value=live, help=f"reload every {REFRESH_S:.0f} s")
     every = REFRESH_S if auto else None
     if study["is_study"] and population is None:
-        st.fragment(run_every=every)(study_view)(info)
+        st.fragment(run_every=every)(study_view)(info, runs)
     else:
         st.fragment(run_every=every)(run_view)(info, population)
 

@@ -150,3 +150,84 @@ def replicate_lines(rep: Mapping[str, Any]) -> list[str]:
         " each replicate), percentile; P(gain > 0): share of bootstrap IQMs above 0"
     )
     return lines
+
+
+# -- the forest plot: AMR - control per genome, per replicate, and across them -------------
+FOREST_COLUMNS = ("protocol", "measure", "against", "level", "row", "diff", "ci_low", "ci_high")
+
+
+def forest_rows(rep: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """One row per (protocol, measure, control) and per genome of each replicate, the
+    replicate's gain, and the IQM over the replicates: `row` is the y label (a replicate's
+    genomes under it, the IQM last); `ci_low`/`ci_high` None where n is too small."""
+    from amr_ray.analysis.compare import ARM_LABELS, MEASURE_LABELS
+
+    out = []
+    for g in rep["groups"]:
+        for s in g["summaries"]:
+            common = {
+                "protocol": g["protocol"],
+                "measure": MEASURE_LABELS.get(s["measure"], s["measure"]),
+                "against": f"AMR - {ARM_LABELS.get(s['against'], s['against'])}",
+            }
+            for r in s["replicates"]:
+                for x in r["per_genome"]:
+                    genome = str(x["genome"]).removeprefix(f"{r['replicate']}.")
+                    out.append(_forest_row(common, "genome", f"{r['replicate']} {genome}",
+                                           x["diff"], x))  # fmt: skip
+                out.append(_forest_row(common, "replicate", f"{r['replicate']} (replicate)",
+                                       r["gain"], r))  # fmt: skip
+            out.append(_forest_row(common, "across", f"IQM over {s['n_replicates']}", s["iqm"], s))
+    return out
+
+
+def _forest_row(
+    common: Mapping[str, Any], level: str, row: str, diff: float, ci: Mapping[str, Any]
+) -> dict[str, Any]:
+    return {**common, "level": level, "row": row, "diff": diff,
+            "ci_low": ci.get("ci_low"), "ci_high": ci.get("ci_high")}  # fmt: skip
+
+
+def write_forest(rep: Mapping[str, Any], out_dir: str) -> list[str]:
+    """heldout_replicates.png: per protocol and measure, AMR - control (points) with their
+    95% CIs (lines; BCa per genome and replicate, stratified bootstrap for the IQM), one
+    colour per control. Returns the path (none without rows)."""
+    import os
+
+    from matplotlib.figure import Figure
+
+    rows = forest_rows(rep)
+    if not rows:
+        return []
+    panels = list(dict.fromkeys((r["protocol"], r["measure"]) for r in rows))
+    labels = {p: list(dict.fromkeys(r["row"] for r in rows if (r["protocol"], r["measure"]) == p))
+              for p in panels}  # fmt: skip
+    height = max(3.0, 0.32 * max(len(v) for v in labels.values()) + 1.2)
+    fig = Figure(figsize=(6.5 * len(panels), height), dpi=110, layout="constrained")
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    controls = list(dict.fromkeys(r["against"] for r in rows))
+    colors = dict(zip(controls, ("tab:blue", "tab:orange", "tab:green", "tab:red"), strict=False))
+    for ax, panel in zip(axes, panels, strict=True):
+        ys = {lab: i for i, lab in enumerate(labels[panel])}
+        for j, c in enumerate(controls):
+            sub = [r for r in rows if (r["protocol"], r["measure"]) == panel and r["against"] == c]
+            off = (j - (len(controls) - 1) / 2) * 0.18
+            for r in sub:
+                y = ys[r["row"]] + off
+                if r["ci_low"] is not None:
+                    ax.plot([r["ci_low"], r["ci_high"]], [y, y], color=colors[c], linewidth=1.6)
+                marker = {"genome": "o", "replicate": "s", "across": "D"}[r["level"]]
+                ax.plot([r["diff"]], [y], marker=marker, color=colors[c], linestyle="none",
+                        label=c if r is sub[0] else None)  # fmt: skip
+        ax.axvline(0, color="black", linewidth=0.8)
+        ax.set_yticks(range(len(ys)), list(ys))
+        ax.invert_yaxis()
+        ax.set_xlabel("AMR - control (95% CI where n allows)")
+        ax.set_title(f"{panel[0]}: {panel[1]}")
+        ax.grid(alpha=0.3, axis="x")
+        ax.legend(loc="best", fontsize="small")
+    fig.suptitle(f"held out across GA replicates: run {rep['name']}")
+    os.makedirs(out_dir, exist_ok=True)
+    path = os.path.join(out_dir, "heldout_replicates.png")
+    fig.savefig(path)
+    return [path]

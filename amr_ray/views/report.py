@@ -760,6 +760,11 @@ def run_report(
             res.close()
     link_heldout(reports)
     replicates = replicate_reports(runs, seed=seed)
+    if out is not None:
+        from amr_ray.views.replicates import write_forest
+
+        for rep in replicates:
+            rep["figures"] = write_forest(rep, os.path.join(out, rep["name"]))
     if fmt == "json":
         doc: dict[str, Any] = {"results": results, "runs": reports}
         if studies:
@@ -805,11 +810,13 @@ def render_replicates(reps: Sequence[dict[str, Any]], *, markdown: bool = False)
     lines: list[str] = []
     for rep in reps:
         body = replicate_lines(rep)
+        figures = rep.get("figures") or []
         if markdown:
             lines += [f"## {body[0][0].upper()}{body[0][1:]}", ""]
             lines += [f"- {x.strip()}" for x in body[1:]] + [""]
+            lines += [f"![{os.path.basename(f)}]({f})" for f in figures] + [""]
         else:
-            lines += [f"== {body[0]} ==", *body[1:], ""]
+            lines += [f"== {body[0]} ==", *body[1:], *(f"figure: {f}" for f in figures), ""]
     return "\n".join(lines).rstrip() + "\n"
 
 

@@ -1,0 +1,97 @@
+"""The held-out stage across GA replicates, read side (views/replicates.py): the report's
+summary and forest plot and the dashboard's study view, on a synthetic study whose two
+Reacher replicates have an evaluate run each (tests/_results_data.py), against the
+synthetic values worked out by hand."""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amr_ray.views.report import run_report
+from tests._results_data import (
+    HELDOUT_GENOMES,
+    HELDOUT_SEEDS,
+    RUN_ID,
+    heldout_value,
+    write_heldout_run,
+    write_study,
+)
+
+EVALUATED = {"reacher-s1": 0.0, "reacher-s2": 5.0}  # population -> shift of its held-out run
+
+
+@pytest.fixture(scope="module")
+def storage(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("replicates")
+    write_study(str(root))
+    for pop, shift in EVALUATED.items():
+        write_heldout_run(str(root), name=f"study-test-{pop}-eval", source_name="study-test",
+                          source_run_id=RUN_ID, source_population=pop, shift=shift)  # fmt: skip
+    return root
+
+
+def _gain(column: str = "fitness") -> float:
+    """Mean over seeds of (mean over the genomes of AMR - baseline): a shift of the whole
+    evaluate run cancels in every pair."""
+    k = range(len(HELDOUT_GENOMES))
+    return float(np.mean([
+        np.mean([heldout_value("amr", r, s, column) for r in k])
+        - heldout_value("baseline", None, s, column)
+        for s in range(len(HELDOUT_SEEDS))
+    ]))  # fmt: skip
+
+
+def test_report_prints_each_replicate_and_the_iqm_over_them(storage, tmp_path):
+    out = io.StringIO()
+    assert run_report(str(storage), str(tmp_path), "json", stdout=out, n_boot=200) == 0
+    [rep] = json.loads(out.getvalue())["replicates"]
+    state = {r["population"]: r["state"] for r in rep["replicates"]}
+    assert state == {"reacher-s1": "complete", "reacher-s2": "complete",
+                     "reacher-s3": "not run", "pend-s1": "not run"}  # fmt: skip
+    groups = {g["protocol"]: g["summaries"] for g in rep["groups"]}
+    assert groups["Pendulum-v1"] == []  # no held-out run: nothing averaged in
+    [score] = [s for s in groups["Reacher-v5"] if (s["measure"], s["against"]) ==
+               ("score", "baseline")]  # fmt: skip
+    gains = {r["replicate"]: r["gain"] for r in score["replicates"]}
+    assert gains == pytest.approx({"reacher-s1": _gain(), "reacher-s2": _gain()})
+    assert score["iqm"] == pytest.approx(_gain()) and score["positive"] == 2
+    # per genome: AMR_k - baseline over the 6 seeds, with a BCa CI (6 >= 5 pairs)
+    genome = score["replicates"][0]["per_genome"][0]
+    assert genome["genome"] == HELDOUT_GENOMES[0] and genome["n"] == len(HELDOUT_SEEDS)
+    assert genome["ci_low"] <= genome["diff"] <= genome["ci_high"]
+    # no best-shift arm in these runs: no such summary, rather than an empty one
+    assert {s["against"] for s in groups["Reacher-v5"]} == {"baseline"}
+    [figure] = rep["figures"]
+    assert Path(figure).name == "heldout_replicates.png" and Path(figure).stat().st_size > 0
+    text = io.StringIO()
+    run_report(str(storage), None, "text", stdout=text, n_boot=200)
+    assert "== held out across GA replicates: run study-test" in text.getvalue()
+    assert f"IQM over 2 {_gain():+.2f}" in text.getvalue()
+
+
+def test_dashboard_shows_the_forest_of_the_replicates(storage):
+    from streamlit.testing.v1 import AppTest
+
+    app = Path(__file__).resolve().parents[1] / "amr_ray" / "views" / "dashboard_app.py"
+    at = AppTest.from_file(str(app), default_timeout=120)
+    argv = sys.argv
+    sys.argv = [str(app), str(storage)]
+    try:
+        at.run()
+        assert not at.exception, at.exception
+        pick = at.sidebar.selectbox[0]
+        study = next(i for i, o in enumerate(pick.options) if "study of 4" in str(o))
+        pick.set_value(pick.options[study]).run()
+        assert not at.exception, at.exception
+        text = " ".join(m.value for m in at.markdown)
+        assert "Held out across GA replicates" in text and "2 of 4 replicates" in text
+        assert "**Reacher-v5**: AMR - control per genome" in text
+        assert any(f"IQM over 2 {_gain():+.2f}" in c.value for c in at.code)
+    finally:
+        sys.argv = argv
