@@ -770,10 +770,10 @@ class Results:
     def genome_matrix(self) -> pd.DataFrame:
         """Long form, one row per (generation, gene): mean and std across AMR members and
         the value in that generation's best ok member."""
-        names = gene_names()
         rows = []
         for gen, grp in self._amr_genomes().groupby("generation", sort=True):
             g = np.array([np.asarray(x, dtype=float) for x in grp.genome])
+            names = gene_names(g.shape[1])  # amr.kind affine: 2 genes
             ok = grp[(grp.status == "ok") & grp.fitness.notna()]
             best = np.asarray(ok.loc[ok.fitness.idxmax()].genome, float) if len(ok) else None
             for j in range(g.shape[1]):

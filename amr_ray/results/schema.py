@@ -221,8 +221,12 @@ def split_population(key: str) -> tuple[str | None, str]:
     return population, rest
 
 
-def gene_names() -> list[str]:
-    """Names of the 25 genes in genome order: W1 (4x4, row = hidden unit), b1, W2, b2."""
+def gene_names(size: int = 25) -> list[str]:
+    """Names of the genes in genome order: the 25 of the AMR network (amr.kind network): W1
+    (4x4, row = hidden unit), b1, W2, b2; the 2 of amr.kind affine: c and k of
+    r' = (1 + k) r + c."""
+    if size == 2:
+        return ["c (shift)", "k (scale)"]
     names = [f"W1[{i},{j}]" for i in range(4) for j in range(4)]
     names += [f"b1[{i}]" for i in range(4)]
     names += [f"W2[{i}]" for i in range(4)]
