@@ -111,3 +111,21 @@ def test_replicate_summary_hand_worked():
                           rng=np.random.default_rng(0), n_resamples=200)  # fmt: skip
     assert [r["replicate"] for r in b["replicates"]] == ["s3"] and b["iqm"] == 1.0
     assert b["without_pairs"] == ["s1", "s2"]
+
+
+def test_two_searches_against_each_other_hand_worked():
+    from amr_ray.analysis.replicates import contrast_searches
+
+    # one seed per replicate: resampling within a replicate cannot move its gain, so the
+    # interval is the point; gains X [2, 4, -1, 10] (IQM 3), Y [1, 0] (IQM 0.5)
+    y = [ReplicateHeldout("a0", amr=[[2]], control=[1]), ReplicateHeldout("a1", amr=[[0]],
+                                                                           control=[0])]  # fmt: skip
+    x = [ReplicateHeldout(r.name, amr=[[float(np.mean(r.seed_differences()))]], control=[0])
+         for r in _four()]  # fmt: skip
+    s = contrast_searches(x, y, np.random.default_rng(0), n_resamples=200)
+    assert (s.iqm_x, s.iqm_y, s.diff) == (3.0, 0.5, 2.5)
+    assert (s.ci_low, s.ci_high, s.p_diff_positive) == (2.5, 2.5, 1.0)
+    # P(X > Y) over the 4 x 2 pairs of replicate gains: 2>1,2>0, 4>1,4>0, 10>1,10>0 = 6; -1: 0
+    assert s.prob_x_beats_y == 6 / 8 and (s.n_x, s.n_y) == (4, 2)
+    with pytest.raises(ValueError, match="each search"):
+        contrast_searches(x, [], np.random.default_rng(0))

@@ -95,3 +95,30 @@ def test_dashboard_shows_the_forest_of_the_replicates(storage):
         assert any(f"IQM over 2 {_gain():+.2f}" in c.value for c in at.code)
     finally:
         sys.argv = argv
+
+
+def test_the_amr_search_against_the_affine_search_of_its_protocol():
+    from amr_ray.views.replicates import _searches, _without_affine, replicate_lines
+    from tests.test_replicates import _eval_trials
+
+    assert _without_affine("HalfCheetah-v5 (amr.kind=affine)") == "HalfCheetah-v5"
+    assert _without_affine("Ant-v5 (agent.episodes=40, amr.kind=affine)") == (
+        "Ant-v5 (agent.episodes=40)"
+    )
+    assert _without_affine("Ant-v5 (agent.episodes=40)") is None
+    protocols = {"a1": "E", "a2": "E", "f1": "E (amr.kind=affine)", "other": "E (x=1)"}
+    trials = {
+        "a1": _eval_trials("a1", {"g": [3, 5]}, baseline=[1, 1]),  # gain 3
+        "a2": _eval_trials("a2", {"g": [2, 2]}, baseline=[1, 1]),  # gain 1
+        "f1": _eval_trials("f1", {"g": [1, 1]}, baseline=[1, 1]),  # gain 0
+        "other": _eval_trials("other", {"g": [9, 9]}, baseline=[0, 0]),  # not compared
+    }
+    out = _searches(protocols, trials, dict.fromkeys(protocols, "x"), seed=0, n_resamples=200)
+    [c] = out  # one measure with values (score), one control (no best shift in these rows)
+    assert (c["x"], c["y"], c["measure"], c["against"]) == ("E", "E (amr.kind=affine)",
+                                                             "score", "baseline")  # fmt: skip
+    assert (c["iqm_x"], c["iqm_y"], c["diff"]) == (2.0, 0.0, 2.0)
+    assert c["prob_x_beats_y"] == 1.0 and (c["n_x"], c["n_y"]) == (2, 1)
+    rep = {"name": "r", "run_id": "i", "replicates": [], "groups": [], "searches": out}
+    assert any("AMR search (E, 2) vs affine search (E (amr.kind=affine), 1)" in x
+               for x in replicate_lines(rep))  # fmt: skip

@@ -185,3 +185,65 @@ def replicate_summary(
         "without_pairs": missing,
         **{k: v for k, v in a.to_dict().items() if k not in ("gains", "gains_pct")},
     }
+
+
+# -- two searches against each other: the AMR's replicates vs the affine search's -----------
+@dataclass(frozen=True)
+class SearchContrast:
+    """IQM of the held-out gains of search X's replicates minus search Y's (e.g. the AMR's
+    25 weights vs the compute-matched (c, k) search, each against its own replicates'
+    control), with a stratified bootstrap CI (every replicate's seeds resampled within it,
+    in both searches), P(difference > 0) (share of bootstrap differences above 0) and
+    rliable's P(X > Y) over the replicate gains (Mann-Whitney U / nm)."""
+
+    iqm_x: float
+    iqm_y: float
+    diff: float
+    ci_low: float
+    ci_high: float
+    p_diff_positive: float
+    prob_x_beats_y: float
+    n_x: int
+    n_y: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def contrast_searches(
+    x: Sequence[ReplicateHeldout],
+    y: Sequence[ReplicateHeldout],
+    rng: np.random.Generator,
+    *,
+    level: float = CI_LEVEL,
+    n_resamples: int = 2_000,
+) -> SearchContrast:
+    """`SearchContrast` of the replicates of two searches (module docstring's gains)."""
+    from amr_ray.analysis.stats import probability_of_improvement
+
+    if not x or not y:
+        raise ValueError("contrast_searches: each search needs a replicate")
+    dx = [r.seed_differences() for r in x]
+    dy = [r.seed_differences() for r in y]
+
+    def iqm_of(strata: Sequence[FloatArray]) -> float:
+        return iqm([t.mean() for t in strata])
+
+    point, boot = stratified_bootstrap(
+        [dx, dy], lambda a, b: iqm_of(a) - iqm_of(b), rng, n_resamples=n_resamples
+    )
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.percentile(boot, [100 * alpha, 100 * (1 - alpha)])
+    gx = np.array([d.mean() for d in dx])
+    gy = np.array([d.mean() for d in dy])
+    return SearchContrast(
+        iqm_x=iqm(gx),
+        iqm_y=iqm(gy),
+        diff=point,
+        ci_low=float(lo),
+        ci_high=float(hi),
+        p_diff_positive=float(np.mean(boot > 0)),
+        prob_x_beats_y=probability_of_improvement(gx, gy),
+        n_x=len(x),
+        n_y=len(y),
+    )

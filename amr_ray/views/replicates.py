@@ -103,7 +103,65 @@ def replicate_report(
         "results": source,
         "replicates": replicates,
         "groups": groups,
+        "searches": _searches(protocols, trials, evals, seed=seed, n_resamples=n_resamples),
     }
+
+
+AFFINE = "amr.kind=affine"  # query._protocol's label of the affine search's override
+
+
+def _without_affine(protocol: str) -> str | None:
+    """The protocol an affine search's protocol is matched against (its label without
+    `amr.kind=affine`: the same env and settings, the AMR's search); None if not affine."""
+    env, sep, rest = protocol.partition(" (")
+    settings = rest.removesuffix(")").split(", ") if sep else []
+    if AFFINE not in settings:
+        return None
+    others = [x for x in settings if x != AFFINE]
+    return f"{env} ({', '.join(others)})" if others else env
+
+
+def _searches(
+    protocols: Mapping[str, str],
+    trials: Mapping[str, Any],
+    evals: Mapping[str, str | None],
+    *,
+    seed: int,
+    n_resamples: int,
+) -> list[dict[str, Any]]:
+    """The AMR's replicates against the compute-matched affine search's of the same protocol
+    (`analysis.replicates.contrast_searches`), per measure and control, where both have
+    held-out pairs."""
+    from amr_ray.analysis.replicates import (
+        REPLICATE_CONTROLS,
+        contrast_searches,
+        heldout_replicate,
+    )
+
+    labels = list(dict.fromkeys(protocols.get(p) for p in evals))
+    out = []
+    for i, affine in enumerate(labels):
+        amr = _without_affine(affine or "")
+        if amr is None or amr not in labels:
+            continue
+        for j, measure in enumerate(MEASURES):
+            for k, against in enumerate(REPLICATE_CONTROLS):
+                sides = [
+                    [
+                        r
+                        for p, t in trials.items()
+                        if protocols.get(p) == proto
+                        and (r := heldout_replicate(p, t, against, measure)) is not None
+                    ]
+                    for proto in (amr, affine)
+                ]
+                if not all(sides):
+                    continue
+                c = contrast_searches(*sides, np.random.default_rng([seed, 99, i, j, k]),
+                                      n_resamples=n_resamples)  # fmt: skip
+                out.append({"x": amr, "y": affine, "measure": measure, "against": against,
+                            **c.to_dict()})  # fmt: skip
+    return out
 
 
 def _num(x: float | None, spec: str = "+.2f") -> str:
@@ -144,6 +202,15 @@ def replicate_lines(rep: Mapping[str, Any]) -> list[str]:
                 f" {s['positive']}/{s['n_replicates']}"
                 + (f"; no pairs: {', '.join(s['without_pairs'])}" if s["without_pairs"] else "")
             )
+    for c in rep.get("searches") or []:
+        lines.append(
+            f"  AMR search ({c['x']}, {c['n_x']}) vs affine search ({c['y']}, {c['n_y']}),"
+            f" {MEASURE_LABELS.get(c['measure'], c['measure'])} gain over"
+            f" {ARM_LABELS.get(c['against'], c['against'])}: IQM {_num(c['iqm_x'])} vs"
+            f" {_num(c['iqm_y'])}, difference {_num(c['diff'])} [95% CI {_num(c['ci_low'])},"
+            f" {_num(c['ci_high'])}], P(difference > 0) {c['p_diff_positive']:.2f},"
+            f" P(AMR replicate > affine replicate) {c['prob_x_beats_y']:.2f}"
+        )
     lines.append(
         "  gain of a replicate: mean over its seeds of (mean over its genomes of AMR - control"
         " on that seed); IQM over replicates; CI: stratified bootstrap (seeds resampled within"
