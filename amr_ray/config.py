@@ -33,24 +33,53 @@ class _Section(BaseModel):
 
 
 class GAConfig(_Section):
-    generations: int = Field(75, gt=0)
-    # AMR agents per generation; 0 = a baseline-only population (a cell of a grid of
-    # readings: plain DDPG agents, baseline_per_generation of them, no GA).
-    population: int = Field(10, ge=0)
-    parents: int = Field(5, gt=0)
-    elites: int = Field(0, ge=0)
-    mutation_rate: float = Field(0.25, ge=0.0, le=1.0)
-    mutation_scale: float = Field(0.1, ge=0.0)
-    baseline_per_generation: int = Field(2, ge=0)
-    init_range: float = Field(1.0, gt=0.0)
-    # What the GA selects on: "score" = the paper's cumulative raw learning return (SPEC §3);
-    # "eval_final" = the mean return of the trial's last noise-free evaluation;
-    # "eval_auc" = the mean over all its evaluation points (area under the evaluation curve).
-    # The evaluation measures need agent.eval_every > 0.
-    # "augmented" = the sum of the stored rewards r' = r*reward_scale + beta*A over the learning
-    # episodes: the accounting reading of Algorithm 1, which overwrites r_t <- r_t + A_t before
-    # the score is summed (SPEC §3b). Reports still show the raw score beside it.
-    fitness: Literal["score", "eval_final", "eval_auc", "augmented"] = "score"
+    generations: int = Field(75, gt=0, description="Generations the GA runs (SPEC §3).")
+    population: int = Field(
+        10,
+        ge=0,
+        description="AMR agents per generation; 0 = a baseline-only population (a cell of a"
+        " grid of readings: plain DDPG agents, `baseline_per_generation` of them, no GA).",
+    )
+    parents: int = Field(
+        5,
+        gt=0,
+        description="The best AMR members by fitness that parent the next generation"
+        " (crossover weighted by fitness, SPEC §3).",
+    )
+    elites: int = Field(
+        0,
+        ge=0,
+        description="The best parents copied unchanged into the next generation (members"
+        " 0..elites-1). Needs `baseline_per_generation: 0`: baseline j is the paired control"
+        " of AMR member j, so the pairing would compare only the selected best genomes.",
+    )
+    mutation_rate: float = Field(
+        0.25, ge=0.0, le=1.0, description="Probability that each gene of a child is mutated."
+    )
+    mutation_scale: float = Field(
+        0.1,
+        ge=0.0,
+        description="A mutated gene moves by U(-mutation_scale, mutation_scale).",
+    )
+    baseline_per_generation: int = Field(
+        2,
+        ge=0,
+        description="Plain DDPG agents per generation, seeded like AMR members 0..B-1 (their"
+        " paired controls).",
+    )
+    init_range: float = Field(
+        1.0, gt=0.0, description="Generation-0 genes ~ U(-init_range, init_range)."
+    )
+    fitness: Literal["score", "eval_final", "eval_auc", "augmented"] = Field(
+        "score",
+        description="What the GA selects on: `score` = the paper's cumulative raw learning"
+        " return (SPEC §3); `eval_final` = the mean return of the trial's last noise-free"
+        " evaluation; `eval_auc` = the mean over all its evaluation points (area under the"
+        " evaluation curve); the evaluation measures need `agent.eval_every > 0`. `augmented`"
+        " = the sum of the stored rewards r' = r*reward_scale + beta*A over the learning"
+        " episodes: the accounting reading of Algorithm 1, which overwrites r_t <- r_t + A_t"
+        " before the score is summed (SPEC §3b). Reports still show the raw score beside it.",
+    )
 
     @model_validator(mode="after")
     def _counts(self) -> GAConfig:
@@ -81,52 +110,92 @@ class GAConfig(_Section):
 
 
 class AgentConfig(_Section):
-    # The learner: "ddpg" (the paper's, Lillicrap et al. 2015) or "td3" (Fujimoto et al.
-    # 2018: twin critics and the min of their targets, the actor and the targets updated
-    # every `policy_delay` critic updates, target policy smoothing with N(0, target_noise^2)
-    # clipped to +-target_noise_clip, both in units of half the action range). The AMR is the
-    # same for both; its TD-error feature uses critic 1 and its target.
-    algorithm: Literal["ddpg", "td3"] = "ddpg"
-    policy_delay: int = Field(2, ge=1)
-    target_noise: float = Field(0.2, ge=0.0)
-    target_noise_clip: float = Field(0.5, ge=0.0)
-    episodes: int = Field(200, gt=0)
-    max_episode_steps: int = Field(2000, gt=0)
-    # Episode length (SPEC §3b). "env": the env's own time limit, capped at max_episode_steps
-    # (the paper's text reading: Reacher runs 50-step episodes). A number N replaces the env's
-    # limit (gymnasium's max_episode_steps override): every episode runs N steps unless it
-    # terminates, as in the tutorial the paper descends from ("learning steps per episode were
-    # limited to a maximum of 2000"). Truncation by the limit is never terminal.
-    time_limit: Literal["env"] | int = "env"
-    actor_hidden: int = Field(30, gt=0)
-    critic_hidden: int = Field(50, gt=0)
-    actor_lr: float = Field(0.001, gt=0.0)
-    critic_lr: float = Field(0.002, gt=0.0)
-    gamma: float = Field(0.9, ge=0.0, le=1.0)
-    tau: float = Field(0.01, gt=0.0, le=1.0)
-    batch_size: int = Field(32, gt=0)
-    buffer_size: int = Field(10_000, gt=0)
-    # Transitions in replay before the first update; "buffer_full" = buffer_size (the
-    # tutorial's reading: it learns only once its memory is full).
-    learning_starts: int | Literal["buffer_full"] = 1000
-    noise_start: float = Field(3.0, ge=0.0)
-    noise_end: float = Field(0.0, ge=0.0)
-    # Exploration noise schedule (SPEC §3b). "linear_episode": sigma falls linearly from
-    # noise_start (first episode) to noise_end (last), per episode (the paper's text reading).
-    # "exponential_update": sigma = max(noise_end, noise_start * noise_decay**u) with u the
-    # gradient updates made so far, so it decays from learning_starts on (the tutorial's
-    # `var *= .9995` after each learning step).
-    noise_schedule: Literal["linear_episode", "exponential_update"] = "linear_episode"
-    noise_decay: float = Field(0.9995, gt=0.0, le=1.0)
-    # Factor applied to the raw reward before the AMR sees it and before storage (SPEC §3b):
-    # the tutorial stores r / 10 (reward_scale 0.1). Scores stay raw r.
-    reward_scale: float = Field(1.0, gt=0.0)
-    # Noise-free evaluation of the current actor (sigma 0, no replay writes, no updates) on
-    # env seeds shared by every member and arm of the run: after every `eval_every` learning
-    # episodes and after the last one; 0 = no evaluation.
-    eval_every: int = Field(20, ge=0)
-    # Episodes per evaluation point (the same env seeds at every point).
-    eval_episodes: int = Field(5, ge=1)
+    algorithm: Literal["ddpg", "td3"] = Field(
+        "ddpg",
+        description="The learner: `ddpg` (the paper's, Lillicrap et al. 2015) or `td3`"
+        " (Fujimoto et al. 2018: twin critics and the min of their targets, the actor and the"
+        " targets updated every `policy_delay` critic updates, target policy smoothing with"
+        " N(0, target_noise^2) clipped to +-target_noise_clip, both in units of half the"
+        " action range). Recorded in every trials/ row (`algorithm`). The AMR is the same for"
+        " both; its TD-error feature uses critic 1 and its target. Presets:"
+        " `tune_configs/learners/`.",
+    )
+    policy_delay: int = Field(
+        2, ge=1, description="TD3 only: critic updates per actor and target update."
+    )
+    target_noise: float = Field(
+        0.2,
+        ge=0.0,
+        description="TD3 only: the target policy smoothing noise's sigma (half action ranges).",
+    )
+    target_noise_clip: float = Field(
+        0.5,
+        ge=0.0,
+        description="TD3 only: the smoothing noise is clipped to +-this (half action ranges).",
+    )
+    episodes: int = Field(200, gt=0, description="Learning episodes per trial (SPEC §3).")
+    max_episode_steps: int = Field(
+        2000, gt=0, description="The cap on every episode's steps (see `time_limit`)."
+    )
+    time_limit: Literal["env"] | int = Field(
+        "env",
+        description="Episode length (SPEC §3b). `env`: the env's own time limit, capped at"
+        " `max_episode_steps` (the paper's text reading: Reacher runs 50-step episodes). A"
+        " number N replaces the env's limit (gymnasium's max_episode_steps override): every"
+        " episode runs N steps unless it terminates, as in the tutorial the paper descends"
+        ' from ("learning steps per episode were limited to a maximum of 2000"). Truncation'
+        " by the limit is never terminal.",
+    )
+    actor_hidden: int = Field(30, gt=0, description="Units of the actor's hidden layer.")
+    critic_hidden: int = Field(50, gt=0, description="Units of the critic's hidden layer.")
+    actor_lr: float = Field(0.001, gt=0.0, description="The actor's Adam learning rate.")
+    critic_lr: float = Field(0.002, gt=0.0, description="The critic's Adam learning rate.")
+    gamma: float = Field(0.9, ge=0.0, le=1.0, description="The discount factor.")
+    tau: float = Field(
+        0.01, gt=0.0, le=1.0, description="Soft target update: target <- tau*net + (1-tau)*target."
+    )
+    batch_size: int = Field(32, gt=0, description="Transitions per gradient update.")
+    buffer_size: int = Field(10_000, gt=0, description="Replay memory capacity (transitions).")
+    learning_starts: int | Literal["buffer_full"] = Field(
+        1000,
+        description="Transitions in replay before the first update; `buffer_full` ="
+        " `buffer_size` (the tutorial's reading: it learns only once its memory is full).",
+    )
+    noise_start: float = Field(
+        3.0, ge=0.0, description="Gaussian exploration noise sigma at the start."
+    )
+    noise_end: float = Field(
+        0.0, ge=0.0, description="Gaussian exploration noise sigma at the end."
+    )
+    noise_schedule: Literal["linear_episode", "exponential_update"] = Field(
+        "linear_episode",
+        description="Exploration noise schedule (SPEC §3b). `linear_episode`: sigma falls"
+        " linearly from noise_start (first episode) to noise_end (last), per episode (the"
+        " paper's text reading). `exponential_update`: sigma = max(noise_end, noise_start *"
+        " noise_decay**u) with u the gradient updates made so far, so it decays from"
+        " learning_starts on (the tutorial's `var *= .9995` after each learning step).",
+    )
+    noise_decay: float = Field(
+        0.9995, gt=0.0, le=1.0, description="The `exponential_update` schedule's factor."
+    )
+    reward_scale: float = Field(
+        1.0,
+        gt=0.0,
+        description="Factor applied to the raw reward before the AMR sees it and before"
+        " storage (SPEC §3b): the tutorial stores r / 10 (reward_scale 0.1). Scores stay raw r.",
+    )
+    eval_every: int = Field(
+        20,
+        ge=0,
+        description="Noise-free evaluation of the current actor (sigma 0, no replay writes, no"
+        " updates) on env seeds shared by every member and arm of the run: after every"
+        " `eval_every` learning episodes and after the last one; 0 = no evaluation.",
+    )
+    eval_episodes: int = Field(
+        5,
+        ge=1,
+        description="Episodes per evaluation point (the same env seeds at every point).",
+    )
 
     @field_validator("learning_starts")
     @classmethod
@@ -160,14 +229,18 @@ class AgentConfig(_Section):
 
 
 class AMRConfig(_Section):
-    beta: float = 1.0
-    # Which entropy feature: softmax entropy of the raw observation (SPEC §2).
-    entropy: Literal["softmax"] = "softmax"
-    # Features (names delta, r, hs, hs2 = |delta|, r, H(s), H(s'), or indices 0-3) that the
-    # AMR network gets as their running mean over the trial's transitions so far, the current
-    # one included, instead of their value: how much of the effect each input carries. Read
-    # as indices, sorted. Empty (the paper): none.
-    freeze: list[int | str] = Field(default_factory=list)
+    beta: float = Field(1.0, description="The AMR's weight: r' = r + beta * A (SPEC §2).")
+    entropy: Literal["softmax"] = Field(
+        "softmax",
+        description="Which entropy feature: softmax entropy of the raw observation (SPEC §2).",
+    )
+    freeze: list[int | str] = Field(
+        default_factory=list,
+        description="Features (names `delta`, `r`, `hs`, `hs2` = |delta|, r, H(s), H(s'), or"
+        " indices 0-3) that the AMR network gets as their running mean over the trial's"
+        " transitions so far, the current one included, instead of their value: how much of"
+        " the effect each input carries. Read as indices, sorted. Empty (the paper): none.",
+    )
 
     @field_validator("freeze")
     @classmethod
@@ -181,17 +254,32 @@ class ControlsConfig(_Section):
     """Optional controls of `amr-ray evaluate` (analysis/evaluation.py); its command line
     options of the same names override these. A GA run only carries them to its evaluation."""
 
-    # A sweep of constant reward shifts, chosen on `selection_seeds` fresh seeds and
-    # confirmed on the evaluation's own seeds (empty: no sweep).
-    shifts: list[float] = Field(default_factory=list)
-    selection_seeds: int = Field(10, ge=1)
-    # One arm per feature listed (names or indices, as amr.freeze): each genome with that
-    # feature frozen at its running mean.
-    freeze: list[int | str] = Field(default_factory=list)
-    # Controls fitted to each genome's logged (source) trial: r' = (1 + k) r + c by least
-    # squares of beta*A on r; and its per-episode mean beta*A replayed as a shift.
-    affine: bool = False
-    realised: bool = False
+    shifts: list[float] = Field(
+        default_factory=list,
+        description="A sweep of constant reward shifts, chosen on `selection_seeds` fresh seeds"
+        " and confirmed on the evaluation's own seeds (empty: no sweep). `--shifts` overrides.",
+    )
+    selection_seeds: int = Field(
+        10,
+        ge=1,
+        description="Fresh seeds the shift sweep chooses on. `--selection-seeds` overrides.",
+    )
+    freeze: list[int | str] = Field(
+        default_factory=list,
+        description="One arm per feature listed (names or indices, as `amr.freeze`): each"
+        " genome with that feature frozen at its running mean. `--freeze r,hs` or `all`"
+        " overrides.",
+    )
+    affine: bool = Field(
+        False,
+        description="A control fitted to each genome's logged (source) trial: r' = (1 + k) r + c"
+        " by least squares of beta*A on r. `--affine` overrides.",
+    )
+    realised: bool = Field(
+        False,
+        description="A control: each genome's logged (source) trial's per-episode mean beta*A"
+        " replayed as a shift. `--realised` overrides.",
+    )
 
     @field_validator("shifts")
     @classmethod
@@ -211,36 +299,57 @@ class ControlsConfig(_Section):
 
 
 class RayConfig(_Section):
-    # None: use what the cluster (or the embedded Ray) offers.
-    num_cpus: int | None = Field(None, gt=0)
-    cpus_per_trial: float = Field(1.0, gt=0.0)
-    max_failures: int = Field(2, ge=0)
-    # Seconds of a trial's work at risk: a trial checkpoints (its own file, see
-    # service/checkpoints.py) once this much time has passed since its last checkpoint;
-    # 0 = after every episode (tests).
-    checkpoint_s: float = Field(30.0, ge=0.0)
-    # Seconds between a running trial's progress reports (the console's and dashboard's live
-    # view); every report is a round trip to the driver, so not every episode. The last
-    # report of a trial is always sent. 0 = every episode.
-    report_s: float = Field(3.0, ge=0.0)
-    reuse_actors: bool = True
+    num_cpus: int | None = Field(
+        None,
+        gt=0,
+        description="CPUs to use; null: what the cluster (or the embedded Ray) offers.",
+    )
+    cpus_per_trial: float = Field(1.0, gt=0.0, description="CPUs Tune reserves per trial.")
+    max_failures: int = Field(
+        2, ge=0, description="Retries of a failed trial (Tune's FailureConfig)."
+    )
+    checkpoint_s: float = Field(
+        30.0,
+        ge=0.0,
+        description="Seconds of a trial's work at risk: a trial checkpoints (its own file, see"
+        " service/checkpoints.py) once this much time has passed since its last checkpoint;"
+        " 0 = after every episode (tests).",
+    )
+    report_s: float = Field(
+        3.0,
+        ge=0.0,
+        description="Seconds between a running trial's progress reports (the console's and"
+        " dashboard's live view); every report is a round trip to the driver, so not every"
+        " episode. The last report of a trial is always sent. 0 = every episode.",
+    )
+    reuse_actors: bool = Field(True, description="Tune's reuse_actors (one worker, many trials).")
 
 
 class FaultRule(_Section):
     """Fault injection, for tests: crash one member's trial when it reaches an episode."""
 
-    generation: int = Field(0, ge=0)
-    member: int = Field(0, ge=0)
-    arm: Literal["amr", "baseline"] = "amr"
-    at_episode: int = Field(1, ge=0)
-    # crash on the first `times` attempts (retries included); a large number: every attempt
-    times: int = Field(1, ge=1)
-    # A deterministic hold instead of a crash: at `at_episode` the trial writes the file
-    # `<hold_until>.reached` and waits until the file `hold_until` exists (tests that kill at
-    # an exact point). Every attempt holds; `times` is ignored.
-    hold_until: str | None = None
-    # in a study: only this population's member (None: that member of every population)
-    population: str | None = None
+    generation: int = Field(0, ge=0, description="The generation of the trial to crash.")
+    member: int = Field(0, ge=0, description="The member index (within its arm) to crash.")
+    arm: Literal["amr", "baseline"] = Field("amr", description="The member's arm.")
+    at_episode: int = Field(1, ge=0, description="The episode at which the trial crashes.")
+    times: int = Field(
+        1,
+        ge=1,
+        description="Crash on the first `times` attempts (retries included); a large number:"
+        " every attempt.",
+    )
+    hold_until: str | None = Field(
+        None,
+        description="A deterministic hold instead of a crash: at `at_episode` the trial writes"
+        " the file `<hold_until>.reached` (the worker pid) and waits until the file"
+        " `hold_until` exists (tests that kill at an exact point). Every attempt holds;"
+        " `times` is ignored.",
+    )
+    population: str | None = Field(
+        None,
+        description="In a study: only this population's member (null: that member of every"
+        " population).",
+    )
 
 
 # A population's name prefixes its member keys (`reacher-s1.g003-amr-07`) and so its result
@@ -257,12 +366,26 @@ class PopulationConfig(_Section):
     overrides (only the fields given), merged over the experiment's sections.
     """
 
-    name: str
-    env: str | None = None
-    seed: int | None = Field(None, ge=0)
-    ga: dict[str, Any] = Field(default_factory=dict)
-    agent: dict[str, Any] = Field(default_factory=dict)
-    amr: dict[str, Any] = Field(default_factory=dict)
+    name: str = Field(
+        description="The population's name; it prefixes its member keys and result files"
+        " (1-64 letters, digits, `-` or `_`, starting with a letter or digit; no `.`)."
+    )
+    env: str | None = Field(None, description="Its gymnasium env id (null: the run's `env`).")
+    seed: int | None = Field(
+        None, ge=0, description="Its GA seed (null: the run's `seed`); a replicate needs its own."
+    )
+    ga: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Fields of `ga` that differ from the run's (a partial override).",
+    )
+    agent: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Fields of `agent` that differ from the run's (a partial override).",
+    )
+    amr: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Fields of `amr` that differ from the run's (a partial override).",
+    )
 
     @field_validator("name")
     @classmethod
@@ -284,18 +407,45 @@ MAX_NAME = 100  # an experiment's name: see ExperimentConfig._plain_name
 
 
 class ExperimentConfig(_Section):
-    name: str = Field("amr", min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
-    env: str = "Reacher-v5"
-    seed: int = Field(0, ge=0)
-    storage: str = "./results"
-    ga: GAConfig = Field(default_factory=GAConfig)
-    agent: AgentConfig = Field(default_factory=AgentConfig)
-    amr: AMRConfig = Field(default_factory=AMRConfig)
-    ray: RayConfig = Field(default_factory=RayConfig)
-    controls: ControlsConfig = Field(default_factory=ControlsConfig)
-    faults: list[FaultRule] = Field(default_factory=list)
-    # A study: several independent populations in one run (empty: one, named after the run).
-    populations: list[PopulationConfig] = Field(default_factory=list)
+    name: str = Field(
+        "amr",
+        min_length=1,
+        pattern=r"^[A-Za-z0-9_.-]+$",
+        description="The run's name: results go to `<storage>/<name>/results` (a plain"
+        " directory name: at most 100 characters, not starting with `.` or `_`).",
+    )
+    env: str = Field(
+        "Reacher-v5",
+        description="The gymnasium env id: a bounded Box action space and a Box observation space.",
+    )
+    seed: int = Field(
+        0,
+        ge=0,
+        description="The run's seed: the GA's draws and every trial's seeds follow from it.",
+    )
+    storage: str = Field(
+        "./results", description="Where runs are stored: a path or a URI (`s3://bucket/prefix`)."
+    )
+    ga: GAConfig = Field(default_factory=GAConfig, description="The genetic algorithm.")
+    agent: AgentConfig = Field(
+        default_factory=AgentConfig, description="The learner each trial trains."
+    )
+    amr: AMRConfig = Field(
+        default_factory=AMRConfig, description="The augmented replay memory (the evolved net)."
+    )
+    ray: RayConfig = Field(default_factory=RayConfig, description="Ray Tune's resources.")
+    controls: ControlsConfig = Field(
+        default_factory=ControlsConfig, description="The controls of `amr-ray evaluate`."
+    )
+    faults: list[FaultRule] = Field(
+        default_factory=list,
+        description="Fault injection for tests: each rule crashes (or holds) one trial.",
+    )
+    populations: list[PopulationConfig] = Field(
+        default_factory=list,
+        description="A study: several independent populations in one run (empty: one, named"
+        " after the run); see Studies below.",
+    )
 
     @field_validator("env")
     @classmethod
