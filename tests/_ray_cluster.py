@@ -24,10 +24,13 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 try:
     import psutil
@@ -45,6 +48,9 @@ _SESSION_SUFFIX = len("/session_2026-01-01_00-00-00_000000_1234567/sockets/plasm
 MAX_TEMP_DIR = 107 - _SESSION_SUFFIX
 
 TERMINAL = ("SUCCEEDED", "FAILED", "STOPPED")
+
+# what deploy/README.md tells a user to submit a job with
+RUNTIME_ENV = Path(__file__).resolve().parents[1] / "deploy" / "runtime_env.yaml"
 
 
 class ClusterError(RuntimeError):
@@ -416,3 +422,23 @@ def parse_job_status(out: str) -> str:
         if m:
             return fixed or m.group(1)
     raise ClusterError(f"cannot parse `ray job status` output:\n{out}")
+
+
+def cluster_root(tmp_path_factory: Any, prefix: str) -> Path:
+    """A fresh directory for a cluster's temp dirs; under /tmp when --basetemp is so long that
+    Ray's unix sockets would not fit (MAX_TEMP_DIR)."""
+    root = tmp_path_factory.mktemp(prefix)
+    if len(str(root / "head")) > MAX_TEMP_DIR:
+        root = Path(tempfile.mkdtemp(prefix=f"amr-{prefix}-", dir="/tmp"))
+    return root
+
+
+@contextlib.contextmanager
+def running(cluster: LocalCluster) -> Iterator[LocalCluster]:
+    """`cluster` started; stopped on the way out even when it failed to start. stop() is
+    idempotent, so a test may stop it itself and check what survived."""
+    try:
+        cluster.start()
+        yield cluster
+    finally:
+        cluster.stop()

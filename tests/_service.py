@@ -7,6 +7,7 @@ import contextlib
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -16,7 +17,10 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import duckdb
+import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "tune_configs" / "smoke.yaml"
@@ -116,3 +120,68 @@ def table(results: Path, name: str) -> pd.DataFrame:
 
 def count_files(results: Path, name: str) -> int:
     return len(list((results / name).glob("generation=*/*.parquet")))
+
+
+KEYS = ["generation", "member", "arm"]
+
+
+def check_complete(results, generations: int, population: int, baseline: int) -> tuple:
+    """Every trial of a plain run exactly once, its episodes once, fitness the sum of the raw
+    returns, lineage within the run and baselines seeded like their AMR members."""
+    trials, episodes = table(results, "trials"), table(results, "episodes")
+    assert len(trials) == generations * (population + baseline)
+    assert not trials.duplicated(KEYS).any() and trials["trial_id"].is_unique
+    for g in range(generations):
+        sub = trials[trials.generation == g]
+        assert sorted(sub[sub.arm == "amr"].member) == list(range(population))
+        assert sorted(sub[sub.arm == "baseline"].member) == list(range(baseline))
+    # each trial's episodes are there once, and its fitness is the sum of their raw returns
+    assert not episodes.duplicated(["trial_id", "episode"]).any()
+    ok = trials[trials.status == "ok"]
+    sums = episodes.groupby("trial_id")["return"].sum()
+    np.testing.assert_allclose(ok.set_index("trial_id").fitness, sums[ok.trial_id], rtol=1e-9)
+    # lineage: every parent of generation g+1 is an AMR trial of generation g
+    by_id = trials.set_index("trial_id")
+    for _, row in trials[(trials.generation > 0) & (trials.arm == "amr")].iterrows():
+        parents = list(row.parent_ids)
+        assert parents, row.trial_id
+        for p in parents:
+            assert by_id.loc[p, "generation"] == row.generation - 1
+            assert by_id.loc[p, "arm"] == "amr"
+    # baseline j shares its seed with AMR member j: a paired control
+    for g in range(generations):
+        sub = trials[trials.generation == g].set_index(["arm", "member"])
+        for j in range(baseline):
+            assert sub.loc[("baseline", j), "seed"] == sub.loc[("amr", j), "seed"]
+    return trials, episodes
+
+
+def wait_for(cond, driver, log: Path, what: str, timeout_s: float = 300) -> None:
+    """Wait for a state of the run (not for a time): `cond()` true, the driver alive."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert driver.poll() is None, log.read_text()
+        assert time.monotonic() < deadline, f"never reached: {what}\n{log.read_text()}"
+        time.sleep(0.1)
+
+
+def free_port() -> int:
+    """A loopback port nothing listens on now (the OS picks it)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def visible_files(results: Path, table: str) -> list[Path]:
+    # visible files only: hidden temp names (.x.tmp-...) are never part of the store
+    return sorted(
+        p
+        for p in (results / table).glob("generation=*/*.parquet")
+        if not p.name.startswith((".", "_"))
+    )
+
+
+def arrow_table(results: Path, table: str) -> pa.Table:
+    files = visible_files(results, table)
+    assert files, f"no {table} files under {results}"
+    return pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")

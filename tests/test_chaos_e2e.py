@@ -27,14 +27,15 @@ import pytest
 from tests._service import (
     SMOKE,
     TINY,
+    check_complete,
     count_files,
     ray_tmpdir,
     reap_session,
     run_amr,
     sets,
     start_amr,
+    wait_for,
 )
-from tests.test_service_e2e import _wait_for, check_complete, tiny_clean  # noqa: F401
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -81,7 +82,7 @@ def _empty_tune_state(exp: Path) -> list[str]:
     return sorted(p.name for p in wiped)
 
 
-def test_chaos_kills_at_seeded_points_then_resume_equals_the_clean_run(tmp_path, tiny_clean):  # noqa: F811
+def test_chaos_kills_at_seeded_points_then_resume_equals_the_clean_run(tmp_path, tiny_clean):
     rng = random.Random(CHAOS_SEED)
     gen0 = [(0, "amr", j) for j in range(3)] + [(0, "baseline", 0)]
     gen1 = [(1, "amr", j) for j in range(3)] + [(1, "baseline", 0)]
@@ -111,13 +112,13 @@ def test_chaos_kills_at_seeded_points_then_resume_equals_the_clean_run(tmp_path,
         driver = start_amr(*args, "--set", faults, tmp=tmp, log=log(1))
         try:
             reached_a = Path(f"{ra}.reached")
-            _wait_for(reached_a.exists, driver, logs[-1], f"{_key(*a)} held")
+            wait_for(reached_a.exists, driver, logs[-1], f"{_key(*a)} held")
             worker = int(reached_a.read_text())
             assert _descends_from(worker, driver.pid), "the held trial is not our worker"
             psutil.Process(worker).kill()
             ra.write_text("go")  # the retry passes the hold
             reached_b = Path(f"{rb}.reached")
-            _wait_for(reached_b.exists, driver, logs[-1], f"{_key(*b)} held")
+            wait_for(reached_b.exists, driver, logs[-1], f"{_key(*b)} held")
         finally:
             _kill_tree(driver)
         assert not (results / "trials" / "generation=0" / f"{_key(*b)}.parquet").exists()
@@ -137,7 +138,7 @@ def test_chaos_kills_at_seeded_points_then_resume_equals_the_clean_run(tmp_path,
             for k in hold:
                 del os.environ[k]
         try:
-            _wait_for(Path(f"{rw}.reached").exists, driver, logs[-1], "B's trial file mid-write")
+            wait_for(Path(f"{rw}.reached").exists, driver, logs[-1], "B's trial file mid-write")
             assert int(Path(f"{rw}.reached").read_text()) == driver.pid  # the driver writes it
         finally:
             _kill_tree(driver)
@@ -151,7 +152,7 @@ def test_chaos_kills_at_seeded_points_then_resume_equals_the_clean_run(tmp_path,
         driver = start_amr(*args, "--resume", "--set", f"faults=[{_rule(*c, ec, rc)}]", tmp=tmp,
                            log=log(3))  # fmt: skip
         try:
-            _wait_for(Path(f"{rc}.reached").exists, driver, logs[-1], f"{_key(*c)} held")
+            wait_for(Path(f"{rc}.reached").exists, driver, logs[-1], f"{_key(*c)} held")
         finally:
             _kill_tree(driver)
         written = count_files(results, "trials")

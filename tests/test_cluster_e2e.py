@@ -16,22 +16,17 @@ Both nodes share this machine's disk, so a tmp path is shared storage here.
 from __future__ import annotations
 
 import hashlib
-import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
-import pyarrow as pa
-import pyarrow.parquet as pq
 import pytest
 
-from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
-from tests._service import sets, small_experiment
+from tests._ray_cluster import RUNTIME_ENV, LocalCluster
+from tests._service import arrow_table, sets, small_experiment, visible_files
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
-RUNTIME_ENV = ROOT / "deploy" / "runtime_env.yaml"
 
 # 2 generations x (2 AMR + 1 baseline) x 10 episodes: small enough for 2 cores.
 G, P, B, E = 2, 2, 1, 10
@@ -44,19 +39,6 @@ SPREAD = [*SMALL, "ray.reuse_actors=false"]
 # The stop/resume run (default actor reuse) is longer, so that the stop lands mid-experiment.
 G2, E2 = 3, 100
 LONGER = [*SMALL, f"ga.generations={G2}", f"agent.episodes={E2}", "ray.checkpoint_s=0.5"]
-
-
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
-    root = tmp_path_factory.mktemp("rc")
-    if len(str(root / "head")) > MAX_TEMP_DIR:  # a long --basetemp: Ray's sockets won't fit
-        root = Path(tempfile.mkdtemp(prefix="amr-rc-", dir="/tmp"))
-    c = LocalCluster(root, workers=1, num_cpus=1)
-    try:
-        c.start()
-        yield c
-    finally:
-        c.stop()  # idempotent: the test itself stops it and checks what survived
 
 
 def _submit(cluster: LocalCluster, sid: str, name: str, overrides: list[str], *extra: str) -> None:
@@ -86,33 +68,18 @@ def _wait(cluster: LocalCluster, sid: str, want: str, timeout: float) -> None:
     )
 
 
-def _files(results: Path, table: str) -> list[Path]:
-    # visible files only: hidden temp names (.x.tmp-...) are never part of the store
-    return sorted(
-        p
-        for p in (results / table).glob("generation=*/*.parquet")
-        if not p.name.startswith((".", "_"))
-    )
-
-
-def _table(results: Path, table: str) -> pa.Table:
-    files = _files(results, table)
-    assert files, f"no {table} files under {results}"
-    return pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
-
-
 def _digests(results: Path) -> dict[str, str]:
     return {
         p.relative_to(results).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
         for t in ("trials", "episodes")
-        for p in _files(results, t)
+        for p in visible_files(results, t)
     }
 
 
 def _check_complete(
     results: Path, generations: int, episodes: int, nodes: set[str], spread: bool
 ) -> None:
-    trials = _table(results, "trials").to_pylist()
+    trials = arrow_table(results, "trials").to_pylist()
     n = generations * (P + B)
     assert len(trials) == n, f"{len(trials)} trial rows, wanted {n}"
     ids = [(t["generation"], t["member"], t["arm"]) for t in trials]
@@ -127,7 +94,7 @@ def _check_complete(
     assert where <= nodes, f"trials ran on {where}, cluster nodes are {nodes}"
     if spread:
         assert where == nodes, f"trials ran on {where} only; cluster nodes are {nodes}"
-    eps = _table(results, "episodes").to_pylist()
+    eps = arrow_table(results, "episodes").to_pylist()
     keys = [(e["trial_id"], e["episode"]) for e in eps]
     assert len(keys) == len(set(keys)) == n * episodes, "episodes lost or duplicated"
 
@@ -176,7 +143,7 @@ def test_job_submit_stop_resume_on_two_nodes(cluster: LocalCluster) -> None:
         f"driver did not exit within RAY_JOB_STOP_WAIT_TIME_S:\n{sup[-3000:]}"
     )
     before = _digests(results)
-    n_before = len(_files(results, "trials"))
+    n_before = len(visible_files(results, "trials"))
     assert 0 < n_before < G2 * (P + B), (
         f"{n_before} trials written by the stop: it did not land mid-experiment"
     )

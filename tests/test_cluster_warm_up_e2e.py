@@ -11,20 +11,18 @@ the worker node's first trial compiles (and the test fails).
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
 
-from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
+from tests._ray_cluster import RUNTIME_ENV, LocalCluster, cluster_root, running
 from tests._service import sets, small_experiment
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
-RUNTIME_ENV = ROOT / "deploy" / "runtime_env.yaml"
 # one generation of 2 AMR + 1 baseline trials, learning from episode 5 of 8; a fresh actor
 # per trial so that trials land on both nodes (tests/test_cluster_e2e.py says why)
 RUN = [*small_experiment(1, 2, 1, 8), "ray.reuse_actors=false"]
@@ -32,9 +30,9 @@ RUN = [*small_experiment(1, 2, 1, 8), "ray.reuse_actors=false"]
 
 @pytest.fixture
 def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
-    root = tmp_path_factory.mktemp("wu")
-    if len(str(root / "head")) > MAX_TEMP_DIR:  # a long --basetemp: Ray's sockets won't fit
-        root = Path(tempfile.mkdtemp(prefix="amr-wu-", dir="/tmp"))
+    """Overrides conftest's: a fresh cluster per test, each node with a compile cache of its
+    own."""
+    root = cluster_root(tmp_path_factory, "wu")
     caches = {name: str(root / f"numba-{name}") for name in ("head", "w1")}
     c = LocalCluster(
         root,
@@ -42,11 +40,8 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
         num_cpus=1,
         node_env={name: {"NUMBA_CACHE_DIR": d} for name, d in caches.items()},
     )
-    try:
-        c.start()
+    with running(c):
         yield c
-    finally:
-        c.stop()
 
 
 def _kernel_lines(cluster: LocalCluster, node_name: str, node_id: str) -> list[str]:

@@ -23,6 +23,7 @@ from _results_data import reports, trial_config, write_heldout_run, write_run
 from amr_ray.results import lease
 from amr_ray.results.writer import write_trial
 from amr_ray.views import dashboard
+from tests._service import free_port
 
 pytestmark = pytest.mark.e2e
 
@@ -38,12 +39,6 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _wait_healthy(proc: subprocess.Popen, port: int, timeout: float = 60.0) -> None:
@@ -104,7 +99,7 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 
 @pytest.fixture(scope="module")
 def server(store: Path) -> Iterator[int]:
-    port = _free_port()
+    port = free_port()
     with _serve(str(store), port):
         yield port
 
@@ -249,7 +244,7 @@ def test_dashboard_evaluation_view(browser: object, server: int) -> None:
 def test_dashboard_empty_store(browser: object, tmp_path: Path) -> None:
     from playwright.sync_api import expect
 
-    port = _free_port()
+    port = free_port()
     with _serve(str(tmp_path), port):
         page, errors, _external = _open(browser, port)
         expect(page.get_by_text("No results yet", exact=False)).to_be_visible(timeout=60_000)
@@ -325,7 +320,7 @@ def test_dashboard_agent_videos(browser: object, agent_store: Path) -> None:
     and an AMR agent beside its same-seed baseline; Chromium decodes the videos."""
     from playwright.sync_api import expect
 
-    port = _free_port()
+    port = free_port()
     videos_dir = agent_store / "video-test" / "videos"
     with _serve(str(agent_store), port):
         page, errors, external = _open(browser, port)

@@ -15,6 +15,8 @@ from pathlib import Path
 import psutil
 import pytest
 
+from tests._service import free_port
+
 
 def _dashboard(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
     # a subprocess with a timeout: a regression (serving anyway) fails instead of hanging
@@ -28,20 +30,14 @@ def _dashboard(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[
 
 def test_missing_path_is_an_error(tmp_path):
     missing = tmp_path / "nope" / "results"
-    p = _dashboard(str(missing), "--port", str(_free_port()))
+    p = _dashboard(str(missing), "--port", str(free_port()))
     assert p.returncode == 2
     assert p.stderr.strip().splitlines() == [f"amr-ray dashboard: no such directory: {missing}"]
     f = tmp_path / "afile"
     f.write_text("x")
-    p = _dashboard(str(f), "--port", str(_free_port()))
+    p = _dashboard(str(f), "--port", str(free_port()))
     assert p.returncode == 2
     assert p.stderr.strip().splitlines() == [f"amr-ray dashboard: not a directory: {f}"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _port_free(port: int) -> bool:
@@ -93,7 +89,7 @@ def _gone(p: psutil.Process, timeout: float = 30.0) -> bool:
 @pytest.mark.e2e
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_signal_takes_the_server_down(tmp_path, sig, code):
-    port = _free_port()
+    port = free_port()
     proc, server = _serve(tmp_path, port)
     try:
         os.kill(proc.pid, sig)
@@ -109,7 +105,7 @@ def test_signal_takes_the_server_down(tmp_path, sig, code):
 @pytest.mark.e2e
 def test_sigkill_of_the_launcher_still_stops_the_server(tmp_path):
     """PR_SET_PDEATHSIG: the server gets SIGTERM when its parent dies without a word."""
-    port = _free_port()
+    port = free_port()
     proc, server = _serve(tmp_path, port)
     try:
         proc.kill()

@@ -22,8 +22,8 @@ from tests._service import (
     sets,
     start_amr,
     table,
+    wait_for,
 )
-from tests.test_service_e2e import _wait_for
 
 pytestmark = pytest.mark.e2e
 
@@ -133,7 +133,7 @@ def test_evaluate_survives_sigkill_and_resume(evaluated: Path, tmp_path: Path) -
         driver = start_amr(*args, tmp=tmp, log=log)
         reached = Path(f"{release}.reached")
         # g000-amr-01 held at episode 3; every other trial written
-        _wait_for(lambda: reached.exists() and count_files(results, "trials") == TRIALS - 1,
+        wait_for(lambda: reached.exists() and count_files(results, "trials") == TRIALS - 1,
                   driver, log, "g000-amr-01 held, all others written")  # fmt: skip
         driver.kill()  # SIGKILL the driver alone, as a crash would
         driver.wait(timeout=30)
@@ -213,7 +213,7 @@ def test_evaluate_with_every_control_survives_sigkill_and_resume(
     with ray_tmpdir() as tmp:
         driver = start_amr(*args, tmp=tmp, log=log)
         reached = Path(f"{release}.reached")
-        _wait_for(lambda: reached.exists() and count_files(results, "trials") == total - 1,
+        wait_for(lambda: reached.exists() and count_files(results, "trials") == total - 1,
                   driver, log, "g000-amr-01 held, all others written")  # fmt: skip
         driver.kill()
         driver.wait(timeout=30)

@@ -11,13 +11,12 @@ import pytest
 
 from amr_ray.results import integrity
 from amr_ray.views import report
-from tests._service import SMOKE, TINY, ray_tmpdir, run_amr, sets, table
-from tests.test_service_e2e import check_complete, tiny_clean  # noqa: F401
+from tests._service import SMOKE, TINY, check_complete, ray_tmpdir, run_amr, sets, table
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 
-def test_resume_reruns_incomplete_trials_to_an_uninterrupted_store(tmp_path, tiny_clean):  # noqa: F811
+def test_resume_reruns_incomplete_trials_to_an_uninterrupted_store(tmp_path, tiny_clean):
     args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "holes",
             *sets(TINY)]  # fmt: skip
     results = tmp_path / "holes" / "results"

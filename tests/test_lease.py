@@ -162,9 +162,9 @@ def s3_uri(monkeypatch: pytest.MonkeyPatch) -> str:
     import boto3
     from moto.server import ThreadedMotoServer
 
-    from tests.test_s3_e2e import _free_port
+    from tests._service import free_port
 
-    port = _free_port()
+    port = free_port()
     server = ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
     server.start()
     env = {

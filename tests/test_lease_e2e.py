@@ -16,8 +16,16 @@ import numpy as np
 import pytest
 
 from amr_ray.results.lease import LEASE, Holder
-from tests._service import SMOKE, TINY, ray_tmpdir, reap_session, run_amr, sets, start_amr
-from tests.test_service_e2e import check_complete, tiny_clean  # noqa: F401
+from tests._service import (
+    SMOKE,
+    TINY,
+    check_complete,
+    ray_tmpdir,
+    reap_session,
+    run_amr,
+    sets,
+    start_amr,
+)
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -50,7 +58,7 @@ def _same_as_clean(results: Path, clean) -> None:
     assert len(trials.run_id.unique()) == 1  # one driver's run, nobody else's rows
 
 
-def test_two_drivers_together_one_runs_the_other_is_refused(tmp_path, tiny_clean):  # noqa: F811
+def test_two_drivers_together_one_runs_the_other_is_refused(tmp_path, tiny_clean):
     release = tmp_path / "release"
     args = _args(tmp_path, "twice", release)
     logs = [tmp_path / "a.log", tmp_path / "b.log"]
@@ -85,7 +93,7 @@ def test_two_drivers_together_one_runs_the_other_is_refused(tmp_path, tiny_clean
     assert not (tmp_path / "twice" / LEASE).exists()  # released at the end
 
 
-def test_sigkilled_holder_is_taken_over_by_resume(tmp_path, tiny_clean, monkeypatch):  # noqa: F811
+def test_sigkilled_holder_is_taken_over_by_resume(tmp_path, tiny_clean, monkeypatch):
     from amr_ray.results.query import DRIVER_LOST, Results
 
     monkeypatch.setenv("AMR_RAY_LEASE_INTERVAL_S", "1")  # stale after 4 s

@@ -11,16 +11,14 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import tempfile
 import time
 from pathlib import Path
 
 import psutil
 import pytest
 
-from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
-from tests._service import sets, small_experiment
-from tests.test_cluster_e2e import RUNTIME_ENV, _table
+from tests._ray_cluster import RUNTIME_ENV, LocalCluster, cluster_root
+from tests._service import arrow_table, sets, small_experiment
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -63,9 +61,7 @@ def _node_processes(cluster: LocalCluster, node) -> list[psutil.Process]:
 
 
 def test_worker_node_lost_mid_run_trials_retry_on_the_head(tmp_path_factory) -> None:
-    root = tmp_path_factory.mktemp("nl")
-    if len(str(root / "head")) > MAX_TEMP_DIR:
-        root = Path(tempfile.mkdtemp(prefix="amr-nl-", dir="/tmp"))
+    root = cluster_root(tmp_path_factory, "nl")
     cluster = LocalCluster(root, workers=1, num_cpus=1)
     try:
         cluster.start()
@@ -124,7 +120,7 @@ def test_worker_node_lost_mid_run_trials_retry_on_the_head(tmp_path_factory) -> 
         logs = cluster.job_logs("amr-nodeloss")
         assert status == "SUCCEEDED", logs[-6000:]
 
-        trials = _table(storage / "nodeloss" / "results", "trials").to_pylist()
+        trials = arrow_table(storage / "nodeloss" / "results", "trials").to_pylist()
         by_key = {t["trial_id"]: t for t in trials}
         assert len(trials) == len(by_key) == G * (P + B), sorted(by_key)
         assert all(t["status"] == "ok" and t["episodes"] == E for t in trials)

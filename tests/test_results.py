@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import socket
 import sys
 from pathlib import Path
 from types import SimpleNamespace
@@ -32,6 +31,7 @@ from amr_ray.results.schema import (
 )
 from amr_ray.results.writer import write_trial
 from amr_ray.service.results_callback import ResultsCallback
+from tests._service import free_port
 
 
 def _files(root: str) -> list[str]:
@@ -270,16 +270,10 @@ def test_tune_callback_adapter(tmp_path: Path) -> None:
     assert status["running"] == 0 and member_key(0, "amr", 1) == "g000-amr-01"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_s3_store_moto(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     moto_server = pytest.importorskip("moto.server")
     boto3 = pytest.importorskip("boto3")
-    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=_free_port())
+    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=free_port())
     server.start()
     try:
         host, port = server.get_host_and_port()

@@ -15,7 +15,6 @@ import io
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,7 +25,7 @@ from typing import Any
 
 import pytest
 
-from tests._service import sets, small_experiment
+from tests._service import free_port, sets, small_experiment
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -38,12 +37,6 @@ NAME = "s3smoke"
 
 G, P, B, E = 2, 2, 1, 10
 SMALL = [*small_experiment(G, P, B, E), "ray.checkpoint_s=0"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _patch_moto_complete_multipart() -> None:
@@ -80,7 +73,7 @@ def s3() -> Iterator[dict[str, str]]:
     from moto.server import ThreadedMotoServer
 
     _patch_moto_complete_multipart()
-    port = _free_port()
+    port = free_port()
     server = ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
     server.start()
     env = {

@@ -17,6 +17,7 @@ import pytest
 from tests._service import (
     SMOKE,
     TINY,
+    check_complete,
     count_files,
     ray_tmpdir,
     reap_session,
@@ -24,52 +25,10 @@ from tests._service import (
     sets,
     start_amr,
     table,
+    wait_for,
 )
 
 pytestmark = pytest.mark.e2e
-
-KEYS = ["generation", "member", "arm"]
-
-
-def check_complete(results, generations: int, population: int, baseline: int) -> tuple:
-    trials, episodes = table(results, "trials"), table(results, "episodes")
-    assert len(trials) == generations * (population + baseline)
-    assert not trials.duplicated(KEYS).any() and trials["trial_id"].is_unique
-    for g in range(generations):
-        sub = trials[trials.generation == g]
-        assert sorted(sub[sub.arm == "amr"].member) == list(range(population))
-        assert sorted(sub[sub.arm == "baseline"].member) == list(range(baseline))
-    # each trial's episodes are there once, and its fitness is the sum of their raw returns
-    assert not episodes.duplicated(["trial_id", "episode"]).any()
-    ok = trials[trials.status == "ok"]
-    sums = episodes.groupby("trial_id")["return"].sum()
-    np.testing.assert_allclose(ok.set_index("trial_id").fitness, sums[ok.trial_id], rtol=1e-9)
-    # lineage: every parent of generation g+1 is an AMR trial of generation g
-    by_id = trials.set_index("trial_id")
-    for _, row in trials[(trials.generation > 0) & (trials.arm == "amr")].iterrows():
-        parents = list(row.parent_ids)
-        assert parents, row.trial_id
-        for p in parents:
-            assert by_id.loc[p, "generation"] == row.generation - 1
-            assert by_id.loc[p, "arm"] == "amr"
-    # baseline j shares its seed with AMR member j: a paired control
-    for g in range(generations):
-        sub = trials[trials.generation == g].set_index(["arm", "member"])
-        for j in range(baseline):
-            assert sub.loc[("baseline", j), "seed"] == sub.loc[("amr", j), "seed"]
-    return trials, episodes
-
-
-@pytest.fixture(scope="module")
-def tiny_clean(tmp_path_factory):
-    """An uninterrupted tiny run: the reference the failure runs are compared with."""
-    storage = tmp_path_factory.mktemp("clean")
-    with ray_tmpdir() as tmp:
-        p = run_amr("run", str(SMOKE), "--local", "--storage", str(storage), "--name", "clean",
-                    *sets(TINY), tmp=tmp)  # fmt: skip
-    assert p.returncode == 0, p.stdout + p.stderr
-    trials, _ = check_complete(storage / "clean" / "results", 2, 3, 1)
-    return trials.set_index("trial_id")
 
 
 def test_smoke_experiment(tmp_path):
@@ -114,15 +73,6 @@ def _hold_rule(release: Path, generation: int = 1, member: int = 1, episode: int
             f" hold_until: '{release}'}}]")  # fmt: skip
 
 
-def _wait_for(cond, driver, log: Path, what: str, timeout_s: float = 300) -> None:
-    """Wait for a state of the run (not for a time): `cond()` true, the driver alive."""
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        assert driver.poll() is None, log.read_text()
-        assert time.monotonic() < deadline, f"never reached: {what}\n{log.read_text()}"
-        time.sleep(0.1)
-
-
 def _held_run(tmp_path: Path, tmp: str, name: str) -> tuple[list[str], Path, Path, object]:
     """Start the tiny run with g001-amr-01 held at episode 3; return once it is held and
     every other trial that can finish before it has been written (4 of generation 0, and
@@ -134,7 +84,7 @@ def _held_run(tmp_path: Path, tmp: str, name: str) -> tuple[list[str], Path, Pat
     log = tmp_path / "first.log"
     driver = start_amr(*args, "--set", _hold_rule(release), tmp=tmp, log=log)
     reached = Path(f"{release}.reached")
-    _wait_for(lambda: reached.exists() and count_files(results, "trials") == 7, driver, log,
+    wait_for(lambda: reached.exists() and count_files(results, "trials") == 7, driver, log,
               "g001-amr-01 held, 7 trials written")  # fmt: skip
     return args, results, release, driver
 

@@ -4,21 +4,18 @@ exactly once per population, and the trials ran on both nodes."""
 
 from __future__ import annotations
 
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
+from tests._ray_cluster import RUNTIME_ENV, LocalCluster
 from tests._service import sets, small_experiment
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
-RUNTIME_ENV = ROOT / "deploy" / "runtime_env.yaml"
 G, P, B, E = 2, 2, 1, 10
 POPS = {"ra": ("Reacher-v5", 1), "rb": ("Reacher-v5", 2)}
 STUDY = [
@@ -30,19 +27,6 @@ STUDY = [
     + ", ".join(f"{{name: {n}, env: {e}, seed: {s}}}" for n, (e, s) in POPS.items())
     + "]",
 ]
-
-
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
-    root = tmp_path_factory.mktemp("rcs")
-    if len(str(root / "head")) > MAX_TEMP_DIR:
-        root = Path(tempfile.mkdtemp(prefix="amr-rcs-", dir="/tmp"))
-    c = LocalCluster(root, workers=1, num_cpus=1)
-    try:
-        c.start()
-        yield c
-    finally:
-        c.stop()
 
 
 def test_study_job_uses_both_nodes(cluster: LocalCluster) -> None:

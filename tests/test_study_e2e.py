@@ -4,7 +4,6 @@ each equal to the same population run alone; a driver killed with SIGKILL and re
 from __future__ import annotations
 
 import hashlib
-import time
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ from tests._service import (
     sets,
     start_amr,
     table,
+    wait_for,
 )
 
 pytestmark = pytest.mark.e2e
@@ -121,15 +121,6 @@ def test_study_of_two_populations_equals_them_run_alone(clean_study, alone) -> N
     assert "population r1 of study study" in rep.stdout and "across populations" in rep.stdout
 
 
-def _wait_for(cond, driver, log: Path, what: str, timeout_s: float = 300) -> None:
-    """Wait for a state of the run (not for a time): `cond()` true, the driver alive."""
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        assert driver.poll() is None, log.read_text()
-        assert time.monotonic() < deadline, f"never reached: {what}\n{log.read_text()}"
-        time.sleep(0.1)
-
-
 def _digests(results: Path) -> dict[str, str]:
     return {
         p.relative_to(results).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
@@ -153,7 +144,7 @@ def test_study_driver_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path,
     with ray_tmpdir() as tmp:
         driver = start_amr(*args, "--set", hold, tmp=tmp, log=log)
         reached = Path(f"{release}.reached")
-        _wait_for(lambda: reached.exists() and count_files(results, "trials") == 12, driver, log,
+        wait_for(lambda: reached.exists() and count_files(results, "trials") == 12, driver, log,
                   "p2.g000-amr-02 held, 12 trials written")  # fmt: skip
         written = table(results, "trials")
         assert sorted(written.trial_id) == sorted(
