@@ -15,7 +15,8 @@ import pytest
 from scipy import stats
 
 from amr_ray.analysis.stats import t_mean_ci
-from amr_ray.results.query import Results, study_summary
+from amr_ray.results.aggregate import study_summary
+from amr_ray.results.query import Results
 from amr_ray.views.report import run_report
 from tests._results_data import STUDY_POPULATIONS, episode_return, write_run, write_study
 

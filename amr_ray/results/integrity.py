@@ -21,12 +21,15 @@ file.
 
 from __future__ import annotations
 
+import contextlib
 import re
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import duckdb
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from amr_ray.results.schema import (
@@ -254,8 +257,6 @@ def incomplete_trials(
 def scan(uri: str) -> list[Damaged]:
     """Every damaged, foreign or stray file of the store at `uri` (reads everything), and
     every trial that is not whole (`incomplete_trials`)."""
-    from amr_ray.results.query import read_checked
-
     store = Store.open(uri)
     run_id, manifest = run_id_of(store)
     out = [manifest] if manifest else []
@@ -317,3 +318,88 @@ def resume_hook(uri: str) -> None:
             file=sys.stderr,
             flush=True,
         )
+
+
+# -- checked reads: the usable files' rows -------------------------------------------------
+# Here, beside the checks they apply, so that integrity.py imports no reader: loading.py and
+# query.py import these (they were in query.py, which made an import circle with scan).
+def _conform(table: pa.Table, schema: pa.Schema) -> pa.Table:
+    """Add missing schema columns as nulls, cast known ones to their type, keep extra ones."""
+    for f in schema:
+        if f.name not in table.column_names:
+            table = table.append_column(f.name, pa.nulls(table.num_rows, f.type))
+            continue
+        col = table.column(f.name)
+        if col.type != f.type:
+            with contextlib.suppress(pa.ArrowInvalid, pa.ArrowNotImplementedError):
+                table = table.set_column(
+                    table.column_names.index(f.name), f.name, col.cast(f.type, safe=False)
+                )
+    return table
+
+
+def _read_files(
+    store: Store, files: Sequence[str], schema: pa.Schema, *, filename: bool = False
+) -> pa.Table:
+    """The files' rows, conformed to `schema`; with `filename`, a `filename` column holding
+    each row's file as given in `files`."""
+    if store.is_local:
+        con = duckdb.connect()
+        try:
+            got = con.sql(
+                "SELECT * FROM read_parquet(?, hive_partitioning = true, union_by_name = true,"
+                " filename = true)",
+                params=[[store.path(f) for f in files]],
+            ).to_arrow_table()
+        finally:
+            con.close()
+        # back to paths relative to the root (store.path(f) is root + "/" + f)
+        rels = pc.utf8_slice_codeunits(got.column("filename"), len(store.path("")) + 1)
+        got = got.set_column(got.column_names.index("filename"), "filename", rels)
+    else:
+        parts = []
+        for rel in files:
+            t = pq.read_table(store.path(rel), filesystem=store.fs)
+            if "generation" not in t.column_names:
+                gen = generation_of(rel)
+                t = t.append_column("generation", pa.array([gen] * t.num_rows, pa.int64()))
+            parts.append(t.append_column("filename", pa.array([rel] * t.num_rows, pa.string())))
+        got = pa.concat_tables(parts, promote_options="permissive")
+    got = _conform(got, schema)
+    return got if filename else got.drop_columns(["filename"])
+
+
+def read_checked(
+    store: Store, table: str, files: Sequence[str], schema: pa.Schema, run_id: str | None
+) -> tuple[pa.Table, dict[str, str]]:
+    """The rows of the usable files among `files`, and {file: reason} for the others
+    (damaged, foreign or stray: `amr_ray.results.integrity`). Never raises on a bad file."""
+    bad: dict[str, str] = {}
+    good = []
+    for rel in files:
+        why = check_footer(store, table, rel, schema)
+        if why:
+            bad[rel] = why
+        else:
+            good.append(rel)
+    if not good:
+        return schema.empty_table(), bad
+    try:
+        got = _read_files(store, good, schema, filename=True)
+    except Exception:  # a page damaged behind a good footer: find the file(s) one by one
+        ok = []
+        for rel in good:
+            try:
+                _read_files(store, [rel], schema)
+                ok.append(rel)
+            except Exception as e:
+                bad[rel] = f"unreadable Parquet data ({_first_line(e)})"
+        if not ok:
+            return schema.empty_table(), bad
+        got = _read_files(store, ok, schema, filename=True)
+    rows_bad = check_rows(got, table, run_id, {f: f for f in good})
+    if rows_bad:
+        bad.update(rows_bad)
+        drop = pa.array(sorted(rows_bad), pa.string())
+        got = got.filter(pc.invert(pc.is_in(got.column("filename"), value_set=drop)))
+    return got.drop_columns(["filename"]), bad

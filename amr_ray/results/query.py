@@ -1,4 +1,10 @@
-"""Read-only queries over a results store, shared by `amr-ray report` and the dashboard.
+"""Read-only queries over a results store, shared by `amr-ray report` and the dashboard:
+`Results`, one store (or one population of a study) as DuckDB views over Arrow tables.
+
+Its parts, one job each: catalogue.py (which runs there are: `list_runs`, `RunInfo`,
+`fingerprint`), loading.py (a table into Arrow: `FileCache`), integrity.py (what is damaged,
+and `read_checked`, the rows of the usable files), aggregate.py (a study's figures across
+populations: `study_summary`). The names readers use are importable from here as before.
 
 Local stores are read with DuckDB's `read_parquet(..., hive_partitioning=true,
 union_by_name=true)`; object stores (s3://, gs://) with pyarrow.fs (DuckDB's httpfs is not
@@ -20,13 +26,11 @@ Statistics (documented choices):
 
 from __future__ import annotations
 
-import contextlib
-import json
 import math
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import duckdb
@@ -34,10 +38,20 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
-from amr_ray.analysis.stats import t_mean_ci
 from amr_ray.results import integrity, lease
+from amr_ray.results.catalogue import (
+    RunInfo,
+    _population_info,
+    _read_json,
+    _run_info,
+    _study_populations,
+    fingerprint,
+    list_runs,
+    store_exists,
+)
+from amr_ray.results.integrity import read_checked
+from amr_ray.results.loading import FileCache, _load_table
 from amr_ray.results.schema import (
     AGENTS,
     AGENTS_SCHEMA,
@@ -46,7 +60,6 @@ from amr_ray.results.schema import (
     EVALUATIONS,
     EVALUATIONS_SCHEMA,
     GENERATIONS,
-    RUN_MANIFEST,
     STATUS,
     TRIALS,
     TRIALS_SCHEMA,
@@ -70,69 +83,6 @@ __all__ = [
 
 
 # -- runs ------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class RunInfo:
-    name: str
-    uri: str  # the results directory
-    run_id: str | None = None
-    env_id: str | None = None
-    generations: int | None = None  # planned G
-    trials_per_generation: int | None = None
-    population: int | None = None
-    baseline_per_generation: int | None = None
-    manifest: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
-    population_name: str | None = None  # set on one population's view of a study
-
-    @property
-    def label(self) -> str:
-        pops = _study_populations(self.manifest)
-        if pops and self.population_name is None:
-            return f"{self.name} (study of {len(pops)} populations)"
-        return f"{self.name} ({self.env_id})" if self.env_id else self.name
-
-
-def _read_json(store: Store, rel: str) -> dict[str, Any] | None:
-    data = store.read_bytes(rel)
-    if data is None:
-        return None
-    try:
-        obj = json.loads(data)
-    except ValueError:
-        return None
-    return obj if isinstance(obj, dict) else None
-
-
-def _is_results_dir(store: Store) -> bool:
-    return store.exists(RUN_MANIFEST) or store.is_dir(TRIALS)
-
-
-def _run_name(store: Store, manifest: dict[str, Any]) -> str:
-    if manifest.get("name"):
-        return str(manifest["name"])
-    parts = [p for p in store.root.split("/") if p]
-    if len(parts) >= 2 and parts[-1] == "results":
-        return parts[-2]
-    return parts[-1] if parts else store.uri
-
-
-def _run_info(store: Store) -> RunInfo:
-    m = _read_json(store, RUN_MANIFEST) or {}
-
-    def num(key: str) -> int | None:
-        v = m.get(key)
-        return int(v) if isinstance(v, int | float) else None
-
-    return RunInfo(
-        name=_run_name(store, m),
-        uri=store.uri,
-        run_id=m.get("run_id"),
-        env_id=m.get("env_id"),
-        generations=num("generations"),
-        trials_per_generation=num("trials_per_generation"),
-        population=num("population"),
-        baseline_per_generation=num("baseline_per_generation"),
-        manifest=m,
-    )
 
 
 def _integrity_run_id(store: Store) -> tuple[str | None, Any]:
@@ -141,211 +91,7 @@ def _integrity_run_id(store: Store) -> tuple[str | None, Any]:
     return run_id_of(store) if store.exists() else (None, None)
 
 
-def store_exists(root: str) -> bool:
-    return Store.open(root).exists()
-
-
-def list_runs(root: str) -> list[RunInfo]:
-    """The results dirs under `root`: `root` itself, `root/results`, or `root/<name>/results`."""
-    store = Store.open(root)
-    if not store.exists():
-        return []
-    if _is_results_dir(store):
-        return [_run_info(store)]
-    found: list[Store] = []
-    if _is_results_dir(store.child("results")):
-        found.append(store.child("results"))
-    for name in store.list_dirs():
-        for cand in (store.child(f"{name}/results"), store.child(name)):
-            if _is_results_dir(cand):
-                found.append(cand)
-                break
-    infos = [_run_info(s) for s in found]
-    return sorted(infos, key=lambda r: (r.name, r.uri))
-
-
 # -- loading ---------------------------------------------------------------------------------
-def _conform(table: pa.Table, schema: pa.Schema) -> pa.Table:
-    """Add missing schema columns as nulls, cast known ones to their type, keep extra ones."""
-    for f in schema:
-        if f.name not in table.column_names:
-            table = table.append_column(f.name, pa.nulls(table.num_rows, f.type))
-            continue
-        col = table.column(f.name)
-        if col.type != f.type:
-            with contextlib.suppress(pa.ArrowInvalid, pa.ArrowNotImplementedError):
-                table = table.set_column(
-                    table.column_names.index(f.name), f.name, col.cast(f.type, safe=False)
-                )
-    return table
-
-
-def _read_files(
-    store: Store, files: Sequence[str], schema: pa.Schema, *, filename: bool = False
-) -> pa.Table:
-    """The files' rows, conformed to `schema`; with `filename`, a `filename` column holding
-    each row's file as given in `files`."""
-    if store.is_local:
-        con = duckdb.connect()
-        try:
-            got = con.sql(
-                "SELECT * FROM read_parquet(?, hive_partitioning = true, union_by_name = true,"
-                " filename = true)",
-                params=[[store.path(f) for f in files]],
-            ).to_arrow_table()
-        finally:
-            con.close()
-        # back to paths relative to the root (store.path(f) is root + "/" + f)
-        rels = pc.utf8_slice_codeunits(got.column("filename"), len(store.path("")) + 1)
-        got = got.set_column(got.column_names.index("filename"), "filename", rels)
-    else:
-        parts = []
-        for rel in files:
-            t = pq.read_table(store.path(rel), filesystem=store.fs)
-            if "generation" not in t.column_names:
-                gen = generation_of(rel)
-                t = t.append_column("generation", pa.array([gen] * t.num_rows, pa.int64()))
-            parts.append(t.append_column("filename", pa.array([rel] * t.num_rows, pa.string())))
-        got = pa.concat_tables(parts, promote_options="permissive")
-    got = _conform(got, schema)
-    return got if filename else got.drop_columns(["filename"])
-
-
-def read_checked(
-    store: Store, table: str, files: Sequence[str], schema: pa.Schema, run_id: str | None
-) -> tuple[pa.Table, dict[str, str]]:
-    """The rows of the usable files among `files`, and {file: reason} for the others
-    (damaged, foreign or stray: `amr_ray.results.integrity`). Never raises on a bad file."""
-    from amr_ray.results import integrity
-
-    bad: dict[str, str] = {}
-    good = []
-    for rel in files:
-        why = integrity.check_footer(store, table, rel, schema)
-        if why:
-            bad[rel] = why
-        else:
-            good.append(rel)
-    if not good:
-        return schema.empty_table(), bad
-    try:
-        got = _read_files(store, good, schema, filename=True)
-    except Exception:  # a page damaged behind a good footer: find the file(s) one by one
-        ok = []
-        for rel in good:
-            try:
-                _read_files(store, [rel], schema)
-                ok.append(rel)
-            except Exception as e:
-                bad[rel] = f"unreadable Parquet data ({integrity._first_line(e)})"
-        if not ok:
-            return schema.empty_table(), bad
-        got = _read_files(store, ok, schema, filename=True)
-    rows_bad = integrity.check_rows(got, table, run_id, {f: f for f in good})
-    if rows_bad:
-        bad.update(rows_bad)
-        drop = pa.array(sorted(rows_bad), pa.string())
-        got = got.filter(pc.invert(pc.is_in(got.column("filename"), value_set=drop)))
-    return got.drop_columns(["filename"]), bad
-
-
-class FileCache:
-    """Tables already read, by file: result files are immutable, so a long-lived reader
-    (the dashboard) reads only the files that appeared since its last look. Damaged files
-    are remembered too (and reported again, not re-read)."""
-
-    _MAX_CHUNKS = 16
-
-    def __init__(self) -> None:
-        self._chunks: dict[tuple[str, str], list[tuple[frozenset[str], pa.Table]]] = {}
-        self._bad: dict[tuple[str, str], dict[str, str]] = {}
-        self._lock = threading.Lock()
-
-    def load(
-        self,
-        store: Store,
-        table: str,
-        schema: pa.Schema,
-        run_id: str | None = None,
-        damaged: dict[str, str] | None = None,
-    ) -> pa.Table:
-        files = store.list_files(table)
-        key = (store.uri, table)
-        with self._lock:
-            bad = {f: why for f, why in self._bad.get(key, {}).items() if f in set(files)}
-            files = [f for f in files if f not in bad]
-            if not files:
-                self._bad[key] = bad
-                if damaged is not None:
-                    damaged.update(bad)
-                return schema.empty_table()
-            chunks = self._chunks.get(key, [])
-            have = frozenset().union(*(paths for paths, _ in chunks))
-            if not have <= set(files):  # files vanished (store replaced): start over
-                chunks, have = [], frozenset()
-            new = [f for f in files if f not in have]
-            if new:
-                got, new_bad = read_checked(store, table, new, schema, run_id)
-                bad.update(new_bad)
-                new = [f for f in new if f not in new_bad]
-                chunks = [*chunks, (frozenset(new), got)]
-            if len(chunks) > self._MAX_CHUNKS:
-                chunks = [(have | frozenset(new), _concat([t for _, t in chunks], schema))]
-            self._chunks[key] = chunks
-            self._bad[key] = bad
-            if damaged is not None:
-                damaged.update(bad)
-            return _concat([t for _, t in chunks], schema)
-
-    def footer_problems(
-        self, store: Store, table: str, files: Sequence[str], schema: pa.Schema
-    ) -> dict[str, str]:
-        """{file: why} of the files whose footer does not read (`integrity.check_footer`),
-        each file checked once (files are write-once)."""
-        key = (store.uri, f"{table}:footers")
-        with self._lock:
-            seen = self._bad.setdefault(key, {})
-            for rel in files:
-                if rel not in seen:
-                    seen[rel] = integrity.check_footer(store, table, rel, schema) or ""
-            return {rel: seen[rel] for rel in files if seen[rel]}
-
-
-def _concat(tables: list[pa.Table], schema: pa.Schema) -> pa.Table:
-    if len(tables) == 1:
-        return tables[0]
-    return _conform(pa.concat_tables(tables, promote_options="permissive"), schema)
-
-
-def _load_table(
-    store: Store,
-    table: str,
-    schema: pa.Schema,
-    cache: FileCache | None = None,
-    *,
-    run_id: str | None = None,
-    damaged: dict[str, str] | None = None,
-) -> pa.Table:
-    """A table's usable rows; damaged, foreign and stray files are skipped (into `damaged`)."""
-    if cache is not None:
-        return cache.load(store, table, schema, run_id, damaged)
-    got, bad = read_checked(store, table, store.list_files(table), schema, run_id)
-    if damaged is not None:
-        damaged.update(bad)
-    return got
-
-
-def fingerprint(uri: str) -> tuple[Any, ...]:
-    """Changes whenever the store's content does (files written, trials running, state);
-    not on every status.json heartbeat."""
-    store = Store.open(uri)
-    status = _read_json(store, STATUS) or {}
-    return (
-        len(store.list_files(TRIALS, ".parquet")),
-        len(store.list_files(EPISODES, ".parquet")),
-        len(store.list_files(GENERATIONS, ".json")),
-        *(status.get(k) for k in ("state", "generation", "running", "written")),
-    )
 
 
 # -- results ---------------------------------------------------------------------------------
@@ -518,7 +264,6 @@ class Results:
         return Results(self.store.uri, self._cache, population=name)
 
     def _restrict(self, name: str, marker_files: Sequence[str]) -> None:
-        import pyarrow.compute as pc
 
         self._trials = self._trials.filter(pc.equal(self._trials.column("population"), name))
         ids = self._trials.column("trial_id")
@@ -845,53 +590,6 @@ class Results:
 
 
 # -- studies: several populations in one store -----------------------------------------------
-# Across populations (GA replicates of one environment, differing in seed), each population is
-# one observation: its figures are averaged over the replicates with a Student-t 95% CI
-# (`stats.t_mean_ci`: n - 1 degrees of freedom; none for a single replicate). The end point
-# is the last generation that every replicate of the environment has complete ("common
-# generation"), so a study in progress compares like with like.
-STUDY_METRICS: tuple[str, ...] = (
-    "amr_mean",  # AMR mean fitness at the common generation
-    "baseline_mean",  # pooled baseline mean (every ok baseline trial of the population)
-    "pct_vs_pooled",  # improvement % of amr_mean over the pooled baseline
-    "amr_best",  # best AMR fitness up to the common generation
-    "paired_mean_diff",  # mean AMR j - baseline j (same seed) over generations 0..common
-)
-
-
-def _study_populations(manifest: dict[str, Any]) -> list[dict[str, Any]]:
-    pops = (manifest.get("config") or {}).get("populations") or []
-    return [p for p in pops if isinstance(p, dict) and p.get("name")]
-
-
-def _population_entry(manifest: dict[str, Any], name: str) -> dict[str, Any] | None:
-    return next((p for p in _study_populations(manifest) if p["name"] == name), None)
-
-
-def _population_info(info: RunInfo, name: str) -> RunInfo:
-    """A run's info narrowed to one population: its env and GA sizes from the manifest."""
-    from dataclasses import replace
-
-    entry = _population_entry(info.manifest, name)
-    if entry is None:
-        return replace(info, population_name=name)
-    cfg = info.manifest.get("config") or {}
-    ga = {**(cfg.get("ga") or {}), **(entry.get("ga") or {})}
-
-    def num(key: str) -> int | None:
-        v = ga.get(key)
-        return int(v) if isinstance(v, int | float) else None
-
-    pop, base = num("population"), num("baseline_per_generation")
-    return replace(
-        info,
-        env_id=entry.get("env") or cfg.get("env") or info.env_id,
-        generations=num("generations"),
-        population=pop,
-        baseline_per_generation=base,
-        trials_per_generation=pop + base if pop is not None and base is not None else None,
-        population_name=name,
-    )
 
 
 def _key_population(key: Any) -> str | None:
@@ -920,139 +618,3 @@ def _with_population(table: pa.Table, default: str) -> pa.Table:
     if "population" in table.column_names:
         return table.set_column(table.column_names.index("population"), "population", pops)
     return table.append_column("population", pops)
-
-
-def _population_row(res: Results, common: int | None) -> dict[str, Any]:
-    """One population's figures at generation `common` (default: its last with AMR data)."""
-    info = res.info
-    s = res.generation_summary()
-    with_amr = s[s.amr_n > 0]
-    g = (
-        common
-        if common is not None
-        else (int(with_amr.generation.max()) if len(with_amr) else None)
-    )
-    row: dict[str, Any] = {
-        "population": info.population_name,
-        "env_id": info.env_id,
-        "seed": _population_seed(info),
-        "generations": info.generations,
-        "generations_complete": int(s.complete.sum()) if len(s) else 0,
-        "last_generation": int(with_amr.generation.max()) if len(with_amr) else None,
-        "generation": g,
-        "ok": int(s.trials.sum() - s.failed.sum()) if len(s) else 0,
-        "failed": int(s.failed.sum()) if len(s) else 0,
-    }
-    at = s[s.generation == g] if g is not None else s.iloc[0:0]
-    pooled, _, _ = res.baseline_pooled()
-    amr_mean = _none(at.amr_mean.iloc[0]) if len(at) else None
-    upto = s[s.generation <= g] if g is not None else s.iloc[0:0]
-    best = upto.amr_best.astype(float).max() if len(upto) else None
-    pairs = res.pairs((0, g)) if g is not None else None
-    row.update(
-        amr_mean=amr_mean,
-        baseline_mean=pooled,
-        pct_vs_pooled=_pct(amr_mean, pooled),
-        amr_best=_none(best),
-        paired_mean_diff=(
-            float((pairs.amr - pairs.baseline).mean()) if pairs is not None and len(pairs) else None
-        ),
-    )
-    return row
-
-
-def _population_seed(info: RunInfo) -> int | None:
-    cfg = info.manifest.get("config") or {}
-    entry = _population_entry(info.manifest, info.population_name or "") or {}
-    seed = entry.get("seed", cfg.get("seed"))
-    return int(seed) if isinstance(seed, int) else None
-
-
-def _last_complete_with_amr(res: Results) -> int | None:
-    s = res.generation_summary()
-    s = s[(s.amr_n > 0) & s.complete]
-    return int(s.generation.max()) if len(s) else None
-
-
-def _protocol(manifest: dict[str, Any], name: str, env_id: str | None) -> str:
-    """A population's protocol label: its env, plus the settings it overrides other than
-    the seed ("Reacher-v5 (agent.time_limit=2000)")."""
-    entry = _population_entry(manifest, name) or {}
-    changed = [
-        f"{section}.{k}={v}"
-        for section in ("ga", "agent", "amr")
-        for k, v in sorted((entry.get(section) or {}).items())
-    ]
-    env = env_id or "unknown"
-    return f"{env} ({', '.join(changed)})" if changed else env
-
-
-def study_summary(res: Results, ci: float = 0.95) -> dict[str, pd.DataFrame]:
-    """Per population and across the populations of each environment (GA replicates):
-
-    - `populations`: one row per population: env, GA seed, generations complete, the common
-      generation of its environment and, at it, the `STUDY_METRICS`;
-    - `across`: one row per environment: number of replicates, common generation and, per
-      metric, `<metric>`, `<metric>_ci_low`, `<metric>_ci_high` (mean and CI over replicates);
-    - `curves`: per (environment, generation): over the replicates with that generation,
-      n and the mean and CI of the AMR mean, the baseline mean and pct_vs_pooled.
-    """
-    views = {name: res.for_population(name) for name in res.population_names()}
-    try:
-        # GA replicates are populations of one protocol (env and settings) that differ only
-        # in their seed; a grid's cells (other settings on one env) are not replicates
-        envs: dict[str, list[str]] = {}
-        for name, v in views.items():
-            envs.setdefault(_protocol(res.info.manifest, name, v.info.env_id), []).append(name)
-        common: dict[str, int | None] = {}
-        for env, names in envs.items():
-            lasts = [_last_complete_with_amr(views[n]) for n in names]
-            common[env] = None if any(g is None for g in lasts) else min(lasts)  # type: ignore[type-var]
-        rows = []
-        for env, names in envs.items():
-            for n in names:
-                g = common[env]
-                rows.append(_population_row(views[n], g))
-        populations = pd.DataFrame(rows)
-        if not populations.empty:
-            label = {n: proto for proto, names in envs.items() for n in names}
-            populations["protocol"] = [label[n] for n in populations.population]
-        across = []
-        for env, names in envs.items():
-            sub = populations[populations.population.isin(names)]
-            out: dict[str, Any] = {
-                "env_id": views[names[0]].info.env_id or "unknown",
-                "protocol": env,
-                "replicates": len(names),
-                "generation": common[env],
-            }
-            for metric in STUDY_METRICS:
-                m, lo, hi, n = t_mean_ci(list(sub[metric]), ci)
-                out.update(
-                    {metric: m, f"{metric}_ci_low": lo, f"{metric}_ci_high": hi, f"{metric}_n": n}
-                )
-            across.append(out)
-        curves = []
-        for env, names in envs.items():
-            per = {n: views[n].generation_summary() for n in names}
-            gens = sorted({int(g) for s in per.values() for g in s.generation})
-            for g in gens:
-                out = {"env_id": views[names[0]].info.env_id or "unknown", "protocol": env,
-                       "generation": g}  # fmt: skip
-                for col in ("amr_mean", "baseline_mean", "pct_vs_pooled"):
-                    vals = [
-                        _none(s.loc[s.generation == g, col].iloc[0])
-                        for s in per.values()
-                        if (s.generation == g).any()
-                    ]
-                    m, lo, hi, n = t_mean_ci([v for v in vals if v is not None], ci)
-                    out.update({col: m, f"{col}_ci_low": lo, f"{col}_ci_high": hi, f"{col}_n": n})
-                curves.append(out)
-        return {
-            "populations": populations,
-            "across": pd.DataFrame(across),
-            "curves": pd.DataFrame(curves),
-        }
-    finally:
-        for v in views.values():
-            v.close()

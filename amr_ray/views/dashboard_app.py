@@ -16,15 +16,8 @@ import pandas as pd
 import streamlit as st
 
 from amr_ray.analysis.room import RoomCheck
-from amr_ray.results.query import (
-    STUDY_METRICS,
-    FileCache,
-    Results,
-    RunInfo,
-    fingerprint,
-    list_runs,
-    study_summary,
-)
+from amr_ray.results.aggregate import STUDY_METRICS, study_summary
+from amr_ray.results.query import FileCache, Results, RunInfo, fingerprint, list_runs
 from amr_ray.results.schema import STATUSES
 from amr_ray.views.dashboard_agents import agents_section
 from amr_ray.views.dashboard_data import paired_help, run_data

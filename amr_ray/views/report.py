@@ -20,16 +20,9 @@ from typing import Any, TextIO
 
 from amr_ray.analysis.stats import MIN_N, N_RESAMPLES, PRIMARY_TEST, ROBUSTNESS_TEST
 from amr_ray.outputs import out_problem
+from amr_ray.results.aggregate import STUDY_METRICS, study_summary
 from amr_ray.results.heldout import final_diagnostics
-from amr_ray.results.query import (
-    STUDY_METRICS,
-    FileCache,
-    Results,
-    RunInfo,
-    list_runs,
-    store_exists,
-    study_summary,
-)
+from amr_ray.results.query import FileCache, Results, RunInfo, list_runs, store_exists
 from amr_ray.views.room import room_dict, room_lines
 from amr_ray.views.selection import selected_lines, selected_on
 
@@ -781,7 +774,7 @@ def _records(df: Any) -> list[dict[str, Any]]:
 
 
 def build_study_report(res: Results) -> dict[str, Any]:
-    """The across-populations part of a study's report (query.study_summary), JSON-ready."""
+    """The across-populations part of a study's report (aggregate.study_summary), JSON-ready."""
     s = study_summary(res)
     return {
         "name": res.info.name,
