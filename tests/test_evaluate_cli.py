@@ -202,3 +202,96 @@ def test_freeze_arms_from_the_command_line(source: Path, tmp_path: Path) -> None
     assert evaluate.resolve(_args(str(source), "--resume", "--freeze", "delta,hs2")).spec == ev.spec
     with pytest.raises(ConfigError, match="--freeze"):
         evaluate.resolve(_args(str(source), "--resume", "--freeze", "r"))
+
+
+# -- a damaged source (issue 20): refused naming the files, or --allow-damaged says what is out
+TOP = "g002-amr-03"  # the best genome of the last generation (fitness grows with the member)
+
+
+def _damage(results: Path, table: str, how: str, key: str = TOP) -> Path:
+    f = results / table / f"generation={key[1:4].lstrip('0') or '0'}" / f"{key}.parquet"
+    if how == "missing":
+        f.unlink()
+    else:
+        f.write_bytes(f.read_bytes()[:60])  # truncated: the footer is gone
+    return f
+
+
+@pytest.mark.parametrize(
+    ("table", "how"),
+    [("trials", "damaged"), ("episodes", "missing"), ("episodes", "damaged"),
+     ("evaluations", "missing"), ("agents", "missing"), ("agents", "damaged")],
+)  # fmt: skip
+def test_a_damaged_source_is_refused_naming_the_file(
+    source: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], table: str, how: str
+) -> None:
+    before = evaluate.resolve(_args(str(source), "--top", "1", "--seeds", "2"))
+    assert [g.trial_id for g in before.spec.genomes] == [TOP]
+    _damage(source, table, how)
+    assert evaluate.run(_args(str(source), "--top", "1", "--seeds", "2")) == 2
+    err = capsys.readouterr().err.strip()
+    (line,) = err.splitlines()
+    assert line.startswith("config error: RESULTS: ") and "--allow-damaged" in line, line
+    # the trials/ row is the file named: it is what resume re-runs (integrity.py)
+    assert f"{source}/trials/generation=2/{TOP}.parquet: " in line, line
+    if table != "trials":
+        assert f"({table} file {how})" in line, line
+    assert not (tmp_path / "reacher-test-eval").exists()  # nothing written
+
+
+def test_allow_damaged_leaves_the_trials_out_and_says_so(source: Path, tmp_path: Path) -> None:
+    _damage(source, "trials", "damaged")  # the best genome's row is unreadable
+    _damage(source, "episodes", "missing", "g002-amr-02")  # the second's row has no episodes
+    ev = evaluate.resolve(_args(str(source), "--top", "2", "--seeds", "2", "--allow-damaged"))
+    # the two best genomes are not candidates: the next two are the top 2
+    assert [g.trial_id for g in ev.spec.genomes] == ["g002-amr-01", "g002-amr-00"]
+    assert ev.source["skipped_trials"] == ["g002-amr-02", TOP]
+    assert ev.source["damaged_files"] == 2
+    (line,) = [x for x in evaluate.describe(ev) if "--allow-damaged" in x]
+    assert line == (
+        "amr-ray: --allow-damaged: 2 damaged or missing files in the source run; not"
+        f" considered: trials g002-amr-02, {TOP} (their genomes)"
+    )
+    evaluate._write_manifest(ev)
+    again = evaluate.resolve(_args(str(source), "--resume"))
+    assert again.source["skipped_trials"] == ev.source["skipped_trials"]  # recorded
+    assert any("--allow-damaged" in x for x in evaluate.describe(again))
+
+
+def test_a_whole_source_says_nothing_of_damage(source: Path) -> None:
+    ev = evaluate.resolve(_args(str(source), "--top", "1", "--seeds", "2", "--allow-damaged"))
+    assert "skipped_trials" not in ev.source
+    assert not any("--allow-damaged" in x for x in evaluate.describe(ev))
+
+
+# -- derived outputs live beside their input (issue 20) --------------------------------------
+def test_a_copied_store_is_evaluated_beside_the_copy(source: Path, tmp_path: Path) -> None:
+    """run.json records the original storage (tmp_path); a copy elsewhere, even under
+    another directory name, is evaluated beside the copy and the original is not touched."""
+    import shutil
+
+    recorded = json.loads((source / "run.json").read_text())["config"]["storage"]
+    assert recorded == str(tmp_path)
+    original = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    elsewhere = tmp_path.parent / f"{tmp_path.name}-copy"
+    copy = elsewhere / "renamed" / "results"
+    shutil.copytree(source, copy)
+    try:
+        ev = evaluate.resolve(_args(str(copy), "--top", "1", "--seeds", "2"))
+        assert ev.cfg.storage == str(elsewhere) and ev.cfg.name == "reacher-test-eval"
+        assert ev.source["results"] == str(copy)
+        evaluate._write_manifest(ev)
+        assert (elsewhere / "reacher-test-eval" / "results" / "run.json").exists()
+        # --resume finds it beside the copy, by the same default
+        again = evaluate.resolve(_args(str(copy), "--resume"))
+        assert again.manifest is not None and again.cfg.storage == str(elsewhere)
+        # a results dir passed by its run dir, or not named results: its parent
+        assert evaluate._storage_root(str(elsewhere / "renamed" / "results")) == str(elsewhere)
+        assert evaluate._storage_root(str(elsewhere / "loose")) == str(elsewhere)
+        assert evaluate._storage_root("s3://b/runs/x/results?endpoint_override=h") == (
+            "s3://b/runs?endpoint_override=h"
+        )
+        assert evaluate._storage_root("s3://b/results") == "s3://b"
+    finally:
+        shutil.rmtree(elsewhere)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == original

@@ -45,7 +45,7 @@ protocol of the searcher (members, record, advance, finished, to_state/from_stat
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -308,19 +308,22 @@ def plan_spec(
     selection_seeds: int = 10,
     freeze: Sequence[int | str] = (),
     top_up_to: bool = False,
+    exclude: Collection[str] = (),
 ) -> EvaluationSpec:
     """The spec of a held-out re-run of `trials` (one run's trials/ rows). `top_up_to`: `top`
-    is a default, not asked for: fewer genomes are fine (see `pick_genomes`)."""
+    is a default, not asked for: fewer genomes are fine (see `pick_genomes`). `exclude`:
+    trial ids that are no candidates (damaged files); their seeds still count as used."""
     if trials.empty:
         raise PlanError("RESULTS: the source run has no trials")
+    candidates = trials[~trials.trial_id.isin(list(exclude))] if exclude else trials
     values = check_shifts(shifts, selection_seeds)
     try:
         frozen = tuple(sorted({feature_index(f) for f in freeze}))
     except ValueError as e:
         raise PlanError(f"--freeze: {e}") from None
     m = selection_seeds if values else 0
-    g = default_generation(trials, complete) if generation is None else int(generation)
-    genomes = pick_genomes(trials, g, top, measure, reward_scale, up_to=top_up_to)
+    g = default_generation(candidates, complete) if generation is None else int(generation)
+    genomes = pick_genomes(candidates, g, top, measure, reward_scale, up_to=top_up_to)
     if source_run_id is None and "run_id" in trials.columns:
         ids = trials.run_id.dropna().unique()
         source_run_id = str(ids[0]) if len(ids) else None

@@ -2,6 +2,7 @@
 
     amr-ray evaluate RESULTS [--generation N] [--top K] [--seeds N] [--measure M] [--env ENV]
                              [--seed S] [--storage URI] [--name NAME] [--resume] [--local]
+                             [--allow-damaged]
                              [--shifts C1,C2,... [--selection-seeds M]] [--affine] [--realised]
                              [--freeze F1,F2,...|all]
                              [--set key.path=value ...]
@@ -20,11 +21,18 @@ It is an ordinary amr-ray experiment, made by the same machinery as `amr-ray run
 per trial on one CPU, every trial in the results store exactly once, resumable (`--resume`,
 also after the driver was killed), and it runs under `ray job submit`. Its config is the
 source run's (same agent and AMR settings) with: name `<source name>-eval` and storage the
-source's storage root by default (so `amr-ray report <storage>` shows both), seed `--seed`
+parent of the results dir it reads by default (`<storage>` of `<storage>/<dir>/results`, so
+`amr-ray report <storage>` shows both; of a copied store, beside the copy, never the path
+recorded in its run.json), seed `--seed`
 (default the source's seed + 1: fresh evaluation env seeds too), env `--env`, and the GA
 section sized to the plan (one generation). `--set` changes anything else (agent.*, ray.*).
 The plan itself (genomes, seeds, controls) is recorded in the run's manifest
 (`run.json`: config.evaluate), from which `--resume` rebuilds it: the store is the truth.
+
+A source store with damaged or missing files (the integrity checks of `amr-ray report`,
+results/integrity.py) is refused in one line naming them: its top genomes cannot be known
+(the best one may be the damaged trial). `--allow-damaged` evaluates the trials that are
+whole and says which it could not consider (recorded in config.evaluate.source).
 """
 
 from __future__ import annotations
@@ -125,6 +133,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", help="default: <source name>-eval")
     p.add_argument("--resume", action="store_true", help="continue this evaluation")
     p.add_argument(
+        "--allow-damaged",
+        action="store_true",
+        help="evaluate a source with damaged or missing files without their trials"
+        " (default: refused, naming the files)",
+    )
+    p.add_argument(
         "--local",
         action="store_true",
         help="embedded Ray with num_cpus=2 (ray.num_cpus if the config sets it)",
@@ -162,14 +176,21 @@ class Evaluation:
         return {"source": dict(self.source), "spec": self.spec.to_dict()}
 
 
-def _storage_root(results: str, name: str) -> str | None:
-    """`<storage>` of a results dir `<storage>/<name>/results` (a URI's query kept)."""
+def _storage_root(results: str) -> str:
+    """The storage an evaluation of the results dir `results` goes to by default: `<storage>`
+    of `<storage>/<dir>/results`, else the parent of the results dir (a URI's query kept).
+    From the path read, never from run.json: a store copied or moved elsewhere is evaluated
+    beside the copy, and nothing is written beside the original."""
     base, sep, query = results.partition("?")
-    tail = f"/{name}/results"
-    trimmed = base.rstrip("/")
-    if trimmed.endswith(tail):
-        return trimmed[: -len(tail)] + sep + query
-    return None
+    if "://" not in base:
+        path = os.path.abspath(os.path.expanduser(base))
+        parent = os.path.dirname(path)
+        return os.path.dirname(parent) if os.path.basename(path) == "results" else parent
+    scheme, _, rest = base.partition("://")
+    parts = [x for x in rest.split("/") if x]
+    drop = 2 if parts and parts[-1] == "results" else 1
+    kept = parts[: max(1, len(parts) - drop)]  # a bucket at least
+    return f"{scheme}://{'/'.join(kept)}{sep}{query}"
 
 
 def _study_source(
@@ -203,9 +224,11 @@ def _study_source(
 
 def _source(
     results: str, population: str | None = None
-) -> tuple[Any, dict[str, Any], Any, list[int]]:
-    """(RunInfo, its manifest config, trials DataFrame, complete generations); of one
-    population's (its own experiment config and trials) for a study."""
+) -> tuple[Any, dict[str, Any], Any, list[int], list[Any]]:
+    """(RunInfo, its manifest config, trials DataFrame, complete generations, damaged files);
+    of one population's (its own experiment config and trials) for a study. The damaged
+    files are those `amr-ray report` names (`Results.damaged`: every table checked, and
+    across tables, results/integrity.py), of this population in a study."""
     from amr_ray.results.query import Results, list_runs
 
     runs = list_runs(results)
@@ -225,6 +248,7 @@ def _source(
     try:
         trials = res.trials()
         summary = res.generation_summary()
+        damaged = _damaged_of(res.damaged, population)
     finally:
         res.close()
     if config.get(EVALUATE_KEY):
@@ -232,7 +256,51 @@ def _source(
             f"config error: RESULTS: {info.uri} is itself an evaluate run; pass the GA run"
         )
     complete = [int(g) for g, c in zip(summary.generation, summary.complete, strict=True) if c]
-    return info, config, trials, complete
+    return info, config, trials, complete, damaged
+
+
+def _damaged_of(damaged: Mapping[str, str], population: str | None) -> list[Any]:
+    """The damaged files (integrity.Damaged) that concern `population` of a study (another
+    population's trials are not candidates), or all of them."""
+    from amr_ray.results.integrity import Damaged, file_key
+    from amr_ray.results.schema import split_population
+
+    out = []
+    for path, why in sorted(damaged.items()):
+        parsed = file_key(path)
+        if population is not None and parsed is not None:
+            try:
+                pop = split_population(parsed[2])[0]
+            except ValueError:
+                pop = None
+            if pop is not None and pop != population:
+                continue
+        out.append(Damaged(path, why))
+    return out
+
+
+_NAMED_FILES = 5  # a refusal names this many damaged files, then counts the rest
+
+
+def _damaged_refusal(uri: str, damaged: Sequence[Any]) -> ConfigError:
+    """One line: the source's damaged files, and what to do."""
+    named = "; ".join(d.line(uri) for d in damaged[:_NAMED_FILES])
+    more = len(damaged) - _NAMED_FILES
+    if more > 0:
+        named += f"; and {more} more (amr-ray report RESULTS lists them)"
+    n = len(damaged)
+    return ConfigError(
+        f"config error: RESULTS: {n} damaged or missing file{'s' if n > 1 else ''} in the"
+        f" source run, so its top genomes cannot be known: {named}; resume the source run to"
+        " re-run those trials, or pass --allow-damaged to evaluate without them"
+    )
+
+
+def _skipped_trials(damaged: Sequence[Any]) -> list[str]:
+    """The trial ids (file keys) of the damaged files: not candidates under --allow-damaged."""
+    from amr_ray.results.integrity import file_key
+
+    return sorted({k[2] for k in (file_key(d.path) for d in damaged) if k is not None})
 
 
 def _source_episodes(results: str, population: str | None, trial_ids: list[str]) -> Any:
@@ -278,14 +346,17 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
     )
 
     population = getattr(args, "population", None)
-    info, src_config, trials, complete = _source(args.results, population)
+    info, src_config, trials, complete, damaged = _source(args.results, population)
+    if damaged and not getattr(args, "allow_damaged", False):
+        raise _damaged_refusal(info.uri, damaged)
+    skipped = _skipped_trials(damaged)
     try:
         src = from_dict(dict(src_config))
     except ConfigError as e:
         raise ConfigError(f"config error: RESULTS: the source run's config: {e}") from None
     data = to_dict(src)
     data["name"] = args.name or _eval_name(src.name, population)
-    data["storage"] = args.storage or _storage_root(info.uri, info.name) or src.storage
+    data["storage"] = args.storage or _storage_root(info.uri)
     data["seed"] = src.seed + 1 if args.seed is None else int(args.seed)
     if args.env:
         data["env"] = args.env
@@ -311,6 +382,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             selection_seeds=cfg.controls.selection_seeds,
             freeze=cfg.controls.freeze,
             top_up_to=args.top is None,
+            exclude=skipped,
         )
         logged = [c for c in LOGGED_CONTROLS if getattr(cfg.controls, c)]
         if logged:
@@ -328,6 +400,9 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
     source = {"name": info.name, "run_id": info.run_id, "results": info.uri, "env_id": src.env}
     if population is not None:
         source["population"] = population
+    if damaged:  # --allow-damaged: what the plan could not consider, for its console lines
+        source["skipped_trials"] = skipped
+        source["damaged_files"] = len(damaged)
     return Evaluation(cfg=cfg, spec=spec, source=source, manifest=None)
 
 
@@ -441,7 +516,7 @@ def resolve(args: argparse.Namespace) -> Evaluation:
             runs = list_runs(args.results)
             if len(runs) == 1:
                 name = name or _eval_name(runs[0].name, getattr(args, "population", None))
-                storage = storage or _storage_root(runs[0].uri, runs[0].name)
+                storage = storage or _storage_root(runs[0].uri)
         if name is None or storage is None:
             raise ConfigError("config error: --resume: pass --name and --storage of the run")
         results = results_uri(_absolute(storage), name)
@@ -495,6 +570,24 @@ def describe(ev: Evaluation) -> Sequence[str]:
             + ")"
             for g in s.genomes
         ),
+        *_skipped_line(ev.source),
+    ]
+
+
+def _skipped_line(source: Mapping[str, Any]) -> list[str]:
+    """--allow-damaged: one line naming the source trials the plan could not consider."""
+    n = source.get("damaged_files")
+    if not n:
+        return []
+    trials = [str(t) for t in source.get("skipped_trials") or []]
+    return [
+        f"amr-ray: --allow-damaged: {n} damaged or missing file{'s' if n > 1 else ''} in the"
+        f" source run; not considered: "
+        + (
+            f"trial{'s' if len(trials) > 1 else ''} {', '.join(trials)} (their genomes)"
+            if trials
+            else "no trial (stray files only)"
+        )
     ]
 
 
