@@ -45,6 +45,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
+from amr_ray.results.store import is_full
+
 LEASE = "lease.json"
 INTERVAL_ENV = "AMR_RAY_LEASE_INTERVAL_S"
 DEFAULT_INTERVAL_S = 10.0
@@ -242,11 +244,16 @@ class _LocalBackend:
         if current is None or current[1] != token:
             return None
         tmp = os.path.join(self.dir, f".{LEASE}.tmp-{uuid.uuid4().hex}")
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.path)
+        try:
+            with open(tmp, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)
+        except OSError:
+            with contextlib.suppress(FileNotFoundError):  # no temp file left (a full disk)
+                os.unlink(tmp)
+            raise
         return _token(data)
 
     def take_over(self, data: bytes, stale_token: str) -> str | None:
@@ -436,7 +443,8 @@ class Lease:
             try:
                 ok = self.renew()
             except OSError as e:  # a storage hiccup: the next beat tries again
-                print(f"amr-ray: warning: lease heartbeat failed: {e}", file=sys.stderr)
+                if not is_full(e):  # a full disk: the driver stops the run, in one line
+                    print(f"amr-ray: warning: lease heartbeat failed: {e}", file=sys.stderr)
                 continue
             except Exception as e:  # e.g. an S3 client error: as a hiccup
                 print(f"amr-ray: warning: lease heartbeat failed: {e}", file=sys.stderr)

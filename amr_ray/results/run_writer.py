@@ -10,10 +10,11 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from amr_ray.results.schema import generation_marker, split_population
-from amr_ray.results.store import Store
+from amr_ray.results.schema import STATUS, generation_marker, split_population
+from amr_ray.results.store import StorageFull, Store
 from amr_ray.results.writer import (
     _as_store,
+    _json_bytes,
     _member,
     _now,
     _trials_per_generation,
@@ -235,4 +236,9 @@ class ResultsWriter:
         """The experiment loop ended (all done, or interrupted: then `state` is 'stopped')."""
         self._running.clear()
         self._ended = True
-        self.update_status(force=True)
+        try:
+            self.update_status(force=True)
+        except StorageFull:
+            # a full disk stopped the run: the atomic replace needs blocks the disk lacks,
+            # but status.json must not go on saying `running`
+            self.store.rewrite_in_place(STATUS, _json_bytes(self.status()))

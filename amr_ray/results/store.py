@@ -16,6 +16,7 @@ Write-once means: when the final file exists, nothing is written.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import time
 from dataclasses import dataclass
@@ -23,6 +24,23 @@ from dataclasses import dataclass
 import pyarrow.fs as pafs
 
 from amr_ray.results.schema import is_hidden, temp_name
+
+# A full device or an exhausted quota: retrying does not help, the run must stop and say
+# where space is needed (service/experiment.py prints the one line).
+FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
+
+
+class StorageFull(OSError):
+    """A write failed for want of space; `filename` is the file that was being written (its
+    final name, not the temp name). An OSError, so every `except OSError` still holds."""
+
+
+def is_full(e: BaseException) -> bool:
+    return isinstance(e, OSError) and e.errno in FULL_ERRNOS
+
+
+def _full(e: OSError, final: str) -> StorageFull:
+    return StorageFull(e.errno, e.strerror or os.strerror(e.errno or 0), final)
 
 
 def _has_scheme(uri: str) -> bool:
@@ -127,15 +145,39 @@ class Store:
         """Replace `rel` atomically (for live files such as status.json)."""
         final = self.path(rel)
         if self.is_local:
-            os.makedirs(os.path.dirname(final), exist_ok=True)
             tmp = temp_name(final)
-            _write_synced(tmp, data)
-            _test_hold(final)
-            os.replace(tmp, final)
+            try:
+                os.makedirs(os.path.dirname(final), exist_ok=True)
+                _write_synced(tmp, data)
+                _test_hold(final)
+                os.replace(tmp, final)
+            except OSError as e:
+                # a failed write leaves no temp file behind (a full disk stays as full)
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(tmp)
+                raise _full(e, final) if is_full(e) else e from None
             return
         self.fs.create_dir(final.rpartition("/")[0], recursive=True)
         with self.fs.open_output_stream(final) as out:
             out.write(data)
+
+    def rewrite_in_place(self, rel: str, data: bytes) -> bool:
+        """Rewrite the existing local file `rel` over its own bytes (no temp file, so no new
+        blocks while `data` fits what the file holds): the last status.json of a driver
+        stopped by a full disk, which an atomic replace cannot write. Not atomic: a reader
+        may see it torn for a moment (readers take an unreadable status.json as none).
+        False where it cannot (an object store, no such file)."""
+        if not self.is_local:
+            return False
+        try:
+            with open(self.path(rel), "r+b") as f:
+                f.write(data)
+                f.truncate()
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError:
+            return False
+        return True
 
     def delete(self, rel: str) -> bool:
         """Remove the file `rel` if it is there. True if it was removed."""
@@ -174,6 +216,15 @@ def _write_synced(path: str, data: bytes) -> None:
 
 
 def _local_write_once(final: str, data: bytes) -> bool:
+    try:
+        return _link_once(final, data)
+    except StorageFull:
+        raise
+    except OSError as e:
+        raise _full(e, final) if is_full(e) else e from None
+
+
+def _link_once(final: str, data: bytes) -> bool:
     os.makedirs(os.path.dirname(final), exist_ok=True)
     tmp = temp_name(final)
     try:

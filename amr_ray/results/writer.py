@@ -45,7 +45,7 @@ from amr_ray.results.schema import (
     partition_dir,
     trial_file,
 )
-from amr_ray.results.store import Store
+from amr_ray.results.store import StorageFull, Store
 
 log = logging.getLogger(__name__)
 
@@ -291,6 +291,8 @@ def _retry(fn: Callable[[], Any]) -> Any:
     for attempt in range(_WRITE_ATTEMPTS):
         try:
             return fn()
+        except StorageFull:
+            raise  # no space: a retry would fail the same; the driver stops the run
         except OSError:
             if attempt == _WRITE_ATTEMPTS - 1:
                 raise

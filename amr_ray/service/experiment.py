@@ -255,15 +255,16 @@ def _write_manifest(cfg: ExperimentConfig, manifest: Mapping[str, Any] | None) -
 
 def build_tuner(
     cfg: ExperimentConfig, run_id: str, recorded: Mapping[str, float], searcher: Any = None
-) -> Any:
-    """A fresh Tuner whose searcher continues from the store's `recorded` fitness.
+) -> tuple[Any, Any]:
+    """A fresh Tuner whose searcher continues from the store's `recorded` fitness, and its
+    ResultsCallback (whose `full` says whether a full disk stopped the run).
 
     `searcher`: another plan's PlanSearcher (`amr-ray evaluate`); default the GA's."""
     from ray import tune
 
     from amr_ray.evolution.searcher import EvolutionSearcher
     from amr_ray.service.progress import ConsoleProgress
-    from amr_ray.service.results_callback import ResultsCallback
+    from amr_ray.service.results_callback import ResultsCallback, StorageStop
     from amr_ray.service.trial import amr_trial
 
     experiment = to_dict(cfg)
@@ -272,19 +273,20 @@ def build_tuner(
     )
     if searcher is None:
         searcher = EvolutionSearcher(cfg, run_id=run_id, recorded=recorded)
+    results = ResultsCallback(
+        results_path(cfg),
+        run_id=run_id,
+        experiment=experiment,
+        checkpoints=checkpoints_uri(cfg.storage, cfg.name),
+    )
     callbacks = [
-        ResultsCallback(
-            results_path(cfg),
-            run_id=run_id,
-            experiment=experiment,
-            checkpoints=checkpoints_uri(cfg.storage, cfg.name),
-        ),
+        results,
         _progress(cfg)
         or ConsoleProgress(
             cfg.ga.generations, cfg.trials_per_generation, results=results_path(cfg)
         ),
     ]
-    return tune.Tuner(
+    tuner = tune.Tuner(
         trainable,
         tune_config=tune.TuneConfig(
             search_alg=searcher,
@@ -299,9 +301,11 @@ def build_tuner(
             storage_path=cfg.storage,
             failure_config=tune.FailureConfig(max_failures=cfg.ray.max_failures),
             callbacks=callbacks,
+            stop=StorageStop(results),
             verbose=0,
         ),
     )
+    return tuner, results
 
 
 class _Stop:
@@ -317,6 +321,61 @@ class _Stop:
             signal.raise_signal(signal.SIGINT)
 
         signal.signal(signal.SIGTERM, on_term)
+
+
+# The exit code of a run stopped by a full disk (EX_IOERR of sysexits.h), after one line
+# naming the path and what to free (README); status.json says `stopped`, --resume continues.
+EXIT_STORAGE_FULL = 74
+
+
+def _mount_point(path: str) -> str:
+    p = os.path.abspath(path)
+    while not os.path.ismount(p):
+        p = os.path.dirname(p)
+    return p
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024 or unit == "TiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"
+
+
+def storage_full_line(cfg: ExperimentConfig, e: OSError) -> str:
+    """The one line of a run stopped by a full disk: the file it could not write and where
+    to free space (the run's own files are what --resume continues from: not those)."""
+    import shutil
+
+    what = e.filename or experiment_path(cfg)
+    reason = e.strerror or "no space left"
+    where = ""
+    if "://" not in cfg.storage:
+        try:
+            mount = _mount_point(cfg.storage)
+            where = f" on {mount} ({_size(shutil.disk_usage(mount).free)} free)"
+        except OSError:
+            where = f" on the filesystem of {cfg.storage}"
+    else:
+        where = f" at {cfg.storage}"
+    return (
+        f"amr-ray: storage full: could not write {what} ({reason}); free space{where},"
+        f" not in {experiment_path(cfg)} (the run continues from it), then run the same"
+        " command with --resume"
+    )
+
+
+def _full_error(e: BaseException) -> OSError | None:
+    """The full-disk error behind `e` (itself, or what Tune wrapped), else None."""
+    from amr_ray.results.store import is_full
+
+    seen: BaseException | None = e
+    while seen is not None:
+        if is_full(seen):
+            return seen  # type: ignore[return-value]
+        seen = seen.__cause__ or seen.__context__
+    return None
 
 
 def refuse(e: Exception) -> int:
@@ -362,26 +421,37 @@ def launch(
     stop = _Stop()
     where = _init_ray(cfg, local)
     stop.install()  # after ray.init, which installs its own handlers
+    full: OSError | None = None
     try:
         preflight.exit_if_cluster_refuses(cfg)
         warming = warm_up.start_nodes()  # the cluster's other nodes, while the driver sets up
         run_id = write_manifest()
         _drop_stale_checkpoints(cfg, recorded)
         plan = searcher(run_id) if searcher is not None else None
-        tuner = build_tuner(cfg, run_id, recorded, searcher=plan)
+        tuner, results = build_tuner(cfg, run_id, recorded, searcher=plan)
         for line in announce(where):
             print(line, flush=True)
         for line in warm_up.report(warming):  # before any trial starts on those nodes
             print(line, flush=True)
         print(f"amr-ray: results -> {results_path(cfg)}", flush=True)
-        grid = tuner.fit()
+        tuner.fit()
+        full = results.full
+    except Exception as e:
+        # a full disk before the trials (run.json, Tune's own files): the same one line
+        full = _full_error(e)
+        if full is None:
+            raise
     finally:
         import ray
 
         ray.shutdown()
         if compiling is not None:
             compiling.wait()  # long done by now, but never left a zombie
-    code = _finish(cfg, grid, time.monotonic() - t0)
+    if full is not None:
+        print(storage_full_line(cfg, full), file=sys.stderr, flush=True)
+        _finish(cfg, time.monotonic() - t0, stopped_line=False)
+        return EXIT_STORAGE_FULL
+    code = _finish(cfg, time.monotonic() - t0)
     return 143 if stop.terminated and code else code
 
 
@@ -472,7 +542,7 @@ def _study_lines(cfg: ExperimentConfig, resumed: bool, where: str, stored: int) 
     return lines
 
 
-def _finish_study(cfg: ExperimentConfig, wall_s: float) -> int:
+def _finish_study(cfg: ExperimentConfig, wall_s: float, stopped_line: bool = True) -> int:
     from amr_ray.results.query import Results
 
     pops = cfg.population_configs()
@@ -498,6 +568,8 @@ def _finish_study(cfg: ExperimentConfig, wall_s: float) -> int:
         flush=True,
     )
     if finished < len(pops):
+        if not stopped_line:
+            return 130
         print(
             "amr-ray: stopped before the end; run the same command with --resume to continue",
             file=sys.stderr,
@@ -506,11 +578,13 @@ def _finish_study(cfg: ExperimentConfig, wall_s: float) -> int:
     return 0
 
 
-def _finish(cfg: ExperimentConfig, grid: Any, wall_s: float) -> int:
+def _finish(cfg: ExperimentConfig, wall_s: float, *, stopped_line: bool = True) -> int:
+    """The console's last line (stdout) and the exit code; `stopped_line`: say on stderr how
+    to continue a run stopped before its end (a full disk says it in its own line)."""
     from amr_ray.results.query import Results
 
     if cfg.is_study:
-        return _finish_study(cfg, wall_s)
+        return _finish_study(cfg, wall_s, stopped_line)
 
     res = Results.open(results_path(cfg))
     try:
@@ -527,9 +601,10 @@ def _finish(cfg: ExperimentConfig, grid: Any, wall_s: float) -> int:
         flush=True,
     )
     if done < cfg.ga.generations:
-        print(
-            "amr-ray: stopped before the end; run the same command with --resume to continue",
-            file=sys.stderr,
-        )
+        if stopped_line:
+            print(
+                "amr-ray: stopped before the end; run the same command with --resume to continue",
+                file=sys.stderr,
+            )
         return 130
     return 0

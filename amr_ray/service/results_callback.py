@@ -7,6 +7,13 @@ place before it stores the result as the trial's `last_result` (tune_controller.
 `_process_trial_result`). So Tune's state holds a few scalars per trial, however long the run.
 
 Once a trial's row is in the store its checkpoint file is deleted.
+
+A full disk (`results.store.is_full`) stops the run instead of failing it trial by trial: the
+first write that meets it is recorded in `full`, `StorageStop` (the run's Tune Stopper) then
+ends the experiment, nothing more is written but the last status.json (`stopped`, rewritten
+in place), and the driver prints one line (service/experiment.py). What was written stays
+whole (every file appears complete or not at all), so `--resume` continues once space is
+freed.
 """
 
 from __future__ import annotations
@@ -19,8 +26,10 @@ from collections.abc import Mapping
 from typing import Any
 
 from ray.tune import Callback
+from ray.tune.stopper import Stopper
 
 from amr_ray.results.run_writer import ResultsWriter
+from amr_ray.results.store import is_full
 from amr_ray.service.checkpoints import Checkpoints
 from amr_ray.service.trial import PAYLOAD_FIELDS, TUNE_KEEPS
 
@@ -46,6 +55,15 @@ def _error_text(trial: Any) -> str:
         return f"trial failed after {getattr(trial, 'num_failures', 0)} failure(s)"
     last = _ANSI.sub("", text.rsplit("Failure # ", 1)[-1]).strip()
     return last[-_ERROR_MAX_CHARS:]
+
+
+# How an ENOSPC/EDQUOT raised in a trial's worker reads in its error text: such a trial is
+# not a failed trial (a row saying so would be kept on resume), the run is out of space.
+_FULL_TEXT = re.compile(r"\[Errno (28|122)\]|No space left on device|Disk quota exceeded")
+
+# Tune's loggers that comment on a run stopped by a full disk (its own experiment-state
+# snapshot failing on the same disk, "Trials did not complete"): the driver's one line says it.
+_TUNE_LOGGERS = ("ray.tune.tune", "ray.tune.execution.experiment_state", "ray.train._internal")
 
 
 def _member_of(trial: Any) -> Mapping[str, Any] | None:
@@ -76,12 +94,32 @@ class ResultsCallback(Callback):
         self._writer: ResultsWriter | None = None
         self._ckpts: Checkpoints | None = None
         self._last: dict[str, dict[str, Any]] = {}  # key -> its last report, untrimmed
+        # the first write that found no space (an OSError naming the file): the run stops
+        self.full: OSError | None = None
+
+    def _note_full(self, e: OSError) -> None:
+        if self.full is None:
+            self.full = e
+            for name in _TUNE_LOGGERS:
+                logging.getLogger(name).setLevel(logging.CRITICAL)
+
+    def _guarded(self, fn: Any, *args: Any, **kwargs: Any) -> None:
+        """`fn(...)` unless the disk is full; a write that finds it full stops the run."""
+        if self.full is not None:
+            return
+        try:
+            fn(*args, **kwargs)
+        except OSError as e:
+            if not is_full(e):
+                raise
+            self._note_full(e)
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_writer"] = None
         state["_ckpts"] = None
         state["_last"] = {}
+        state["full"] = None
         return state
 
     def _trim(self, key: str, result: dict[str, Any]) -> None:
@@ -137,11 +175,14 @@ class ResultsCallback(Callback):
             self._ckpts.delete(key)
 
     def setup(self, **info: Any) -> None:
-        _ = self.writer
+        self._guarded(lambda: self.writer)
 
     def on_trial_result(
         self, iteration: int, trials: list, trial: Any, result: dict, **info: Any
     ) -> None:
+        self._guarded(self._on_trial_result, trial, result)
+
+    def _on_trial_result(self, trial: Any, result: dict) -> None:
         member = _member_of(trial)
         if member is None:
             return
@@ -159,6 +200,9 @@ class ResultsCallback(Callback):
             self._trim(str(member["key"]), result)
 
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._guarded(self._on_trial_complete, trial)
+
+    def _on_trial_complete(self, trial: Any) -> None:
         member = _member_of(trial)
         if member is None:
             return
@@ -173,18 +217,25 @@ class ResultsCallback(Callback):
     def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         member = _member_of(trial)
         if member is not None:  # the retry resumes from its checkpoint: re-reports from there
-            self.writer.on_recover(self._config(member), None)
+            self._guarded(self.writer.on_recover, self._config(member), None)
 
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._guarded(self._on_trial_error, trial)
+
+    def _on_trial_error(self, trial: Any) -> None:
         member = _member_of(trial)
         if member is None:
             return
         key = str(member["key"])
+        error = _error_text(trial)
+        if _FULL_TEXT.search(error):  # out of space in the worker: not the trial's failure
+            self._note_full(OSError(28, "No space left on device", f"trial {key}'s files"))
+            return
         self.writer.finish_trial(
             self._config(member),
             self._last.pop(key, None) or trial.last_result or {},
             trial.trial_id,
-            error=_error_text(trial),
+            error=error,
             num_failures=trial.num_failures,
         )
         self._written(key)
@@ -195,8 +246,25 @@ class ResultsCallback(Callback):
             member = _member_of(t)
             if t.status == "RUNNING" and member is not None:
                 running[str(member["key"])] = int(member["generation"])
-        self.writer.set_running(running)
-        self.writer.update_status()
+        self._guarded(self.writer.set_running, running)
+        self._guarded(self.writer.update_status)
 
     def on_experiment_end(self, trials: list, **info: Any) -> None:
-        self.writer.finish()
+        if self.full is not None and self._writer is not None:
+            self._writer.finish()  # its last status.json, rewritten in place (run_writer)
+            return
+        self._guarded(self.writer.finish)
+
+
+class StorageStop(Stopper):
+    """The run's Tune Stopper: the whole experiment stops once `callback` found the disk
+    full (its trials are stopped, not failed; `--resume` re-runs them)."""
+
+    def __init__(self, callback: ResultsCallback) -> None:
+        self.callback = callback
+
+    def __call__(self, trial_id: str, result: dict[str, Any]) -> bool:
+        return False
+
+    def stop_all(self) -> bool:
+        return self.callback.full is not None

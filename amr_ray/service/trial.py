@@ -34,6 +34,7 @@ from amr_ray.config import ExperimentConfig, FaultRule, from_dict
 from amr_ray.learner import precompile
 from amr_ray.learner.controls import RewardControl
 from amr_ray.learner.ddpg import AgentRun
+from amr_ray.results.store import is_full
 from amr_ray.service.checkpoints import Checkpoints, checkpoints_uri
 from amr_ray.threads import single_thread
 
@@ -139,6 +140,21 @@ def _payload(run: AgentRun) -> dict[str, Any]:
     }
 
 
+def _checkpoint(ckpts: Checkpoints, member: dict[str, Any], run: AgentRun) -> bool:
+    """Save the member's checkpoint; False if the disk is full. A checkpoint only saves
+    work on a retry, so a full disk does not fail the trial (a failed trial would be stored
+    as one): it carries on, and the driver, whose next write meets the same full disk, stops
+    the run (service/results_callback.py); the previous checkpoint stays as it was."""
+    try:
+        ckpts.save(member, run.state_dict())
+    except OSError as e:
+        if not is_full(e):
+            raise
+        log.warning("checkpoint of %s not written: %s", member["key"], e)
+        return False
+    return True
+
+
 def amr_trial(config: dict[str, Any], experiment: dict[str, Any] | None = None) -> None:
     t0 = time.perf_counter()
     started_at = time.time()
@@ -198,8 +214,8 @@ def amr_trial(config: dict[str, Any], experiment: dict[str, Any] | None = None) 
                 break
             now = time.perf_counter()
             if now - last_ckpt >= exp.ray.checkpoint_s:
-                ckpts.save(member, run.state_dict())
-                n_ckpt += 1
+                if _checkpoint(ckpts, member, run):
+                    n_ckpt += 1
                 last_ckpt = time.perf_counter()
             if now - last_report >= exp.ray.report_s:
                 tune.report(metrics(rec))
