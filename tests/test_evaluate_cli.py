@@ -295,3 +295,19 @@ def test_a_copied_store_is_evaluated_beside_the_copy(source: Path, tmp_path: Pat
     finally:
         shutil.rmtree(elsewhere)
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == original
+
+
+def test_a_default_name_too_long_is_refused_naming_the_option(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    long = "r" * 98  # a valid run name; '-eval' makes it 103
+    write_run(str(tmp_path), name=long, generations=1, population=2, baseline=1, episodes=3)
+    source = tmp_path / long / "results"
+    assert evaluate.run(_args(str(source), "--top", "1", "--seeds", "2")) == 2
+    assert capsys.readouterr().err.strip() == (
+        "config error: --name: the default name rrrrrrrrrrrrrrrrrrrr...-eval has 103"
+        " characters, at most 100; pass a shorter --name"
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == [long]  # nothing written
+    ev = evaluate.resolve(_args(str(source), "--top", "1", "--seeds", "2", "--name", "short"))
+    assert ev.cfg.name == "short"

@@ -402,39 +402,63 @@ def test_out_at_or_below_a_file_is_refused(small_store, tmp_path, capsys, comman
     assert _tree(tmp_path) == before
 
 
-def test_render_without_an_extra_is_one_line():
-    from amr_ray.export import render
+def test_render_without_an_extra_is_one_line(tmp_path):
+    """`render` of a Pendulum-v1 run without pygame (classic control's extra): exit 2, one
+    line, no video. pygame is made missing in the process (sys.modules), so the test runs
+    whether or not it is installed here."""
+    from tests._agents import actor_of, trained_run
+    from tests._results_data import write_run
 
-    pytest.importorskip("gymnasium")
-    try:
-        import pygame  # noqa: F401
-
-        pytest.skip("pygame is installed: Pendulum renders")
-    except ImportError:
-        pass
-    assert render.rendering_problem("Pendulum-v1") == (
-        "cannot render Pendulum-v1 here (DependencyNotInstalled: pygame is not installed,"
-        ' run `pip install "gymnasium[classic_control]"`)'
+    w = write_run(str(tmp_path / "runs"), env="Pendulum-v1", generations=1, population=2,
+                  baseline=1, episodes=3,
+                  actor_of=actor_of(trained_run("Pendulum-v1")))  # fmt: skip
+    out = tmp_path / "v.mp4"
+    code = (
+        "import sys; sys.modules['pygame'] = None; from amr_ray.cli import main;"
+        f" raise SystemExit(main(['render', {w.results!r}, '--out', {str(out)!r}]))"
     )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)  # fmt: skip
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.strip().splitlines() == [
+        "amr-ray render: cannot render Pendulum-v1 here (DependencyNotInstalled: pygame is not"
+        ' installed, run `pip install "gymnasium[classic_control]"`)'
+    ]
+    assert not out.exists() and not list(tmp_path.glob(".v*"))
 
 
-def test_render_without_usable_gl_is_one_line(tmp_path):
-    """A real process with MUJOCO_GL=nonsense over a store with a stored actor: exit 2, one
-    line, no video (in a subprocess: this process may have MuJoCo loaded already)."""
+@pytest.mark.parametrize(
+    ("gl", "message"),
+    [
+        ("nonsense", "RuntimeError: invalid value for environment variable MUJOCO_GL: nonsense)"),
+        # glfw without a display: MuJoCo finds no GL context (glfw itself only warns)
+        ("glfw", "FatalError: an OpenGL platform library has not been loaded into this"),
+    ],
+)
+def test_render_without_usable_gl_is_one_line(tmp_path, gl, message):
+    """A real process with an unusable MUJOCO_GL over a store with a stored actor: exit 2,
+    one line, no video (in a subprocess: this process may have MuJoCo loaded already)."""
     from tests._agents import actor_of, trained_run
     from tests._results_data import write_run
 
     w = write_run(str(tmp_path / "runs"), generations=1, population=2, baseline=1, episodes=3,
                   actor_of=actor_of(trained_run()))  # fmt: skip
     out = tmp_path / "v.mp4"
-    env = {**os.environ, "MUJOCO_GL": "nonsense"}
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["MUJOCO_GL"] = gl
     p = subprocess.run(
         [sys.executable, "-m", "amr_ray", "render", w.results, "--out", str(out)],
         env=env, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert p.returncode == 2, p.stderr
-    assert p.stderr.strip().splitlines() == [
-        "amr-ray render: cannot render Reacher-v5 here (RuntimeError: invalid value for"
-        " environment variable MUJOCO_GL: nonsense)"
-    ]
+    (line,) = p.stderr.strip().splitlines()
+    assert line.startswith(f"amr-ray render: cannot render Reacher-v5 here ({message}"), line
     assert not out.exists() and not list(tmp_path.glob(".v*"))
+
+
+@pytest.mark.parametrize("name", ["a b", "a:b", "a?b", "a#b", "a*b", "na\u00efve", "a\\b"])
+def test_a_name_with_characters_a_store_may_not_take_is_refused(tmp_path, capsys, name):
+    """Only letters, digits, '_', '.' and '-': what every filesystem and object store key
+    takes (':' and '\\' are not on Windows/SMB shares, '?' and '#' end a URI's path)."""
+    err = refused(capsys, [SMOKE, "--name", name], storage=tmp_path / "store")
+    assert err.startswith("config error: name: "), err

@@ -355,7 +355,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
     except ConfigError as e:
         raise ConfigError(f"config error: RESULTS: the source run's config: {e}") from None
     data = to_dict(src)
-    data["name"] = args.name or _eval_name(src.name, population)
+    data["name"] = args.name or _default_name(src.name, population)
     data["storage"] = args.storage or _storage_root(info.uri)
     data["seed"] = src.seed + 1 if args.seed is None else int(args.seed)
     if args.env:
@@ -425,6 +425,20 @@ _CONTROL_OPTIONS = {
     "realised": "realised",
     "freeze": "freeze",
 }
+
+
+def _default_name(source: str, population: str | None) -> str:
+    """`_eval_name`, refused in one line naming --name when it is longer than a name may be
+    (a source named near the limit): else the user would read of a name they never gave."""
+    from amr_ray.config import MAX_NAME
+
+    name = _eval_name(source, population)
+    if len(name) > MAX_NAME:
+        raise ConfigError(
+            f"config error: --name: the default name {name[:20]}...-eval has {len(name)}"
+            f" characters, at most {MAX_NAME}; pass a shorter --name"
+        )
+    return name
 
 
 def _eval_name(source: str, population: str | None) -> str:
