@@ -248,3 +248,37 @@ def test_evaluate_with_every_control_survives_sigkill_and_resume(
     for needle in ("AMR - best shift", "AMR - affine", "AMR - realised offset", "AMR - r frozen",
                    "shift sweep", "learning diagnostics"):  # fmt: skip
         assert needle in text, needle
+
+
+def test_evaluate_of_a_copied_store_writes_beside_the_copy(tmp_path: Path) -> None:
+    """Derived outputs live beside their input (issue 20): a finished store copied elsewhere
+    (under another directory name; its run.json still records the original storage) is
+    evaluated beside the copy, `--resume` finds that evaluation there, and nothing at all is
+    written beside the original. The source is written without Ray (tests/_results_data);
+    the evaluation is tiny: 1 genome x 1 seed, 2 episodes, 4 trials."""
+    import shutil
+
+    from tests._results_data import write_run
+
+    original = tmp_path / "original"
+    w = write_run(str(original), generations=2, population=2, baseline=1, episodes=3)
+    before = sorted((str(p), p.stat().st_mtime_ns) for p in original.rglob("*"))
+    copy = tmp_path / "elsewhere" / "moved" / "results"
+    shutil.copytree(w.results, copy)
+    args = ["evaluate", str(copy), "--top", "1", "--seeds", "1", "--local",
+            *sets(["agent.episodes=2"])]  # fmt: skip
+    with ray_tmpdir() as tmp:
+        p = run_amr(*args, tmp=tmp)
+        assert p.returncode == 0, p.stdout + p.stderr
+        assert "= 4 trials of 2 episodes" in p.stdout and "1/1 generations complete" in p.stdout
+        again = run_amr(*args[:-2], "--resume", tmp=tmp)  # --set agent.* is not for --resume
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "resuming evaluation 'reacher-test-eval'" in again.stdout
+    assert "4 already in the store" in again.stdout
+    ev = tmp_path / "elsewhere" / "reacher-test-eval"
+    assert f"results -> {ev / 'results'}" in p.stdout
+    assert count_files(ev / "results", "trials") == 4
+    manifest = json.loads((ev / "results" / "run.json").read_text())
+    assert manifest["config"]["storage"] == str(tmp_path / "elsewhere")
+    assert manifest["config"]["evaluate"]["source"]["results"] == str(copy)
+    assert sorted((str(p), p.stat().st_mtime_ns) for p in original.rglob("*")) == before
