@@ -153,3 +153,30 @@ def test_the_one_line_names_the_file_and_where_to_free(disk: Path) -> None:
     except RuntimeError as e:
         assert svc._full_error(e) is full
     assert svc._full_error(RuntimeError("another failure")) is None
+
+
+def test_a_run_on_a_full_disk_is_refused_before_ray(disk: Path, capsys) -> None:
+    import ray
+
+    from amr_ray.cli import main
+
+    fill(disk)
+    smoke = str(Path(__file__).resolve().parents[1] / "tune_configs" / "smoke.yaml")
+    assert main(["run", smoke, "--local", "--storage", str(disk / "runs")]) == 74
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line == (
+        f"amr-ray: storage full: could not write {disk} (No space left on device); free space"
+        f" on {disk} (0 B free), then run the command again"
+    )
+    assert not ray.is_initialized()
+    assert sorted(p.name for p in disk.iterdir()) == ["filler"]  # nothing written
+
+
+def test_a_lease_not_taken_for_want_of_space_leaves_nothing(disk: Path) -> None:
+    from amr_ray.results import lease
+
+    fill(disk)
+    with pytest.raises(OSError) as got:
+        lease.acquire(str(disk / "runs" / "x"))
+    assert got.value.errno == 28
+    assert sorted(str(p.relative_to(disk)) for p in disk.rglob("*")) == ["filler"]

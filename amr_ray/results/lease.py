@@ -509,7 +509,6 @@ def acquire(
     a fresh lease is watched until it goes stale or its heartbeat moves (`_await_stale`)."""
     log = log or (lambda line: print(line, flush=True))
     backend = _backend(experiment_uri)
-    where = experiment_uri.partition("?")[0]
     step = interval_s()
     now = time.time()
     me = Holder(
@@ -523,6 +522,17 @@ def acquire(
         boot_id=_boot_id(),
         pid_ns=_pid_ns(),
     )
+    try:
+        return _acquire(backend, me, experiment_uri, wait, log)
+    except BaseException:
+        backend.cleanup()  # a failed take (refused, a full disk) leaves no dir or claim
+        raise
+
+
+def _acquire(
+    backend: Any, me: Holder, experiment_uri: str, wait: bool, log: Callable[[str], None]
+) -> Lease:
+    where = experiment_uri.partition("?")[0]
     data = me.to_bytes()
     for _ in range(5):  # the lease may vanish or change between our calls: look again
         token = backend.create(data)

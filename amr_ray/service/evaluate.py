@@ -630,13 +630,21 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         ev = resolve(args)
+    except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
+        return svc.refuse(e)
+    try:
         preflight.check_storage(ev.cfg)
         held = svc.take_lease(ev.cfg, resume=bool(args.resume))
-    except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
+    except (ConfigError, ValueError) as e:
         return svc.refuse(e)
     except LeaseError as e:
         print(e, file=sys.stderr)
         return 2
+    except OSError as e:
+        code = svc.refuse_full(ev.cfg, e)
+        if code is None:
+            raise
+        return code
     with held:
         return _run_leased(args, t0)
 

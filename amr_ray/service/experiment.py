@@ -343,14 +343,14 @@ def _size(n: float) -> str:
     return f"{n:.1f} TiB"
 
 
-def storage_full_line(cfg: ExperimentConfig, e: OSError) -> str:
-    """The one line of a run stopped by a full disk: the file it could not write and where
-    to free space (the run's own files are what --resume continues from: not those)."""
+def storage_full_line(cfg: ExperimentConfig, e: OSError, *, started: bool = True) -> str:
+    """The one line of a run stopped (or, `started` False, refused before it wrote anything)
+    by a full disk: the file it could not write and where to free space (the run's own files
+    are what --resume continues from: not those)."""
     import shutil
 
     what = e.filename or experiment_path(cfg)
     reason = e.strerror or "no space left"
-    where = ""
     if "://" not in cfg.storage:
         try:
             mount = _mount_point(cfg.storage)
@@ -359,11 +359,23 @@ def storage_full_line(cfg: ExperimentConfig, e: OSError) -> str:
             where = f" on the filesystem of {cfg.storage}"
     else:
         where = f" at {cfg.storage}"
-    return (
-        f"amr-ray: storage full: could not write {what} ({reason}); free space{where},"
-        f" not in {experiment_path(cfg)} (the run continues from it), then run the same"
+    then = (
+        f", not in {experiment_path(cfg)} (the run continues from it), then run the same"
         " command with --resume"
+        if started
+        else ", then run the command again"
     )
+    return f"amr-ray: storage full: could not write {what} ({reason}); free space{where}{then}"
+
+
+def refuse_full(cfg: ExperimentConfig, e: BaseException) -> int | None:
+    """A full disk met before the run starts (preflight, the lease): its one line and exit
+    code; None for any other error."""
+    full = _full_error(e)
+    if full is None:
+        return None
+    print(storage_full_line(cfg, full, started=False), file=sys.stderr, flush=True)
+    return EXIT_STORAGE_FULL
 
 
 def _full_error(e: BaseException) -> OSError | None:
@@ -470,6 +482,9 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         cfg = resolve_config(args)
+    except ConfigError as e:
+        return refuse(e)
+    try:
         preflight.check_storage(cfg)
         held = take_lease(cfg, resume=args.resume or getattr(args, "start_or_resume", False))
     except ConfigError as e:
@@ -477,6 +492,11 @@ def run(args: argparse.Namespace) -> int:
     except LeaseError as e:
         print(e, file=sys.stderr)
         return 2
+    except OSError as e:
+        code = refuse_full(cfg, e)
+        if code is None:
+            raise
+        return code
     with held:
         return _run_leased(args, cfg, t0)
 

@@ -12,6 +12,7 @@ Both raise `ConfigError` with one line naming the field and the path or number.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import tempfile
@@ -74,15 +75,29 @@ def _check_local(cfg: ExperimentConfig) -> None:
 
 
 def _probe_write(directory: str) -> None:
-    """Create and remove a hidden file in `directory` (root ignores permission bits, so
-    os.access would lie; an immutable or read-only directory refuses the create)."""
+    """Create, write a byte to and remove a hidden file in `directory` (root ignores
+    permission bits, so os.access would lie; an immutable or read-only directory refuses the
+    create; a full disk takes an empty file but not its byte). A full disk raises
+    StorageFull (the driver's one line and exit code for it), anything else ConfigError."""
+    from amr_ray.results.store import StorageFull, is_full
+
+    name = None
     try:
         fd, name = tempfile.mkstemp(prefix=".amr-ray-probe-", dir=directory)
+        try:
+            os.write(fd, b"\0")
+            os.fsync(fd)
+        finally:
+            os.close(fd)
     except OSError as e:
         why = e.strerror or type(e).__name__
+        if is_full(e):
+            raise StorageFull(e.errno, why, directory) from None
         raise ConfigError(f"config error: storage: cannot write to {directory} ({why})") from None
-    os.close(fd)
-    os.unlink(name)
+    finally:
+        if name is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(name)
 
 
 def _check_remote(cfg: ExperimentConfig) -> None:
