@@ -354,6 +354,22 @@ def test_local_ray_honours_num_cpus():
     assert local_cpus(load_config(SMOKE, ["ray.num_cpus=3"])) == 3
 
 
+def test_local_ray_is_started_with_num_cpus(monkeypatch):
+    """What `--local` hands ray.init (recorded, no Ray started): the config's ray.num_cpus,
+    and the console's 'on local Ray (num_cpus=N)' says so."""
+    import ray
+
+    from amr_ray.service import experiment
+
+    calls = []
+    monkeypatch.setattr(ray, "init", lambda **kw: calls.append(kw))
+    where = experiment._init_ray(load_config(SMOKE, ["ray.num_cpus=3"]), local=True)
+    assert where == "local Ray (num_cpus=3)"
+    assert calls[0]["num_cpus"] == 3 and calls[0]["address"] == "local"
+    assert experiment._init_ray(load_config(SMOKE), local=True) == "local Ray (num_cpus=2)"
+    assert calls[1]["num_cpus"] == 2
+
+
 def test_bench_shares_runs_env_check(capsys):
     assert main(["bench", "--env", "CartPole-v1", "--steps", "10"]) == 2
     err = capsys.readouterr().err.strip()
