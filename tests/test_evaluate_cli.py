@@ -235,7 +235,7 @@ def test_a_damaged_source_is_refused_naming_the_file(
     # the trials/ row is the file named: it is what resume re-runs (integrity.py)
     assert f"{source}/trials/generation=2/{TOP}.parquet: " in line, line
     if table != "trials":
-        assert f"({table} file {how})" in line, line
+        assert f"({table} file {how}); `amr-ray run --resume` of the source" in line, line
     assert not (tmp_path / "reacher-test-eval").exists()  # nothing written
 
 

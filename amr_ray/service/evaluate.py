@@ -284,15 +284,18 @@ _NAMED_FILES = 5  # a refusal names this many damaged files, then counts the res
 
 def _damaged_refusal(uri: str, damaged: Sequence[Any]) -> ConfigError:
     """One line: the source's damaged files, and what to do."""
-    named = "; ".join(d.line(uri) for d in damaged[:_NAMED_FILES])
+    # the reasons end in what --resume of the source does: said once, at the end, here
+    named = "; ".join(
+        d.line(uri).removesuffix("; it is run again on --resume") for d in damaged[:_NAMED_FILES]
+    )
     more = len(damaged) - _NAMED_FILES
     if more > 0:
         named += f"; and {more} more (amr-ray report RESULTS lists them)"
     n = len(damaged)
     return ConfigError(
         f"config error: RESULTS: {n} damaged or missing file{'s' if n > 1 else ''} in the"
-        f" source run, so its top genomes cannot be known: {named}; resume the source run to"
-        " re-run those trials, or pass --allow-damaged to evaluate without them"
+        f" source run, so its top genomes cannot be known: {named}; `amr-ray run --resume` of"
+        " the source re-runs those trials, or pass --allow-damaged to evaluate without them"
     )
 
 
