@@ -4,8 +4,11 @@ tmpfs: the driver stops with one line naming the file and where to free space, e
 `--resume` completes the run as an uninterrupted one.
 
 Deterministic: a fault rule holds g000-amr-00 at episode 2 until the test writes its release
-file; the test fills the disk while the trial is held, so the run's next writes (that
-trial's checkpoint and row, the driver's status.json) all meet a full disk."""
+file, and the test fills the disk while it is held. The trials write no checkpoints
+(ray.checkpoint_s above a trial's length), so no write of theirs races the fill and then
+frees what it had taken (a failed checkpoint's temp file, a committed trial's checkpoint):
+once filled, the disk stays full until the driver's next write (its status.json, a trial's
+row) meets it and stops the run. A checkpoint on a full disk: tests/test_storage_full.py."""
 
 from __future__ import annotations
 
@@ -32,7 +35,7 @@ def test_a_full_disk_stops_in_one_line_and_resume_completes(tmp_path, tiny_clean
     hold = f"faults=[{{generation: 0, member: 0, at_episode: 2, hold_until: '{release}'}}]"
     with tmpfs("64m") as disk, ray_tmpdir() as tmp:
         args = ["run", str(SMOKE), "--local", "--storage", str(disk), "--name", "full",
-                *sets(TINY), "--set", hold]  # fmt: skip
+                *sets([*TINY, "ray.checkpoint_s=3600", hold])]  # fmt: skip
         out, err = tmp_path / "out.log", tmp_path / "err.log"
         with out.open("wb") as o, err.open("wb") as e:
             driver = subprocess.Popen(amr_cmd(*args), env=amr_env(tmp), stdout=o, stderr=e,
