@@ -384,8 +384,8 @@ def _full_error(e: BaseException) -> OSError | None:
 
     seen: BaseException | None = e
     while seen is not None:
-        if is_full(seen):
-            return seen  # type: ignore[return-value]
+        if isinstance(seen, OSError) and is_full(seen):
+            return seen
         seen = seen.__cause__ or seen.__context__
     return None
 
@@ -460,7 +460,11 @@ def launch(
         if compiling is not None:
             compiling.wait()  # long done by now, but never left a zombie
     if full is not None:
-        print(storage_full_line(cfg, full), file=sys.stderr, flush=True)
+        from amr_ray.results.store import Store
+
+        # --resume needs the run's manifest: without one (its write failed) the run never began
+        began = Store.open(results_path(cfg)).exists(RUN_MANIFEST)
+        print(storage_full_line(cfg, full, started=began), file=sys.stderr, flush=True)
         _finish(cfg, time.monotonic() - t0, stopped_line=False)
         return EXIT_STORAGE_FULL
     code = _finish(cfg, time.monotonic() - t0)
