@@ -60,6 +60,8 @@ def test_new_evaluation_config_and_plan(source: Path, tmp_path: Path) -> None:
         (["--measure", "eval_final"], "eval_every"),  # the source has no evaluations
         (["--env", "NoSuchEnv-v9"], "env"),
         (["--set", "agent.episodes=-1"], "agent.episodes"),
+        (["--name", "n" * 101], "name: at most 100 characters"),
+        (["--name", "a:b"], "name: "),
     ],
 )
 def test_bad_requests_exit_2_with_one_line(
