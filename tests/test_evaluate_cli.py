@@ -221,8 +221,9 @@ def _damage(results: Path, table: str, how: str, key: str = TOP) -> Path:
 
 @pytest.mark.parametrize(
     ("table", "how"),
-    [("trials", "damaged"), ("episodes", "missing"), ("episodes", "damaged"),
-     ("evaluations", "missing"), ("agents", "missing"), ("agents", "damaged")],
+    [("trials", "damaged"), ("trials", "missing"), ("episodes", "missing"),
+     ("episodes", "damaged"), ("evaluations", "missing"), ("evaluations", "damaged"),
+     ("agents", "missing"), ("agents", "damaged")],
 )  # fmt: skip
 def test_a_damaged_source_is_refused_naming_the_file(
     source: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], table: str, how: str
