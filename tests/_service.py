@@ -185,3 +185,13 @@ def arrow_table(results: Path, table: str) -> pa.Table:
     files = visible_files(results, table)
     assert files, f"no {table} files under {results}"
     return pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
+
+
+def until(cond, what: str, procs=(), timeout_s: float = 300) -> None:
+    """Wait for a state (not a time): `cond()` true; fail early if a driver died."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < deadline, f"never reached: {what}"
+        for p in procs:
+            assert p.poll() is None, f"a driver exited (rc {p.returncode}) before: {what}"
+        time.sleep(0.1)

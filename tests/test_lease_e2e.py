@@ -9,7 +9,6 @@ sleep."""
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,7 @@ from tests._service import (
     run_amr,
     sets,
     start_amr,
+    until,
 )
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
@@ -38,16 +38,6 @@ def _hold(release: Path) -> str:
 def _args(storage: Path, name: str, release: Path) -> list[str]:
     return ["run", str(SMOKE), "--local", "--storage", str(storage), "--name", name,
             *sets(TINY), "--set", _hold(release)]  # fmt: skip
-
-
-def _until(cond, what: str, procs=(), timeout_s: float = 300) -> None:
-    """Wait for a state (not a time): `cond()` true; fail early if a driver died."""
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < deadline, f"never reached: {what}"
-        for p in procs:
-            assert p.poll() is None, f"a driver exited (rc {p.returncode}) before: {what}"
-        time.sleep(0.1)
 
 
 def _same_as_clean(results: Path, clean) -> None:
@@ -68,7 +58,7 @@ def test_two_drivers_together_one_runs_the_other_is_refused(tmp_path, tiny_clean
         ]
         try:
             # the winner cannot end while its trial is held: the first to exit is the loser
-            _until(lambda: any(d.poll() is not None for d in drivers), "one driver refused")
+            until(lambda: any(d.poll() is not None for d in drivers), "one driver refused")
             loser = next(i for i, d in enumerate(drivers) if d.poll() is not None)
             winner = 1 - loser
             assert drivers[loser].returncode == 2, logs[loser].read_text()
@@ -105,7 +95,7 @@ def test_sigkilled_holder_is_taken_over_by_resume(tmp_path, tiny_clean, monkeypa
         driver = start_amr(*args, tmp=tmp, log=log)
         try:
             reached = Path(f"{release}.reached")
-            _until(lambda: reached.exists() and (exp / "results" / "status.json").exists(),
+            until(lambda: reached.exists() and (exp / "results" / "status.json").exists(),
                    "g000-amr-00 held", [driver])  # fmt: skip
             holder = Holder.from_bytes((exp / LEASE).read_bytes())
             assert holder is not None and holder.pid == driver.pid
@@ -116,7 +106,7 @@ def test_sigkilled_holder_is_taken_over_by_resume(tmp_path, tiny_clean, monkeypa
             reap_session(driver.pid)
         dead = Holder.from_bytes((exp / LEASE).read_bytes())
         assert dead is not None and dead.driver_id == holder.driver_id
-        _until(lambda: dead.stale(), "the dead driver's lease is stale")
+        until(lambda: dead.stale(), "the dead driver's lease is stale")
         res = Results.open(str(exp / "results"))
         try:
             assert json.loads((exp / "results" / "status.json").read_text())["state"] == "running"

@@ -21,16 +21,25 @@ import pytest
 
 from amr_ray.results import integrity
 from tests._disk import fill, tmpfs
-from tests._service import SMOKE, TINY, amr_cmd, amr_env, ray_tmpdir, reap_session, run_amr, sets
-from tests.test_lease_e2e import _until
-from tests.test_service_e2e import check_complete, tiny_clean  # noqa: F401
+from tests._service import (
+    SMOKE,
+    TINY,
+    amr_cmd,
+    amr_env,
+    check_complete,
+    ray_tmpdir,
+    reap_session,
+    run_amr,
+    sets,
+    until,
+)
 
 pytestmark = pytest.mark.e2e
 
 EXIT_STORAGE_FULL = 74  # README, "run"
 
 
-def test_a_full_disk_stops_in_one_line_and_resume_completes(tmp_path, tiny_clean):  # noqa: F811
+def test_a_full_disk_stops_in_one_line_and_resume_completes(tmp_path, tiny_clean):
     release = tmp_path / "release"
     hold = f"faults=[{{generation: 0, member: 0, at_episode: 2, hold_until: '{release}'}}]"
     with tmpfs("64m") as disk, ray_tmpdir() as tmp:
@@ -41,7 +50,7 @@ def test_a_full_disk_stops_in_one_line_and_resume_completes(tmp_path, tiny_clean
             driver = subprocess.Popen(amr_cmd(*args), env=amr_env(tmp), stdout=o, stderr=e,
                                       start_new_session=True)  # fmt: skip
         try:
-            _until(Path(f"{release}.reached").exists, "g000-amr-00 held", [driver])
+            until(Path(f"{release}.reached").exists, "g000-amr-00 held", [driver])
             filler = fill(disk)
             release.write_text("go")
             rc = driver.wait(timeout=600)
