@@ -87,14 +87,40 @@ def test_room_check_warns_when_the_ceiling_is_below_the_papers_effect():
     assert RoomCheck.from_dict(check.to_dict()) == check
 
 
+def test_learning_check_fails_when_the_ci_reaches_the_zero_action_return():
+    # The pass rule of docs/results.md §6.0: the CI's lower end, not the mean, must beat the
+    # zero-action policy. Mean -560 beats -577, but two diverged agents put the CI below it.
+    finals = [-390.0, -380.0, -400.0, -370.0, -1100.0, -720.0]
+    check = room_check(
+        "Reacher-v5", AgentConfig(episodes=50), episode_steps=2000,
+        baseline_scores=[-38_000.0] * 6, baseline_finals=finals,
+        control=(1.0, [-1.0, -1.0], [1.0, 1.0]), zero_action=-577.0, random_policy=-1700.0,
+    )  # fmt: skip
+    assert np.mean(finals) > -577.0 and check.baseline_final_ci[0] < -577.0
+    learn = [w for w in check.warnings if "to learn" in w or "not learn" in w]
+    assert len(learn) == 1 and "not shown to learn" in learn[0] and "4 of 6 beat it" in learn[0]
+    assert check.baseline_beats_zero == 4
+    assert "4 of 6 beat zero-action" in "\n".join(check.lines())
+    # a tight CI above the reference passes
+    ok = room_check(
+        "Reacher-v5", AgentConfig(episodes=50), episode_steps=2000,
+        baseline_scores=[-38_000.0] * 4, baseline_finals=[-390.0, -380.0, -400.0, -370.0],
+        control=(1.0, [-1.0, -1.0], [1.0, 1.0]), zero_action=-577.0, random_policy=-1700.0,
+    )  # fmt: skip
+    assert ok.warnings == [] or all("learning score" in w for w in ok.warnings)
+    assert RoomCheck.from_dict(check.to_dict()) == check
+
+
 def test_room_check_has_no_ceiling_where_the_reward_is_unbounded():
     assert control_cost(gym.make("HalfCheetah-v5")) is None
     check = room_check(
         "HalfCheetah-v5", AgentConfig(), episode_steps=1000, baseline_scores=[100.0],
-        baseline_finals=[50.0, 60.0], control=None, zero_action=-0.5, random_policy=-280.0,
+        baseline_finals=[50.0, 60.0, 55.0, 58.0], control=None, zero_action=-0.5,
+        random_policy=-280.0,
     )  # fmt: skip
     assert check.ceiling_score is None and check.ceiling_pct is None
-    assert check.warnings == []  # it learns, and the paper gives no number for HalfCheetah
+    # it learns (the CI of 4 finals lies above -0.5), and the paper gives no HalfCheetah figure
+    assert check.warnings == []
     assert "none" in check.lines()[1]
 
 

@@ -103,6 +103,9 @@ class RoomCheck:
     random_policy: float | None
     paper_pct: float | None  # the paper's figure for this env family
     warnings: list[str] = field(default_factory=list)
+    # How many baselines' final noise-free return beats the zero-action policy's (None: no
+    # reference); a mean can beat it while a tail of diverged agents drags the CI below it.
+    baseline_beats_zero: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -154,9 +157,14 @@ class RoomCheck:
                 refs.append(f"zero-action {self.zero_action:.2f}")
             if self.random_policy is not None:
                 refs.append(f"random {self.random_policy:.2f}")
+            beats = (
+                ""
+                if self.baseline_beats_zero is None
+                else f"; {self.baseline_beats_zero} of {self.baseline_n} beat zero-action"
+            )
             out.append(
                 f"  learning check: baseline final noise-free return {self.baseline_final:.2f}"
-                f"{ci_text} vs {', '.join(refs) or 'no reference'} (per episode)"
+                f"{ci_text} vs {', '.join(refs) or 'no reference'} (per episode){beats}"
             )
         return [x.removeprefix("  ") for x in out]
 
@@ -205,10 +213,20 @@ def room_check(
             f"{CANNOT_SHOW}: the noise caps any gain over the baseline's learning score at"
             f" {pct:+.1f}%, the paper reports +{paper}% on {env_family(env_id)}"
         )
+    final_ci = _ci(finals)
+    # The pass rule of docs/results.md §6.0: the lower end of the 95% CI of the baselines'
+    # mean final return lies above the zero-action policy's return (the mean alone, when
+    # there are too few baselines for an interval).
     if final is not None and zero is not None and final <= zero:
         warnings.append(
             f"{CANNOT_SHOW}: the baseline does not learn (its final noise-free return"
             f" {final:.2f} does not beat the zero-action policy's {zero:.2f})"
+        )
+    elif final is not None and zero is not None and final_ci is not None and final_ci[0] <= zero:
+        warnings.append(
+            f"{CANNOT_SHOW}: the baseline is not shown to learn (the 95% CI of its final"
+            f" noise-free return reaches {final_ci[0]:.2f}, not above the zero-action"
+            f" policy's {zero:.2f}; {sum(x > zero for x in finals)} of {len(finals)} beat it)"
         )
     return RoomCheck(
         env_id=env_id,
@@ -219,9 +237,10 @@ def room_check(
         ceiling_score=ceiling,
         ceiling_pct=pct,
         baseline_final=final,
-        baseline_final_ci=_ci(finals),
+        baseline_final_ci=final_ci,
         zero_action=zero,
         random_policy=rand,
         paper_pct=paper,
         warnings=warnings,
+        baseline_beats_zero=None if zero is None else sum(x > zero for x in finals),
     )
