@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from amr_ray.results.query import Results, RunInfo, list_runs, study_summary
+from amr_ray.results.aggregate import study_summary
+from amr_ray.results.query import Results, RunInfo, list_runs
 
 # the measures shown: the paper's learning score and the final noise-free return (issue 16
 # asks about both); others stay in each evaluate run's own table
