@@ -14,8 +14,15 @@ import pandas as pd
 import pytest
 import yaml
 
-from tests._service import count_files, ray_tmpdir, reap_session, run_amr, start_amr, table
-from tests.test_service_e2e import _wait_for
+from tests._service import (
+    count_files,
+    ray_tmpdir,
+    reap_session,
+    run_amr,
+    start_amr,
+    table,
+    wait_for,
+)
 
 pytestmark = pytest.mark.e2e
 
@@ -138,7 +145,7 @@ def test_sigkill_in_the_heldout_stage_then_resume_records_every_arm_once(tmp_pat
     with ray_tmpdir() as tmp:
         driver = start_amr(*args, tmp=tmp, log=log)
         reached = Path(f"{release}.reached")
-        _wait_for(lambda: reached.exists() and count_files(s2, "trials") == EVAL_TRIALS - 1,
+        wait_for(lambda: reached.exists() and count_files(s2, "trials") == EVAL_TRIALS - 1,
                   driver, log, "s2's held-out amr member 1 held, the rest written",
                   timeout_s=600)  # fmt: skip
         assert count_files(tmp_path / "hs-s1-eval" / "results", "trials") == EVAL_TRIALS
