@@ -9,15 +9,23 @@ sleep."""
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from amr_ray.results.lease import LEASE, Holder
-from tests._service import SMOKE, TINY, ray_tmpdir, reap_session, run_amr, sets, start_amr
-from tests.test_service_e2e import check_complete, tiny_clean  # noqa: F401
+from tests._service import (
+    SMOKE,
+    TINY,
+    check_complete,
+    ray_tmpdir,
+    reap_session,
+    run_amr,
+    sets,
+    start_amr,
+    until,
+)
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -32,16 +40,6 @@ def _args(storage: Path, name: str, release: Path) -> list[str]:
             *sets(TINY), "--set", _hold(release)]  # fmt: skip
 
 
-def _until(cond, what: str, procs=(), timeout_s: float = 300) -> None:
-    """Wait for a state (not a time): `cond()` true; fail early if a driver died."""
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < deadline, f"never reached: {what}"
-        for p in procs:
-            assert p.poll() is None, f"a driver exited (rc {p.returncode}) before: {what}"
-        time.sleep(0.1)
-
-
 def _same_as_clean(results: Path, clean) -> None:
     trials, _ = check_complete(results, 2, 3, 1)
     got = trials.set_index("trial_id")
@@ -50,7 +48,7 @@ def _same_as_clean(results: Path, clean) -> None:
     assert len(trials.run_id.unique()) == 1  # one driver's run, nobody else's rows
 
 
-def test_two_drivers_together_one_runs_the_other_is_refused(tmp_path, tiny_clean):  # noqa: F811
+def test_two_drivers_together_one_runs_the_other_is_refused(tmp_path, tiny_clean):
     release = tmp_path / "release"
     args = _args(tmp_path, "twice", release)
     logs = [tmp_path / "a.log", tmp_path / "b.log"]
@@ -60,7 +58,7 @@ def test_two_drivers_together_one_runs_the_other_is_refused(tmp_path, tiny_clean
         ]
         try:
             # the winner cannot end while its trial is held: the first to exit is the loser
-            _until(lambda: any(d.poll() is not None for d in drivers), "one driver refused")
+            until(lambda: any(d.poll() is not None for d in drivers), "one driver refused")
             loser = next(i for i, d in enumerate(drivers) if d.poll() is not None)
             winner = 1 - loser
             assert drivers[loser].returncode == 2, logs[loser].read_text()
@@ -85,7 +83,7 @@ def test_two_drivers_together_one_runs_the_other_is_refused(tmp_path, tiny_clean
     assert not (tmp_path / "twice" / LEASE).exists()  # released at the end
 
 
-def test_sigkilled_holder_is_taken_over_by_resume(tmp_path, tiny_clean, monkeypatch):  # noqa: F811
+def test_sigkilled_holder_is_taken_over_by_resume(tmp_path, tiny_clean, monkeypatch):
     from amr_ray.results.query import DRIVER_LOST, Results
 
     monkeypatch.setenv("AMR_RAY_LEASE_INTERVAL_S", "1")  # stale after 4 s
@@ -97,7 +95,7 @@ def test_sigkilled_holder_is_taken_over_by_resume(tmp_path, tiny_clean, monkeypa
         driver = start_amr(*args, tmp=tmp, log=log)
         try:
             reached = Path(f"{release}.reached")
-            _until(lambda: reached.exists() and (exp / "results" / "status.json").exists(),
+            until(lambda: reached.exists() and (exp / "results" / "status.json").exists(),
                    "g000-amr-00 held", [driver])  # fmt: skip
             holder = Holder.from_bytes((exp / LEASE).read_bytes())
             assert holder is not None and holder.pid == driver.pid
@@ -108,7 +106,7 @@ def test_sigkilled_holder_is_taken_over_by_resume(tmp_path, tiny_clean, monkeypa
             reap_session(driver.pid)
         dead = Holder.from_bytes((exp / LEASE).read_bytes())
         assert dead is not None and dead.driver_id == holder.driver_id
-        _until(lambda: dead.stale(), "the dead driver's lease is stale")
+        until(lambda: dead.stale(), "the dead driver's lease is stale")
         res = Results.open(str(exp / "results"))
         try:
             assert json.loads((exp / "results" / "status.json").read_text())["state"] == "running"

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from amr_ray.analysis.stats import CI_LEVEL, iqm, stratified_bootstrap
+from amr_ray.analysis.stats import CI_LEVEL, MIN_N, bca_ci, iqm, stratified_bootstrap
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -34,6 +34,7 @@ class ReplicateHeldout:
     name: str
     amr: Sequence[Sequence[float]]
     control: Sequence[float]
+    genomes: Sequence[str] = ()  # the K genomes' names (source trial ids), where known
 
     def seed_differences(self) -> FloatArray:
         a = np.asarray(self.amr, dtype=np.float64)
@@ -89,4 +90,160 @@ def across_replicates(
         p_gain_positive=float(np.mean(iqms > 0)),
         positive=int((gains > 0).sum()),
         n_replicates=len(replicates),
+    )
+
+
+# -- from an evaluate run's trials/ rows ----------------------------------------------------
+# The controls a replicate's gain is taken against: plain DDPG, and the best constant shift
+# of a sweep (chosen on selection seeds, confirmed on the evaluation seeds).
+REPLICATE_CONTROLS: tuple[str, ...] = ("baseline", "bestshift")
+
+
+def heldout_replicate(
+    name: str, trials: Any, against: str, measure: str = "score"
+) -> ReplicateHeldout | None:
+    """One replicate's held-out scores from its evaluate run's trials/ rows: per source
+    genome (`compare.genome_ids`), its AMR trials paired by seed with `against` through the
+    one pairing function (`compare.heldout_pairs`); kept are the seeds on which every genome
+    has a pair (a failed trial drops its seed from the replicate, not just one genome's
+    pair, so that d_rs is a mean over the same K genomes on every seed). None when no seed
+    is left (or the run has no such control)."""
+    from amr_ray.analysis.compare import genome_ids, heldout_pairs
+
+    genomes = genome_ids(trials)
+    if not genomes:
+        return None
+    per = [heldout_pairs(trials, measure, "amr", against, g).set_index("seed") for g in genomes]
+    common = sorted(set.intersection(*(set(p.index) for p in per)))
+    if not common:
+        return None
+    return ReplicateHeldout(
+        name=name,
+        amr=[p.loc[common, "x"].to_numpy(float).tolist() for p in per],
+        control=per[0].loc[common, "y"].to_numpy(float).tolist(),
+        genomes=tuple(genomes),
+    )
+
+
+def _mean_ci(d: FloatArray, rng: np.random.Generator, level: float) -> dict[str, Any]:
+    """The mean of paired differences with its BCa CI (`stats.bca_ci`), none below MIN_N
+    (the report's rule for a paired CI)."""
+    small = d.size < MIN_N
+    lo, hi = (None, None) if small else bca_ci(d, rng, level=level)
+    return {"diff": float(d.mean()), "n": int(d.size), "ci_low": lo, "ci_high": hi}
+
+
+def replicate_summary(
+    by_replicate: dict[str, Any],
+    *,
+    against: str,
+    measure: str,
+    rng: np.random.Generator,
+    level: float = CI_LEVEL,
+    n_resamples: int = 2_000,
+) -> dict[str, Any] | None:
+    """Per replicate (name -> its evaluate run's trials) the held-out gain over `against`,
+    and across them `across_replicates`; None when no replicate has such pairs. A replicate
+    without pairs is listed (seeds 0) and left out of the across-replicates figures."""
+    reps: list[ReplicateHeldout] = []
+    missing: list[str] = []
+    for name, trials in by_replicate.items():
+        r = heldout_replicate(name, trials, against, measure)
+        if r is None:
+            missing.append(name)
+        else:
+            reps.append(r)
+    if not reps:
+        return None
+    a = across_replicates(reps, rng, level=level, n_resamples=n_resamples)
+    rows = []
+    for r in reps:  # after the across-replicates bootstrap: its draws stay what they were
+        amr, control = np.asarray(r.amr, float), np.asarray(r.control, float)
+        gain = _mean_ci(r.seed_differences(), rng, level)
+        rows.append(
+            {
+                "replicate": r.name,
+                "genomes": len(r.amr),
+                "seeds": len(r.control),
+                "gain": a.gains[r.name],
+                "gain_pct": a.gains_pct[r.name],
+                "control_mean": float(np.mean(r.control)),
+                "ci_low": gain["ci_low"],
+                "ci_high": gain["ci_high"],
+                # per genome: AMR_k - control on the replicate's seeds (the forest's rows)
+                "per_genome": [
+                    {"genome": str(name), **_mean_ci(amr[k] - control, rng, level)}
+                    for k, name in enumerate(r.genomes or [f"#{k}" for k in range(len(amr))])
+                ],
+            }
+        )
+    return {
+        "measure": measure,
+        "against": against,
+        "level": level,
+        "replicates": rows,
+        "without_pairs": missing,
+        **{k: v for k, v in a.to_dict().items() if k not in ("gains", "gains_pct")},
+    }
+
+
+# -- two searches against each other: the AMR's replicates vs the affine search's -----------
+@dataclass(frozen=True)
+class SearchContrast:
+    """IQM of the held-out gains of search X's replicates minus search Y's (e.g. the AMR's
+    25 weights vs the compute-matched (c, k) search, each against its own replicates'
+    control), with a stratified bootstrap CI (every replicate's seeds resampled within it,
+    in both searches), P(difference > 0) (share of bootstrap differences above 0) and
+    rliable's P(X > Y) over the replicate gains (Mann-Whitney U / nm)."""
+
+    iqm_x: float
+    iqm_y: float
+    diff: float
+    ci_low: float
+    ci_high: float
+    p_diff_positive: float
+    prob_x_beats_y: float
+    n_x: int
+    n_y: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def contrast_searches(
+    x: Sequence[ReplicateHeldout],
+    y: Sequence[ReplicateHeldout],
+    rng: np.random.Generator,
+    *,
+    level: float = CI_LEVEL,
+    n_resamples: int = 2_000,
+) -> SearchContrast:
+    """`SearchContrast` of the replicates of two searches (module docstring's gains)."""
+    from amr_ray.analysis.stats import probability_of_improvement
+
+    if not x or not y:
+        raise ValueError("contrast_searches: each search needs a replicate")
+    dx = [r.seed_differences() for r in x]
+    dy = [r.seed_differences() for r in y]
+
+    def iqm_of(strata: Sequence[FloatArray]) -> float:
+        return iqm([t.mean() for t in strata])
+
+    point, boot = stratified_bootstrap(
+        [dx, dy], lambda a, b: iqm_of(a) - iqm_of(b), rng, n_resamples=n_resamples
+    )
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.percentile(boot, [100 * alpha, 100 * (1 - alpha)])
+    gx = np.array([d.mean() for d in dx])
+    gy = np.array([d.mean() for d in dy])
+    return SearchContrast(
+        iqm_x=iqm(gx),
+        iqm_y=iqm(gy),
+        diff=point,
+        ci_low=float(lo),
+        ci_high=float(hi),
+        p_diff_positive=float(np.mean(boot > 0)),
+        prob_x_beats_y=probability_of_improvement(gx, gy),
+        n_x=len(x),
+        n_y=len(y),
     )

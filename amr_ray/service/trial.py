@@ -32,8 +32,9 @@ from ray import tune
 
 from amr_ray.config import ExperimentConfig, FaultRule, from_dict
 from amr_ray.learner import precompile
-from amr_ray.learner.controls import RewardControl
+from amr_ray.learner.controls import RewardControl, affine_genome
 from amr_ray.learner.ddpg import AgentRun
+from amr_ray.results.store import is_full
 from amr_ray.service.checkpoints import Checkpoints, checkpoints_uri
 from amr_ray.threads import single_thread
 
@@ -105,10 +106,14 @@ def _new_run(exp: ExperimentConfig, member: dict[str, Any]) -> AgentRun:
     amr = exp.amr
     if member.get("freeze"):  # an evaluate freeze arm: its own amr.freeze
         amr = amr.model_copy(update={"freeze": [int(i) for i in member["freeze"]]})
+    genome, shift = member["genome"], float(member.get("reward_shift") or 0.0)
+    control = RewardControl.of_member(member)
+    if amr.kind == "affine" and genome is not None:  # (c, k): no network (learner/controls)
+        c, control = affine_genome(genome)
+        genome, shift = None, shift + c
     return AgentRun(
-        exp.env, exp.agent, amr, member["genome"], member["seed"],
-        eval_seed=exp.seed, reward_shift=float(member.get("reward_shift") or 0.0),
-        control=RewardControl.of_member(member),
+        exp.env, exp.agent, amr, genome, member["seed"],
+        eval_seed=exp.seed, reward_shift=shift, control=control,
     )  # fmt: skip
 
 
@@ -137,6 +142,21 @@ def _payload(run: AgentRun) -> dict[str, Any]:
         "eval_final": res.eval_final,
         "eval_auc": res.eval_auc,
     }
+
+
+def _checkpoint(ckpts: Checkpoints, member: dict[str, Any], run: AgentRun) -> bool:
+    """Save the member's checkpoint; False if the disk is full. A checkpoint only saves
+    work on a retry, so a full disk does not fail the trial (a failed trial would be stored
+    as one): it carries on, and the driver, whose next write meets the same full disk, stops
+    the run (service/results_callback.py); the previous checkpoint stays as it was."""
+    try:
+        ckpts.save(member, run.state_dict())
+    except OSError as e:
+        if not is_full(e):
+            raise
+        log.warning("checkpoint of %s not written: %s", member["key"], e)
+        return False
+    return True
 
 
 def amr_trial(config: dict[str, Any], experiment: dict[str, Any] | None = None) -> None:
@@ -198,8 +218,8 @@ def amr_trial(config: dict[str, Any], experiment: dict[str, Any] | None = None) 
                 break
             now = time.perf_counter()
             if now - last_ckpt >= exp.ray.checkpoint_s:
-                ckpts.save(member, run.state_dict())
-                n_ckpt += 1
+                if _checkpoint(ckpts, member, run):
+                    n_ckpt += 1
                 last_ckpt = time.perf_counter()
             if now - last_report >= exp.ray.report_s:
                 tune.report(metrics(rec))

@@ -20,16 +20,9 @@ from typing import Any, TextIO
 
 from amr_ray.analysis.stats import MIN_N, N_RESAMPLES, PRIMARY_TEST, ROBUSTNESS_TEST
 from amr_ray.outputs import out_problem
+from amr_ray.results.aggregate import STUDY_METRICS, study_summary
 from amr_ray.results.heldout import final_diagnostics
-from amr_ray.results.query import (
-    STUDY_METRICS,
-    FileCache,
-    Results,
-    RunInfo,
-    list_runs,
-    store_exists,
-    study_summary,
-)
+from amr_ray.results.query import FileCache, Results, RunInfo, list_runs, store_exists
 from amr_ray.views.room import room_dict, room_lines
 from amr_ray.views.selection import selected_lines, selected_on
 
@@ -171,11 +164,17 @@ def _clean_dict(d: dict[str, Any]) -> dict[str, Any]:
 
 def link_heldout(reports: Sequence[dict[str, Any]]) -> None:
     """Give each GA run's report the held-out evaluations of it (by source run id)."""
-    by_run = {r["run_id"]: r for r in reports if r.get("run_id") and r.get("heldout") is None}
+    # by run id and population: a study's populations share its run id, and an evaluate
+    # run of one of them names it (source.population)
+    by_run = {
+        (r["run_id"], r.get("population")): r
+        for r in reports
+        if r.get("run_id") and r.get("heldout") is None
+    }
     for r in reports:
         h = r.get("heldout")
         src = (h or {}).get("source") or {}
-        target = by_run.get(src.get("run_id"))
+        target = by_run.get((src.get("run_id"), src.get("population")))
         if h is None or target is None:
             continue
         target["heldout_runs"].append(
@@ -753,10 +752,18 @@ def run_report(
         finally:
             res.close()
     link_heldout(reports)
+    replicates = replicate_reports(runs, seed=seed)
+    if out is not None:
+        from amr_ray.views.replicates import write_forest
+
+        for rep in replicates:
+            rep["figures"] = write_forest(rep, os.path.join(out, rep["name"]))
     if fmt == "json":
         doc: dict[str, Any] = {"results": results, "runs": reports}
         if studies:
             doc["studies"] = studies
+        if replicates:
+            doc["replicates"] = replicates
         stdout.write(json.dumps(doc, indent=2, allow_nan=False))
         stdout.write("\n")
     elif not reports:
@@ -766,7 +773,44 @@ def run_report(
         if studies:
             render = render_study_text if fmt == "text" else render_study_markdown
             stdout.write("\n" + render(studies))
+        if replicates:
+            stdout.write("\n" + render_replicates(replicates, markdown=fmt == "markdown"))
     return 0
+
+
+def replicate_reports(runs: Sequence[RunInfo], *, seed: int = 0) -> list[dict[str, Any]]:
+    """The held-out stage across replicates (views/replicates.py) of every GA run under the
+    root that is a study or has a `heldout` stage, and has an evaluate run beside it."""
+    from amr_ray.views.replicates import evaluations_of, replicate_report
+
+    out = []
+    for info in runs:
+        config = info.manifest.get("config") or {}
+        if config.get("evaluate") or not (config.get("populations") or config.get("heldout")):
+            continue
+        evals = evaluations_of(info, runs)
+        if not evals:
+            continue
+        names = [str(p["name"]) for p in config.get("populations") or []] or [info.name]
+        found = {n: (evals[n].uri if n in evals else None) for n in names}
+        out.append(replicate_report(info.uri, found, seed=seed))
+    return out
+
+
+def render_replicates(reps: Sequence[dict[str, Any]], *, markdown: bool = False) -> str:
+    from amr_ray.views.replicates import replicate_lines
+
+    lines: list[str] = []
+    for rep in reps:
+        body = replicate_lines(rep)
+        figures = rep.get("figures") or []
+        if markdown:
+            lines += [f"## {body[0][0].upper()}{body[0][1:]}", ""]
+            lines += [f"- {x.strip()}" for x in body[1:]] + [""]
+            lines += [f"![{os.path.basename(f)}]({f})" for f in figures] + [""]
+        else:
+            lines += [f"== {body[0]} ==", *body[1:], *(f"figure: {f}" for f in figures), ""]
+    return "\n".join(lines).rstrip() + "\n"
 
 
 # -- studies ---------------------------------------------------------------------------------
@@ -781,7 +825,7 @@ def _records(df: Any) -> list[dict[str, Any]]:
 
 
 def build_study_report(res: Results) -> dict[str, Any]:
-    """The across-populations part of a study's report (query.study_summary), JSON-ready."""
+    """The across-populations part of a study's report (aggregate.study_summary), JSON-ready."""
     s = study_summary(res)
     return {
         "name": res.info.name,
