@@ -30,13 +30,15 @@ import os
 import shlex
 import shutil
 import statistics
-import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
+# compare.py's child runner: one thread, the repo on PYTHONPATH, the child's JSON report
+from compare import run_child
+
 HERE = Path(__file__).resolve().parent
-REPO = HERE.parent
 
 # The preset's learner (tune_configs/learners/halfcheetah_td3.yaml), as --set overrides.
 OURS_SET = {
@@ -112,16 +114,6 @@ def sb3_child(env_id: str, steps: int, learning_starts: int, amr: bool, seed: in
     return {"steps": steps, "steps_per_s": steps / run_s, "warmup_s": warm_s}
 
 
-def run(cmd: list[str], timeout: float) -> dict:
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
-    env["PYTHONPATH"] = os.pathsep.join(x for x in (str(REPO), env.get("PYTHONPATH", "")) if x)
-    p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
-    if p.returncode != 0:
-        tail = (p.stderr or p.stdout).strip().splitlines()[-1:] or ["(no output)"]
-        return {"error": f"rc {p.returncode}: {tail[0]}"}
-    return json.loads(p.stdout.strip().splitlines()[-1])
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--envs", default="HalfCheetah-v5")
@@ -171,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                 cmds[c] = [
                     *pin,
                     sys.executable,
-                    __file__,
+                    str(HERE / "sb3_td3.py"),  # absolute: the child runs in a scratch dir
                     "--child",
                     c,
                     "--env",
@@ -184,11 +176,12 @@ def main(argv: list[str] | None = None) -> int:
                     str(rep),
                 ]
             for col, cmd in cmds.items():
-                res = run(cmd, args.timeout)
+                with tempfile.TemporaryDirectory() as scratch:
+                    res = run_child(cmd, args.timeout, Path(scratch))
                 if "error" in res:
                     print(f"{env_id} {col} repeat {rep}: {res['error']} ({shlex.join(cmd)})")
                     continue
-                cols[col].append(float(res["steps_per_s"]))
+                cols[col].append(float(res["report"]["steps_per_s"]))
         med = {c: statistics.median(v) if v else float("nan") for c, v in cols.items()}
         rows.append((env_id, med, {c: len(v) for c, v in cols.items()}))
     print("load average after: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
