@@ -214,6 +214,7 @@ def room_check(
             f" {pct:+.1f}%, the paper reports +{paper}% on {env_family(env_id)}"
         )
     final_ci = _ci(finals)
+    beats = None if zero is None else sum(x > zero for x in finals)
     # The pass rule of docs/results.md §6.0: the lower end of the 95% CI of the baselines'
     # mean final return lies above the zero-action policy's return (the mean alone, when
     # there are too few baselines for an interval).
@@ -226,7 +227,7 @@ def room_check(
         warnings.append(
             f"{CANNOT_SHOW}: the baseline is not shown to learn (the 95% CI of its final"
             f" noise-free return reaches {final_ci[0]:.2f}, not above the zero-action"
-            f" policy's {zero:.2f}; {sum(x > zero for x in finals)} of {len(finals)} beat it)"
+            f" policy's {zero:.2f}; {beats} of {len(finals)} beat it)"
         )
     return RoomCheck(
         env_id=env_id,
@@ -242,5 +243,5 @@ def room_check(
         random_policy=rand,
         paper_pct=paper,
         warnings=warnings,
-        baseline_beats_zero=None if zero is None else sum(x > zero for x in finals),
+        baseline_beats_zero=beats,
     )
