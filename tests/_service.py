@@ -195,3 +195,24 @@ def until(cond, what: str, procs=(), timeout_s: float = 300) -> None:
         for p in procs:
             assert p.poll() is None, f"a driver exited (rc {p.returncode}) before: {what}"
         time.sleep(0.1)
+
+
+def rendezvous(where: Path, a: str, b: str, at_episode: int = 1) -> list[str]:
+    """Two fault rules (for a `faults=[...]` override) that make trials `a` and `b`
+    (fault-rule fields, e.g. "generation: 1, member: 0") meet: each holds at `at_episode`
+    until the other has reached its hold, so the two run at the same moment whatever the
+    machine's speed.
+
+    The trial's hold hook writes `<path>.reached` and waits for `<path>`; here each trial's
+    `<path>` is a symlink to the other's `.reached` file, so it exists once the other
+    arrives. Trials that could not run side by side would wait for good and the run's
+    timeout would fail the test: that is what the tests using this assert.
+    """
+    where.mkdir(parents=True, exist_ok=True)
+    pa, pb = where / "meet-a", where / "meet-b"
+    pa.symlink_to(where / "meet-b.reached")
+    pb.symlink_to(where / "meet-a.reached")
+    return [
+        f"{{{a}, at_episode: {at_episode}, hold_until: '{pa}'}}",
+        f"{{{b}, at_episode: {at_episode}, hold_until: '{pb}'}}",
+    ]

@@ -21,6 +21,7 @@ from tests._service import (
     count_files,
     ray_tmpdir,
     reap_session,
+    rendezvous,
     run_amr,
     sets,
     start_amr,
@@ -33,8 +34,20 @@ pytestmark = pytest.mark.e2e
 
 def test_smoke_experiment(tmp_path):
     t0 = time.monotonic()
+    # after a generation barrier, two of the generation's trials must run side by side: a
+    # rendezvous holds each until the other is running too, so the overlap checked below
+    # does not depend on how long a trial takes on this machine
+    meet = [
+        rule
+        for g in (1, 2)
+        for rule in rendezvous(
+            tmp_path / f"meet-g{g}", f"generation: {g}, member: 0", f"generation: {g}, member: 1"
+        )
+    ]
+    faults = f"faults=[{', '.join(meet)}]"
     with ray_tmpdir() as tmp:
-        p = run_amr("run", str(SMOKE), "--local", "--storage", str(tmp_path), tmp=tmp)
+        p = run_amr("run", str(SMOKE), "--local", "--storage", str(tmp_path), *sets([faults]),
+                    tmp=tmp)  # fmt: skip
     wall = time.monotonic() - t0
     assert p.returncode == 0, p.stdout + p.stderr
     # a person can follow it: generation lines, AMR vs baseline, no Tune tables

@@ -16,6 +16,7 @@ from tests._service import (
     count_files,
     ray_tmpdir,
     reap_session,
+    rendezvous,
     run_amr,
     sets,
     start_amr,
@@ -90,9 +91,16 @@ def alone(tmp_path_factory) -> dict[str, pd.DataFrame]:
 def clean_study(tmp_path_factory) -> tuple[Path, str]:
     """The study run uninterrupted: its results dir and console output."""
     storage = tmp_path_factory.mktemp("study")
+    # the populations must run side by side: a rendezvous holds a trial of each until the
+    # other is running too, so the overlap the test checks does not race the clock
+    meet = rendezvous(
+        tmp_path_factory.mktemp("meet"),
+        "population: r1, generation: 0, member: 0",
+        "population: p2, generation: 0, member: 0",
+    )
     with ray_tmpdir() as tmp:
         p = run_amr("run", str(SMOKE), "--local", "--storage", str(storage), "--name", "study",
-                    *sets([*TINY, STUDY]), tmp=tmp)  # fmt: skip
+                    *sets([*TINY, STUDY, f"faults=[{', '.join(meet)}]"]), tmp=tmp)  # fmt: skip
     assert p.returncode == 0, p.stdout + p.stderr
     return storage / "study" / "results", p.stdout
 
