@@ -229,8 +229,13 @@ def steps(cfg: ExperimentConfig) -> list[tuple[str, Callable[[dict], Any]]]:
     def resume_manifest(st: dict) -> None:
         st["manifest"] = experiment.check_store(cfg, resume=True)
 
-    def resume_fitness(st: dict) -> None:
-        st["recorded"] = experiment.recorded_fitness(cfg)
+    def resume_scan(st: dict) -> None:
+        # the one scan: integrity.resume_hook and recorded_fitness on it, and the scan
+        # handed to the writer's and the console's setup (the next two steps)
+        st["recorded"] = experiment.stored_state(cfg, st["manifest"])
+
+    def fitness_alone(st: dict) -> None:
+        experiment.recorded_fitness(cfg)
 
     def resume_checkpoints(st: dict) -> None:
         experiment._drop_stale_checkpoints(cfg, st["recorded"])
@@ -283,11 +288,14 @@ def steps(cfg: ExperimentConfig) -> list[tuple[str, Callable[[dict], Any]]]:
 
     return [
         ("resume: check_store (run.json)", resume_manifest),
-        ("resume: integrity.resume_hook", lambda st: integrity.resume_hook(results)),
-        ("resume: recorded_fitness", resume_fitness),
+        ("resume: stored_state (one scan: resume_hook, recorded_fitness)", resume_scan),
         ("resume: stale checkpoints", resume_checkpoints),
         ("resume: ResultsWriter.setup", resume_writer),
         ("resume: StudyProgress.setup", resume_progress),
+        # each alone, without the resume's scan (what a caller outside a resume pays)
+        ("alone: integrity.resume_hook", lambda st: integrity.resume_hook(results)),
+        ("alone: recorded_fitness", fitness_alone),
+        ("alone: StudyProgress.setup (trials/ only)", resume_progress),
         ("Results.open (whole study)", open_results),
         ("dashboard sidebar (cold cache)", sidebar),
         (f"population view: Results.open({first})", population),

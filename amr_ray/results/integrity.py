@@ -22,14 +22,19 @@ file.
 from __future__ import annotations
 
 import contextlib
+import json
 import re
+import threading
 import uuid
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
 
 import duckdb
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
 from amr_ray.results.schema import (
@@ -41,6 +46,7 @@ from amr_ray.results.schema import (
     SCHEMAS,
     TRIALS,
     generation_of,
+    is_hidden,
     population_of_marker,
     split_population,
     trial_file,
@@ -99,6 +105,11 @@ def check_footer(store: Store, table: str, rel: str, schema: pa.Schema) -> str |
             got = pq.read_metadata(f).schema.to_arrow_schema()
     except Exception as e:
         return f"not a readable Parquet file, truncated or damaged ({_first_line(e)})"
+    return footer_reason(table, got, schema)
+
+
+def footer_reason(table: str, got: pa.Schema, schema: pa.Schema) -> str | None:
+    """Why a file of `table` whose footer says `got` cannot be used (columns), or None."""
     want = {f.name: f.type for f in schema}
     missing = [c for c in KEY_COLUMNS if c in want and c not in got.names]
     if missing:
@@ -257,33 +268,20 @@ def incomplete_trials(
 def scan(uri: str) -> list[Damaged]:
     """Every damaged, foreign or stray file of the store at `uri` (reads everything), and
     every trial that is not whole (`incomplete_trials`)."""
-    store = Store.open(uri)
-    run_id, manifest = run_id_of(store)
-    out = [manifest] if manifest else []
-    listed: dict[str, list[str]] = {}
-    for table in sorted(set(SCHEMAS) | set(_extra_tables(store))):
-        schema = SCHEMAS.get(table)
-        if schema is None:
-            continue
-        listed[table] = table_files(store, table)
-        _, bad = read_checked(store, table, listed[table], schema, run_id)
-        out += [Damaged(rel, why) for rel, why in sorted(bad.items())]
-    damaged = {d.path: d.reason for d in out}
-    out += incomplete_trials(listed, damaged, complete_generations(store))
-    return out
+    return StoreScan.read(uri).damaged
 
 
-def _extra_tables(store: Store) -> list[str]:
-    return [d for d in store.list_dirs() if d in SCHEMAS]
-
-
-def quarantine(uri: str) -> list[Damaged]:
+def quarantine(uri: str, scan: StoreScan | None = None) -> list[Damaged]:
     """Move every damaged file to `_damaged/<its path>` (hidden from readers, kept for the
     user); returns what was moved. For `--resume`: a moved trial file counts as missing and
-    its trial is re-run, and write-once can then store the new result."""
-    store = Store.open(uri)
+    its trial is re-run, and write-once can then store the new result.
+
+    `scan`: the store's scan (made here if None); it is told what moved, so that the
+    resume's other readers see the store as it now is without reading it again."""
+    scan = scan if scan is not None else StoreScan.read(uri)
+    store = scan.store
     moved = []
-    for d in scan(uri):
+    for d in list(scan.damaged):
         parsed = file_key(d.path)
         if d.path == RUN_MANIFEST or parsed is None:
             continue  # the run's identity, or a stray non-Parquet file: nothing reads it
@@ -292,26 +290,29 @@ def quarantine(uri: str) -> list[Damaged]:
         # re-run writes each of them afresh (write-once would keep an old one)
         for table in (TRIALS, *COMPANIONS):
             rel = f"{table}/generation={gen}/{key}.parquet"
-            if store.exists(rel):
-                _move_aside(store, rel)
+            if rel in scan.paths:
+                scan.moved(rel, _move_aside(store, rel, scan.paths))
         moved.append(d)
+    scan.damaged = [d for d in scan.damaged if d not in moved]
     return moved
 
 
-def _move_aside(store: Store, rel: str) -> None:
+def _move_aside(store: Store, rel: str, paths: set[str]) -> str:
+    """Move `rel` under `_damaged/`; `paths` (the scan's listing) says what is there."""
     dest = f"{QUARANTINE}/{rel}"
-    if store.exists(dest):  # moved aside before (an earlier resume): keep both
+    if dest in paths:  # moved aside before (an earlier resume): keep both
         dest = f"{dest}.{uuid.uuid4().hex[:8]}"
     store.fs.create_dir(store.path(dest).rpartition("/")[0], recursive=True)
     store.fs.move(store.path(rel), store.path(dest))
+    return dest
 
 
-def resume_hook(uri: str) -> None:
+def resume_hook(uri: str, scan: StoreScan | None = None) -> None:
     """The service's call on `--resume`, before it reads the store: one line per damaged file,
-    each moved aside (its trial will be re-run)."""
+    each moved aside (its trial will be re-run). `scan`: as for `quarantine`."""
     import sys
 
-    for d in quarantine(uri):
+    for d in quarantine(uri, scan):
         print(
             f"amr-ray: warning: {d.line(uri)}; moved to {QUARANTINE}/ with the trial's other"
             " files, its trial will be re-run",
@@ -403,3 +404,213 @@ def read_checked(
         drop = pa.array(sorted(rows_bad), pa.string())
         got = got.filter(pc.invert(pc.is_in(got.column("filename"), value_set=drop)))
     return got.drop_columns(["filename"]), bad
+
+
+# -- one scan of the store: what a resume reads before its first trial ---------------------
+# One scan of a results store, shared by everything a resume reads before its first trial.
+#
+# `--resume` needs four things from the store: what is damaged (integrity), the recorded
+# fitness (the searcher), which trials are written (the writer) and the counts so far (the
+# console). Each used to list the store and read every trial file on its own, one file at a
+# time: on S3 about 61 sequential requests per trial. A `StoreScan` lists the store once
+# (one recursive listing) and reads each file once, whole (one GET after pyarrow's HEAD),
+# concurrently on object stores; every check of `integrity.py` then runs on the bytes in
+# memory, so the verdicts are those of `integrity.read_checked` file for file.
+#
+# What it keeps is small: the usable trials/ rows (one per trial) and the listing. The other
+# tables' files are read only to be checked; their rows are dropped once checked.
+#
+# The driver hands its scan to the Tune callbacks (`hand_over`, `take`): Tune builds, pickles
+# and sets them up inside `Tuner.fit`, so the scan cannot travel as an argument without
+# threading it through every launch path; each reader takes it once, right after the scan,
+# before any trial of this driver has written.
+# Requests in flight on an object store. Each is one small object; a few dozen hide the
+# round trip without crowding a local S3 look-alike (moto answers from one process).
+OBJECT_STORE_THREADS = 32
+
+
+@dataclass
+class _Read:
+    """One file, read and checked: its rows (trials/ only: others are dropped once checked),
+    the (filename, trial_id, run_id) columns for `check_rows`, or why it cannot be used."""
+
+    rel: str
+    rows: pa.Table | None = None
+    ids: pa.Table | None = None
+    reason: str | None = None
+
+
+@dataclass
+class StoreScan:
+    """What one listing and one read per file say about a store (see the module doc)."""
+
+    store: Store
+    listed: dict[str, list[str]]  # table -> its visible files, sorted (strays too)
+    markers: list[str]  # generations/*.json, visible
+    paths: set[str]  # every file below the root, hidden ones too (`_damaged/` is checked)
+    manifest: dict[str, Any]  # run.json ({} when missing or damaged)
+    run_id: str | None
+    damaged: list[Damaged]  # in `integrity.scan`'s order
+    trials: pa.Table  # usable trials/ rows, conformed, with a `filename` column (relative)
+    tables: tuple[str, ...] = field(default=tuple(sorted(SCHEMAS)))
+
+    @classmethod
+    def read(cls, uri: str | Store, tables: Iterable[str] = tuple(SCHEMAS)) -> StoreScan:
+        """Scan `tables` (default all; trials/ alone is what the counts need)."""
+        store = uri if isinstance(uri, Store) else Store.open(uri)
+        tables = tuple(sorted(t for t in set(tables) if t in SCHEMAS))
+        infos = _list(store)
+        paths = set(infos)
+        visible = sorted(p for p in paths if not is_hidden(p))
+        listed = {t: [p for p in visible if p.startswith(f"{t}/")] for t in tables}
+        markers = [p for p in visible if p.startswith(f"{GENERATIONS}/") and p.endswith(".json")]
+        manifest, run_id, bad_manifest = _manifest(store, RUN_MANIFEST in paths)
+        jobs = [(t, rel) for t in tables for rel in listed[t]]
+        reads = _map(store, lambda job: _read(store, *job), jobs)
+        damaged = [bad_manifest] if bad_manifest else []
+        trials = SCHEMAS[TRIALS].empty_table().append_column("filename", pa.array([], pa.string()))
+        by_table: dict[str, list[_Read]] = {t: [] for t in tables}
+        for (t, _), r in zip(jobs, reads, strict=True):
+            by_table[t].append(r)
+        for t in tables:
+            bad = {r.rel: r.reason for r in by_table[t] if r.reason}
+            good = [r for r in by_table[t] if not r.reason]
+            if good:
+                ids = pa.concat_tables([r.ids for r in good], promote_options="permissive")
+                bad.update(check_rows(ids, t, run_id, {r.rel: r.rel for r in good}))
+            damaged += [Damaged(rel, why) for rel, why in sorted(bad.items())]
+            if t == TRIALS:
+                usable = [r.rows for r in good if r.rel not in bad]
+                if usable:
+                    trials = _conform(
+                        pa.concat_tables(usable, promote_options="permissive"), SCHEMAS[TRIALS]
+                    )
+        complete = {
+            (population_of_marker(p), g) for p in markers if (g := generation_of(p)) is not None
+        }
+        reasons = {d.path: d.reason for d in damaged}
+        if len(tables) == len(SCHEMAS):  # across tables: only with every table read
+            damaged += incomplete_trials(listed, reasons, complete)
+        return cls(store, listed, markers, paths, manifest, run_id, damaged, trials, tables)
+
+    # -- after `integrity.quarantine` moved files aside ---------------------------------------
+    def moved(self, rel: str, dest: str) -> None:
+        """`rel` is now at `dest`: out of the listing and, for a trials/ file, of the rows."""
+        self.paths.discard(rel)
+        self.paths.add(dest)
+        table = rel.partition("/")[0]
+        if rel in self.listed.get(table, ()):
+            self.listed[table].remove(rel)
+        if table == TRIALS:
+            keep = pc.not_equal(self.trials.column("filename"), rel)
+            self.trials = self.trials.filter(keep)
+
+    # -- the readers' views -------------------------------------------------------------------
+    def trial_rows(self) -> dict[str, dict[str, Any]]:
+        """{relative path: row} of the usable trials/ files."""
+        return {r["filename"]: r for r in self.trials.to_pylist()}
+
+    def unusable_trial_files(self) -> list[str]:
+        """trials/*.parquet files that are listed but give no usable row (a damaged file not
+        moved aside, a stray): the writer's readers treat those one by one, as before."""
+        usable = set(self.trials.column("filename").to_pylist())
+        return [
+            p for p in self.listed.get(TRIALS, []) if p.endswith(".parquet") and p not in usable
+        ]
+
+    def has_marker(self, rel: str) -> bool:
+        return rel in self.paths
+
+
+def _list(store: Store) -> dict[str, pafs.FileInfo]:
+    """Every file below the root, by relative path: the one listing."""
+    sel = pafs.FileSelector(store.root, recursive=True, allow_not_found=True)
+    try:
+        infos = store.fs.get_file_info(sel)
+    except (FileNotFoundError, NotADirectoryError):
+        return {}
+    start = len(store.root) + 1
+    return {i.path[start:]: i for i in infos if i.type == pafs.FileType.File}
+
+
+def _manifest(store: Store, present: bool) -> tuple[dict[str, Any], str | None, Damaged | None]:
+    """run.json as `integrity.run_id_of` reads it (not read when the listing lacks it)."""
+    data = store.read_bytes(RUN_MANIFEST) if present else None
+    if data is None:
+        return {}, None, None
+    try:
+        obj = json.loads(data)
+    except ValueError as e:
+        return {}, None, Damaged(RUN_MANIFEST, f"not valid JSON ({_first_line(e)})")
+    if not isinstance(obj, dict):
+        return {}, None, Damaged(RUN_MANIFEST, "not a JSON object")
+    rid = obj.get("run_id")
+    return obj, (str(rid) if rid is not None else None), None
+
+
+def _map(store: Store, fn: Callable[[Any], Any], jobs: Sequence[Any]) -> list[Any]:
+    """fn over jobs, in order; concurrently on an object store (each job waits on the
+    network), one by one on local disk (two cores: threads would only contend)."""
+    if store.is_local or len(jobs) < 2:
+        return [fn(j) for j in jobs]
+    with ThreadPoolExecutor(max_workers=min(OBJECT_STORE_THREADS, len(jobs))) as pool:
+        return list(pool.map(fn, jobs))
+
+
+def _read(store: Store, table: str, rel: str) -> _Read:
+    """One file of `table`: its path checked, then read once, whole, and checked in memory
+    as `integrity.check_footer` and `integrity.read_checked` check it."""
+    m = _PATH_RE.match(rel)
+    if m is None or m.group("table") != table:
+        return _Read(rel, reason=f"not a {table}/generation=N/<key>.parquet file (stray file?)")
+    schema = SCHEMAS[table]
+    try:
+        with store.fs.open_input_stream(store.path(rel)) as f:
+            pf = pq.ParquetFile(pa.BufferReader(pa.py_buffer(f.read())))
+        got = pf.schema_arrow
+    except Exception as e:
+        return _Read(rel, reason=f"not a readable Parquet file, truncated or damaged "
+                                 f"({_first_line(e)})")  # fmt: skip
+    why = footer_reason(table, got, schema)
+    if why:
+        return _Read(rel, reason=why)
+    try:
+        # one small file: its own threads would only add overhead (files run in parallel)
+        t = pf.read(use_threads=False)
+    except Exception as e:  # a page damaged behind a good footer
+        return _Read(rel, reason=f"unreadable Parquet data ({_first_line(e)})")
+    name = pa.array([rel] * t.num_rows, pa.string())
+    if table != TRIALS:  # checked, not kept: only the columns `check_rows` looks at
+        ids_schema = pa.schema([schema.field("trial_id"), schema.field("run_id")])
+        ids = _conform(t.select([c for c in ids_schema.names if c in t.column_names]), ids_schema)
+        return _Read(rel, ids=ids.append_column("filename", name))
+    if "generation" not in t.column_names:  # the partition's, as a hive read gives it
+        t = t.append_column("generation", pa.array([generation_of(rel)] * t.num_rows, pa.int64()))
+    t = _conform(t, schema).append_column("filename", name)
+    return _Read(rel, rows=t, ids=t.select(["filename", "trial_id", "run_id"]))
+
+
+# -- the driver's scan, handed to the readers Tune sets up --------------------------------
+_handed: dict[tuple[str, str], StoreScan] = {}
+_handed_lock = threading.Lock()
+READERS = ("writer", "progress")
+
+
+def hand_over(scan: StoreScan, readers: Sequence[str] = READERS) -> None:
+    """Leave `scan` for each of `readers` of its store (each takes it once)."""
+    with _handed_lock:
+        for r in readers:
+            _handed[(scan.store.uri, r)] = scan
+
+
+def withdraw(uri: str) -> None:
+    """Forget any scan left for `uri` (a new run: nothing stored to take)."""
+    with _handed_lock:
+        for k in [k for k in _handed if k[0] == uri]:
+            del _handed[k]
+
+
+def take(uri: str, reader: str) -> StoreScan | None:
+    """The scan left for `reader` of `uri`, once; None when there is none (read afresh)."""
+    with _handed_lock:
+        return _handed.pop((uri, reader), None)

@@ -56,14 +56,31 @@ class ResultsWriter:
         # a study: population -> (generations, trials per generation); {} for a single one
         self.populations = study_populations(experiment)
         self._complete_pop: set[tuple[str, int]] = set()
+        self._listed_markers: set[str] | None = None  # during setup: the scan's markers
 
     def setup(self) -> None:
         """Manifest (kept on resume) and what an earlier driver already wrote."""
+        from amr_ray.results.integrity import take
+
         write_manifest(self.store, self.run_id, self.experiment)
-        self._written = read_trial_statuses(self.store)
-        for key, (gen, _) in sorted(self._written.items(), key=lambda kv: kv[1][0]):
-            self._maybe_complete(gen, self._population(key))
+        # the driver's resume scan when it left one (the files are not read again), and the
+        # generation markers it listed (not asked for one by one)
+        scan = take(self.store.uri, "writer")
+        self._written = read_trial_statuses(self.store, scan)
+        self._listed_markers = set(scan.markers) if scan is not None else None
+        try:
+            for key, (gen, _) in sorted(self._written.items(), key=lambda kv: kv[1][0]):
+                self._maybe_complete(gen, self._population(key))
+        finally:
+            self._listed_markers = None  # markers written from here on are not in it
         self.update_status(force=True)
+
+    def _marker(self, rel: str, write: Callable[[], bool]) -> bool:
+        """The marker `rel` is there: found in the setup's listing, or written now, or
+        written by someone else meanwhile."""
+        if self._listed_markers is not None and rel in self._listed_markers:
+            return True
+        return write() or self.store.exists(rel)
 
     def _population(self, key: str) -> str | None:
         """A study member's population (its key's prefix); None in a single-population run."""
@@ -137,8 +154,9 @@ class ResultsWriter:
         n = sum(1 for g, _ in self._written.values() if g == gen)
         if n < self.trials_per_generation:
             return False
-        if write_generation_marker(self.store, gen, self.trials_per_generation) or (
-            self.store.exists(generation_marker(gen))
+        if self._marker(
+            generation_marker(gen),
+            lambda: write_generation_marker(self.store, gen, self.trials_per_generation),
         ):
             self._complete.add(gen)
             return True
@@ -155,8 +173,9 @@ class ResultsWriter:
         )
         if n < tpg:
             return False
-        if write_generation_marker(self.store, gen, tpg, population) or self.store.exists(
-            generation_marker(gen, population)
+        if self._marker(
+            generation_marker(gen, population),
+            lambda: write_generation_marker(self.store, gen, tpg, population),
         ):
             self._complete_pop.add((population, gen))
             return True

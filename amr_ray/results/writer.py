@@ -20,7 +20,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from datetime import UTC, datetime
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -46,6 +46,9 @@ from amr_ray.results.schema import (
     trial_file,
 )
 from amr_ray.results.store import StorageFull, Store
+
+if TYPE_CHECKING:  # the readers' scan; integrity.py (DuckDB) is not loaded by a trial
+    from amr_ray.results.integrity import StoreScan
 
 log = logging.getLogger(__name__)
 
@@ -406,14 +409,24 @@ def _trials_per_generation(experiment: Mapping[str, Any]) -> int:
     return int(ga.get("population", 10)) + int(ga.get("baseline_per_generation", 2))
 
 
-def read_trial_statuses(results: Store | str) -> dict[str, tuple[int, str]]:
-    """{key: (generation, status)} of every trial row in the store."""
+def read_trial_statuses(
+    results: Store | str, scan: StoreScan | None = None
+) -> dict[str, tuple[int, str]]:
+    """{key: (generation, status)} of every trial row in the store. `scan`: the store's scan
+    (`integrity.StoreScan`), whose rows are used instead of reading the files again."""
     store = _as_store(results)
+    rows = scan.trial_rows() if scan is not None else {}
+    files = scan.listed.get(TRIALS, []) if scan is not None else None
     out: dict[str, tuple[int, str]] = {}
-    for rel in store.list_files(TRIALS, ".parquet"):
+    for rel in files if files is not None else store.list_files(TRIALS, ".parquet"):
+        if not rel.endswith(".parquet"):
+            continue
         key = rel.rsplit("/", 1)[-1].removesuffix(".parquet")
-        t = pq.read_table(store.path(rel), filesystem=store.fs, columns=["status"])
-        status = t.column("status")[0].as_py() if t.num_rows else "error"
+        if rel in rows:
+            status = rows[rel]["status"]
+        else:
+            t = pq.read_table(store.path(rel), filesystem=store.fs, columns=["status"])
+            status = t.column("status")[0].as_py() if t.num_rows else "error"
         out[key] = (generation_of(rel) or 0, str(status))
     return out
 
@@ -422,18 +435,27 @@ class DamagedFile(ValueError):
     """A file of the store that cannot be read as what its name says (one-line message)."""
 
 
-def read_trial_values(results: Store | str, field: str = "fitness") -> dict[str, dict[str, Any]]:
+def read_trial_values(
+    results: Store | str, field: str = "fitness", scan: StoreScan | None = None
+) -> dict[str, dict[str, Any]]:
     """{key: {"generation", "status", "value"}} of every trial row in the store, `value`
-    being the row's `field` (e.g. fitness). Raises DamagedFile naming an unreadable file."""
+    being the row's `field` (e.g. fitness). Raises DamagedFile naming an unreadable file.
+    `scan`: as for `read_trial_statuses` (a file it found unusable is read here, as before)."""
     store = _as_store(results)
+    rows = scan.trial_rows() if scan is not None else {}
+    files = scan.listed.get(TRIALS, []) if scan is not None else None
     out: dict[str, dict[str, Any]] = {}
-    for rel in store.list_files(TRIALS, ".parquet"):
+    for rel in files if files is not None else store.list_files(TRIALS, ".parquet"):
+        if not rel.endswith(".parquet"):
+            continue
         key = rel.rsplit("/", 1)[-1].removesuffix(".parquet")
-        try:
-            t = pq.read_table(store.path(rel), filesystem=store.fs)
-        except (OSError, pa.ArrowException) as e:
-            raise DamagedFile(f"{store.path(rel)}: unreadable ({e})".splitlines()[0]) from None
-        row = t.to_pylist()[0] if t.num_rows else None
+        row = rows.get(rel)
+        if row is None:
+            try:
+                t = pq.read_table(store.path(rel), filesystem=store.fs)
+            except (OSError, pa.ArrowException) as e:
+                raise DamagedFile(f"{store.path(rel)}: unreadable ({e})".splitlines()[0]) from None
+            row = t.to_pylist()[0] if t.num_rows else None
         if row is None or row.get("trial_id") != key or "status" not in row:
             raise DamagedFile(f"{store.path(rel)}: not a trial row for {key}")
         out[key] = {

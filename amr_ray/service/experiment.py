@@ -211,14 +211,15 @@ def check_store(cfg: ExperimentConfig, resume: bool) -> dict[str, Any] | None:
     return manifest
 
 
-def recorded_fitness(cfg: ExperimentConfig) -> dict[str, float]:
-    """The GA fitness of every trial in the store, by member key (-inf for failed ones)."""
+def recorded_fitness(cfg: ExperimentConfig, scan: Any = None) -> dict[str, float]:
+    """The GA fitness of every trial in the store, by member key (-inf for failed ones).
+    `scan`: the resume's `integrity.StoreScan` (its rows, not the files read again)."""
     from amr_ray.evolution.genetics import as_fitness
     from amr_ray.evolution.searcher import MEASURE_FIELDS
     from amr_ray.results.writer import read_trial_values
 
     field = MEASURE_FIELDS.get(str(getattr(cfg.ga, "fitness", "score")), "fitness")
-    rows = read_trial_values(results_path(cfg), field)
+    rows = read_trial_values(results_path(cfg), field, scan)
     return {
         k: as_fitness(r["value"]) if r["status"] == "ok" else float("-inf") for k, r in rows.items()
     }
@@ -399,10 +400,17 @@ def refuse(e: Exception) -> int:
 def stored_state(cfg: ExperimentConfig, manifest: Mapping[str, Any] | None) -> dict[str, float]:
     """The recorded fitness of a run to continue (none for a new run), once damaged or
     foreign trial files are set aside. Raises ValueError for a damaged trial file."""
+    path = results_path(cfg)
+    integrity.withdraw(path)  # no scan of an earlier run in this process is taken
     if manifest is None:
         return {}
-    integrity.resume_hook(results_path(cfg))  # damaged/foreign trial files: named, moved aside
-    return recorded_fitness(cfg)
+    # one scan of the store serves the integrity check, the recorded fitness and, through
+    # the hand-over, the writer's and the console's counts (read once: issue 17)
+    scan = integrity.StoreScan.read(path)
+    integrity.resume_hook(path, scan)  # damaged/foreign trial files: named, moved aside
+    recorded = recorded_fitness(cfg, scan)
+    integrity.hand_over(scan)
+    return recorded
 
 
 def launch(

@@ -11,6 +11,8 @@ from typing import Any, TextIO
 
 from ray.tune import Callback
 
+from amr_ray.results.schema import TRIALS
+
 
 def summary_line(what: str, amr: list[float], base: list[float], failed: int) -> str:
     """One generation's console summary: AMR best and mean, baseline mean, AMR vs baseline."""
@@ -29,16 +31,24 @@ def summary_line(what: str, amr: list[float], base: list[float], failed: int) ->
 
 
 def stored_trials(results: str | None) -> list[Any]:
-    """The trials already in the store (a resumed run counts them as done), as row tuples."""
+    """The trials already in the store (a resumed run counts them as done), as row tuples:
+    the usable trials/ rows that `Results.trials()` gives, in its order. From the driver's
+    resume scan when it left one, else from trials/ alone (one listing, one read per file):
+    the counts need no episode row."""
     if not results:
         return []
-    from amr_ray.results.query import Results
+    from amr_ray.results import integrity
+    from amr_ray.results.catalogue import _run_name
+    from amr_ray.results.query import _with_population
 
-    res = Results.open(results)
-    try:
-        return list(res.trials().itertuples())
-    finally:
-        res.close()
+    scan = integrity.take(results, "progress") or integrity.StoreScan.read(results, [TRIALS])
+    # Results: a row names its population (else the run's), a key read twice counts once
+    rows = _with_population(scan.trials, _run_name(scan.store, scan.manifest))
+    df = rows.drop_columns(["filename"]).to_pandas().drop_duplicates("trial_id", keep="first")
+    df = df.sort_values(
+        ["generation", "arm", "member", "population", "trial_id"], kind="stable", na_position="last"
+    )
+    return list(df.itertuples(index=False))
 
 
 def _fmt_s(s: float) -> str:
