@@ -251,20 +251,15 @@ def steps(cfg: ExperimentConfig) -> list[tuple[str, Callable[[dict], Any]]]:
         Results.open(results).close()
 
     def sidebar(st: dict) -> None:
-        # dashboard_app.main: list_runs, then load_study and load_run(whole run) for the
-        # sidebar's population picker and "live" toggle, all through one FileCache
+        # dashboard_app.main: list_runs, then load_study for the sidebar's population
+        # picker and "live" toggle (a study's state comes with its summary: the whole
+        # study's run_data is no longer computed for it), through one FileCache
         cache = FileCache()
         (info,) = list_runs(cfg.storage)
         fingerprint(info.uri)
         res = Results.open(info.uri, cache)
         try:
             study_summary(res), res.progress(), res.population_status()
-        finally:
-            res.close()
-        fingerprint(info.uri)
-        res = Results.open(info.uri, cache)
-        try:
-            st["whole"] = dashboard_data.run_data(res)
         finally:
             res.close()
         st["cache"] = cache

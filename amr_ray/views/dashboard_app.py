@@ -609,6 +609,16 @@ METRIC_LABELS = {
 }
 
 
+def sidebar_state(uri: str, study: dict[str, Any]) -> str:
+    """The run's state for the sidebar's auto-refresh toggle. A study's comes with its
+    summary (`load_study`): the whole study's run data (every population's episodes and
+    bootstraps) is not computed for one word. A plain run's is its own view's data."""
+    status = study.get("status")
+    if status is None:
+        status = load_run(uri)["progress"]
+    return str(status["state"])
+
+
 def load_study(uri: str) -> dict[str, Any]:
     return _load_study(uri, fingerprint(uri))
 
@@ -750,7 +760,7 @@ def main() -> None:
         else:
             st.caption(f"run_id `{info.run_id}` · env `{info.env_id}`")
         st.caption(f"results `{root}`")
-        live = load_run(info.uri)["progress"]["state"] == "running"
+        live = sidebar_state(info.uri, study) == "running"
         auto = st.toggle("auto-refresh", value=live, help=f"reload every {REFRESH_S:.0f} s")
     every = REFRESH_S if auto else None
     if study["is_study"] and population is None:
