@@ -230,3 +230,61 @@ def test_a_new_run_takes_no_scan_left_by_an_earlier_one(results):
     integrity.withdraw(str(results))
     assert integrity.take(str(results), "writer") is None
     assert integrity.take(str(results), "progress") is None
+
+
+def test_results_reads_episode_rows_only_where_a_query_needs_them(results, monkeypatch):
+    """A study's summary and progress (the dashboard's first paint) read trials/ only; the
+    first episodes query reads episodes/, and `damaged` checks every table."""
+    from amr_ray.results import query
+    from amr_ray.results.aggregate import study_summary
+
+    store, fs = _counting(results)
+    opened_any = Store.open.__func__
+
+    def open_counted(cls: type, uri: str) -> Store:
+        return store if uri == str(results) else opened_any(cls, uri)
+
+    monkeypatch.setattr(query.Store, "open", classmethod(open_counted))
+
+    def read(table: str) -> set[str]:
+        return {p for p in fs.opened if Path(p).relative_to(results).parts[0] == table}
+
+    res = Results.open(str(results))
+    try:
+        study_summary(res), res.progress(), res.trials(), res.generation_summary()
+        assert read(TRIALS) and not read("episodes") | read("evaluations") | read("agents")
+        episodes = res.episodes()
+        assert len(episodes) and read("episodes") == {
+            f for f in _table_files(results) if "/episodes/" in f
+        }
+        assert not read("evaluations")
+        assert res.damaged == {}
+        assert read("evaluations") and read("agents")
+    finally:
+        res.close()
+
+
+def test_an_object_store_reads_each_file_once_with_the_same_rows_and_verdicts(results):
+    """read_checked on an object store (one read a file, checked in memory) gives the rows
+    and the verdicts that DuckDB's read of the same local files gives."""
+    (results / "episodes/generation=1/pend-s1.g001-amr-01.parquet").write_bytes(b"PAR1 bad")
+    stray = results / "evaluations/generation=0/notes.txt"
+    stray.write_text("not a results file")
+    local = Store.open(str(results))
+    remote, fs = _counting(results)
+    for table, schema in SCHEMAS.items():
+        files = local.list_files(table)
+        fs.reset()
+        want, want_bad = integrity.read_checked(local, table, files, schema, RUN_ID)
+        got, got_bad = integrity.read_checked(remote, table, files, schema, RUN_ID)
+        assert got_bad == want_bad, table
+        assert set(fs.opened) == {str(results / f) for f in files if f.endswith(".parquet")}
+        assert set(fs.opened.values()) <= {1}, table
+        assert got.column_names == want.column_names, table
+        keys = [(c, "ascending") for c in ("trial_id", "episode") if c in schema.names]
+        if table == "evaluations":
+            keys += [("eval_index", "ascending"), ("eval_episode", "ascending")]
+        assert got.sort_by(keys).equals(want.sort_by(keys)), table
+        named = {"episodes": "pend-s1.g001-amr-01.parquet", "evaluations": "notes.txt"}
+        if table in named:  # the damaged file and the stray: named, not read into rows
+            assert [f for f in got_bad if f.endswith(named[table])], table

@@ -375,6 +375,8 @@ def read_checked(
 ) -> tuple[pa.Table, dict[str, str]]:
     """The rows of the usable files among `files`, and {file: reason} for the others
     (damaged, foreign or stray: `amr_ray.results.integrity`). Never raises on a bad file."""
+    if not store.is_local:
+        return _read_once(store, table, files, schema, run_id)
     bad: dict[str, str] = {}
     good = []
     for rel in files:
@@ -466,7 +468,7 @@ class StoreScan:
         markers = [p for p in visible if p.startswith(f"{GENERATIONS}/") and p.endswith(".json")]
         manifest, run_id, bad_manifest = _manifest(store, RUN_MANIFEST in paths)
         jobs = [(t, rel) for t in tables for rel in listed[t]]
-        reads = _map(store, lambda job: _read(store, *job), jobs)
+        reads = _map(store, lambda job: _read(store, *job, SCHEMAS[job[0]], job[0] == TRIALS), jobs)
         damaged = [bad_manifest] if bad_manifest else []
         trials = SCHEMAS[TRIALS].empty_table().append_column("filename", pa.array([], pa.string()))
         by_table: dict[str, list[_Read]] = {t: [] for t in tables}
@@ -481,7 +483,7 @@ class StoreScan:
             damaged += [Damaged(rel, why) for rel, why in sorted(bad.items())]
             if t == TRIALS:
                 usable = [r.rows for r in good if r.rel not in bad]
-                if usable:
+                if usable:  # as `read_checked` gives them (with the file's name kept)
                     trials = _conform(
                         pa.concat_tables(usable, promote_options="permissive"), SCHEMAS[TRIALS]
                     )
@@ -557,13 +559,13 @@ def _map(store: Store, fn: Callable[[Any], Any], jobs: Sequence[Any]) -> list[An
         return list(pool.map(fn, jobs))
 
 
-def _read(store: Store, table: str, rel: str) -> _Read:
+def _read(store: Store, table: str, rel: str, schema: pa.Schema, keep: bool) -> _Read:
     """One file of `table`: its path checked, then read once, whole, and checked in memory
-    as `integrity.check_footer` and `integrity.read_checked` check it."""
+    as `check_footer` and `read_checked` check it. With `keep`, its rows as `_read_files`
+    gives them before conforming (the partition's generation and a `filename` column)."""
     m = _PATH_RE.match(rel)
     if m is None or m.group("table") != table:
         return _Read(rel, reason=f"not a {table}/generation=N/<key>.parquet file (stray file?)")
-    schema = SCHEMAS[table]
     try:
         with store.fs.open_input_stream(store.path(rel)) as f:
             pf = pq.ParquetFile(pa.BufferReader(pa.py_buffer(f.read())))
@@ -580,14 +582,34 @@ def _read(store: Store, table: str, rel: str) -> _Read:
     except Exception as e:  # a page damaged behind a good footer
         return _Read(rel, reason=f"unreadable Parquet data ({_first_line(e)})")
     name = pa.array([rel] * t.num_rows, pa.string())
-    if table != TRIALS:  # checked, not kept: only the columns `check_rows` looks at
-        ids_schema = pa.schema([schema.field("trial_id"), schema.field("run_id")])
-        ids = _conform(t.select([c for c in ids_schema.names if c in t.column_names]), ids_schema)
-        return _Read(rel, ids=ids.append_column("filename", name))
+    # only the columns `check_rows` looks at, conformed as a whole read conforms them
+    ids_schema = pa.schema([schema.field("trial_id"), schema.field("run_id")])
+    ids = _conform(t.select([c for c in ids_schema.names if c in t.column_names]), ids_schema)
+    ids = ids.append_column("filename", name)
+    if not keep:  # checked, not kept
+        return _Read(rel, ids=ids)
     if "generation" not in t.column_names:  # the partition's, as a hive read gives it
         t = t.append_column("generation", pa.array([generation_of(rel)] * t.num_rows, pa.int64()))
-    t = _conform(t, schema).append_column("filename", name)
-    return _Read(rel, rows=t, ids=t.select(["filename", "trial_id", "run_id"]))
+    return _Read(rel, rows=t.append_column("filename", name), ids=ids)
+
+
+def _read_once(
+    store: Store, table: str, files: Sequence[str], schema: pa.Schema, run_id: str | None
+) -> tuple[pa.Table, dict[str, str]]:
+    """`read_checked` on an object store: each file read once, whole, concurrently, and
+    checked in memory (the same verdicts; 2 requests a file instead of about 7)."""
+    reads = _map(store, lambda rel: _read(store, table, rel, schema, True), list(files))
+    bad = {r.rel: r.reason for r in reads if r.reason}
+    good = [r for r in reads if not r.reason]
+    if not good:
+        return schema.empty_table(), bad
+    got = _conform(pa.concat_tables([r.rows for r in good], promote_options="permissive"), schema)
+    rows_bad = check_rows(got, table, run_id, {r.rel: r.rel for r in good})
+    if rows_bad:
+        bad.update(rows_bad)
+        drop = pa.array(sorted(rows_bad), pa.string())
+        got = got.filter(pc.invert(pc.is_in(got.column("filename"), value_set=drop)))
+    return got.drop_columns(["filename"]), bad
 
 
 # -- the driver's scan, handed to the readers Tune sets up --------------------------------

@@ -33,8 +33,11 @@ class FileCache:
         schema: pa.Schema,
         run_id: str | None = None,
         damaged: dict[str, str] | None = None,
+        files: Sequence[str] | None = None,
     ) -> pa.Table:
-        files = store.list_files(table)
+        """The usable rows of `table`'s files (`files`: the caller's listing of them, else
+        listed here)."""
+        files = store.list_files(table) if files is None else list(files)
         key = (store.uri, table)
         with self._lock:
             bad = {f: why for f, why in self._bad.get(key, {}).items() if f in set(files)}

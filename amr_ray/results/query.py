@@ -51,7 +51,7 @@ from amr_ray.results.catalogue import (
     store_exists,
 )
 from amr_ray.results.integrity import read_checked
-from amr_ray.results.loading import FileCache, _load_table
+from amr_ray.results.loading import FileCache
 from amr_ray.results.schema import (
     AGENTS,
     AGENTS_SCHEMA,
@@ -156,6 +156,13 @@ def _age(status: dict[str, Any]) -> float:
     return time.time() - float(t) if isinstance(t, int | float) else math.inf
 
 
+# The tables `Results` reads on first use: schema, and the key a row appears once by.
+_LAZY = {
+    EPISODES: (EPISODES_SCHEMA, "PARTITION BY trial_id, episode"),
+    EVALUATIONS: (EVALUATIONS_SCHEMA, "PARTITION BY trial_id, eval_index, eval_episode"),
+}
+
+
 class Results:
     """One results directory loaded into DuckDB (Arrow tables `trials`, `episodes` and
     `evaluations`; an `agents` row is read on demand, file by file)."""
@@ -163,35 +170,31 @@ class Results:
     def __init__(
         self, uri: str, cache: FileCache | None = None, population: str | None = None
     ) -> None:
-        """`population`: only that population of a study (see `for_population`)."""
+        """`population`: only that population of a study (see `for_population`).
+
+        Only trials/ is read here. Episode and evaluation rows are read on the first query
+        that needs them (`_q`), and every table's files are checked when `damaged` is first
+        asked for: a study's summary and progress (the dashboard's first paint) need
+        neither (issue 17)."""
         self._cache = cache if cache is not None else FileCache()
         cache = self._cache
         self.store = Store.open(uri)
         self.info = _run_info(self.store) if self.store.exists() else RunInfo(uri, uri)
-        # files skipped as damaged, foreign or stray, with why (`damaged_lines()`)
-        self.damaged: dict[str, str] = {}
+        # files skipped as damaged, foreign or stray, with why (`damaged`, `damaged_lines()`)
+        self._damaged: dict[str, str] = {}
         run_id, bad_manifest = _integrity_run_id(self.store)
         if bad_manifest is not None:
-            self.damaged[bad_manifest.path] = bad_manifest.reason
+            self._damaged[bad_manifest.path] = bad_manifest.reason
         self._run_id = run_id
-        checked = {"run_id": run_id, "damaged": self.damaged}
-        self._trials = _with_population(
-            _load_table(self.store, TRIALS, TRIALS_SCHEMA, cache, **checked), self.info.name
+        # one listing per table, shared by the loads and the completeness check
+        self._listed = {t: self.store.list_files(t) for t in (TRIALS, *integrity.COMPANIONS)}
+        trials = cache.load(
+            self.store, TRIALS, TRIALS_SCHEMA, run_id, self._damaged, files=self._listed[TRIALS]
         )
-        self._episodes = _load_table(self.store, EPISODES, EPISODES_SCHEMA, cache, **checked)
-        self._evaluations = _load_table(
-            self.store, EVALUATIONS, EVALUATIONS_SCHEMA, cache, **checked
-        )
-        # trials that are not whole: a row without its episodes/evaluations/agents file, a
-        # complete generation's row deleted (named like a damaged file; integrity.py)
-        listed = {t: self.store.list_files(t) for t in (TRIALS, *integrity.COMPANIONS)}
-        # agents/ rows are read one at a time (`agent()`); their footers are checked here
-        self.damaged.update(
-            cache.footer_problems(self.store, AGENTS, listed[AGENTS], AGENTS_SCHEMA)
-        )
-        complete = integrity.complete_generations(self.store)
-        for d in integrity.incomplete_trials(listed, self.damaged, complete):
-            self.damaged.setdefault(d.path, d.reason)
+        self._trials = _with_population(trials, self.info.name)
+        self._population = population
+        self._loaded: set[str] = set()  # the lazy tables read so far
+        self._checked = False  # every table's files checked (`damaged`)
         self._status = _read_json(self.store, STATUS) or {}
         marker_files = self.store.list_files(GENERATIONS, ".json")
         self._markers = sorted(
@@ -201,24 +204,55 @@ class Results:
         )
         if population is not None:
             self._restrict(population, marker_files)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._con = duckdb.connect()
         self._con.register("trials_raw", self._trials)
-        self._con.register("episodes_raw", self._episodes)
-        self._con.register("evaluations_raw", self._evaluations)
         # A trial appears once; should a key ever repeat, the first file read wins.
         self._con.execute(
             "CREATE VIEW trials AS SELECT * FROM trials_raw "
             "QUALIFY row_number() OVER (PARTITION BY trial_id) = 1"
         )
-        self._con.execute(
-            "CREATE VIEW episodes AS SELECT * FROM episodes_raw "
-            "QUALIFY row_number() OVER (PARTITION BY trial_id, episode) = 1"
+
+    def _ensure(self, table: str) -> None:
+        """Read `table` (episodes or evaluations) into its view, once (under `_lock`)."""
+        if table in self._loaded:
+            return
+        schema, key = _LAZY[table]
+        got = self._cache.load(
+            self.store, table, schema, self._run_id, self._damaged, files=self._listed[table]
         )
+        if self._population is not None:  # this population's trials only
+            got = got.filter(pc.is_in(got.column("trial_id"), self._trials.column("trial_id")))
+        self._con.register(f"{table}_raw", got)
+        # as for trials: a row appears once, the first file read wins
         self._con.execute(
-            "CREATE VIEW evaluations AS SELECT * FROM evaluations_raw "
-            "QUALIFY row_number() OVER (PARTITION BY trial_id, eval_index, eval_episode) = 1"
+            f"CREATE VIEW {table} AS SELECT * FROM {table}_raw "
+            f"QUALIFY row_number() OVER ({key}) = 1"
         )
+        self._loaded.add(table)
+
+    @property
+    def damaged(self) -> dict[str, str]:
+        """{file: why} of every file skipped as damaged, foreign or stray, and of every trial
+        that is not whole. Asking checks every table (reads the episode and evaluation rows
+        if no query has yet)."""
+        with self._lock:
+            if not self._checked:
+                for table in _LAZY:
+                    self._ensure(table)
+                # agents/ rows are read one at a time (`agent()`); their footers are checked
+                self._damaged.update(
+                    self._cache.footer_problems(
+                        self.store, AGENTS, self._listed[AGENTS], AGENTS_SCHEMA
+                    )
+                )
+                # trials that are not whole: a row without its episodes/evaluations/agents
+                # file, a complete generation's row deleted (named like a damaged file)
+                complete = integrity.complete_generations(self.store)
+                for d in integrity.incomplete_trials(self._listed, self._damaged, complete):
+                    self._damaged.setdefault(d.path, d.reason)
+                self._checked = True
+            return self._damaged
 
     @classmethod
     def open(
@@ -266,11 +300,6 @@ class Results:
     def _restrict(self, name: str, marker_files: Sequence[str]) -> None:
 
         self._trials = self._trials.filter(pc.equal(self._trials.column("population"), name))
-        ids = self._trials.column("trial_id")
-        self._episodes = self._episodes.filter(pc.is_in(self._episodes.column("trial_id"), ids))
-        self._evaluations = self._evaluations.filter(
-            pc.is_in(self._evaluations.column("trial_id"), ids)
-        )
         if _study_populations(self.info.manifest):
             self._markers = sorted(
                 g
@@ -284,6 +313,9 @@ class Results:
 
     def _q(self, sql: str, params: Sequence[Any] | None = None) -> pd.DataFrame:
         with self._lock:
+            for table in _LAZY:  # read on the first query that names it
+                if table in sql:
+                    self._ensure(table)
             return self._con.execute(sql, list(params or [])).fetchdf()
 
     # tables -------------------------------------------------------------------------------
@@ -354,7 +386,7 @@ class Results:
                 continue
             # damaged or foreign: named in self.damaged, never raised
             table, bad = read_checked(self.store, AGENTS, [rel], AGENTS_SCHEMA, self._run_id)
-            self.damaged.update(bad)
+            self._damaged.update(bad)  # (not `damaged`: that would check every table)
             rows = table.select(list(AGENTS_SCHEMA.names)).to_pylist()
             if rows:
                 return rows[0]
