@@ -83,21 +83,3 @@ def _concat(tables: list[pa.Table], schema: pa.Schema) -> pa.Table:
     if len(tables) == 1:
         return tables[0]
     return _conform(pa.concat_tables(tables, promote_options="permissive"), schema)
-
-
-def _load_table(
-    store: Store,
-    table: str,
-    schema: pa.Schema,
-    cache: FileCache | None = None,
-    *,
-    run_id: str | None = None,
-    damaged: dict[str, str] | None = None,
-) -> pa.Table:
-    """A table's usable rows; damaged, foreign and stray files are skipped (into `damaged`)."""
-    if cache is not None:
-        return cache.load(store, table, schema, run_id, damaged)
-    got, bad = read_checked(store, table, store.list_files(table), schema, run_id)
-    if damaged is not None:
-        damaged.update(bad)
-    return got
