@@ -67,9 +67,14 @@ def step_sigmas(cfg: AgentConfig, steps_per_episode: Sequence[int]) -> np.ndarra
     """
     steps = np.asarray(steps_per_episode, dtype=np.int64)
     if cfg.noise_schedule == "exponential_update":
-        t = np.arange(int(steps.sum()), dtype=np.float64)
-        updates = np.maximum(0.0, t - cfg.learning_starts_n + 1)
-        return np.maximum(cfg.noise_end, cfg.noise_start * cfg.noise_decay**updates)
+        # Through noise_sigma itself, one step at a time: numpy's vectorised power and
+        # Python's float power differ in the last bit on some CPUs (seen on an AMD EPYC
+        # host), and the ceiling must replay the learner's sigmas exactly.
+        start = cfg.learning_starts_n
+        return np.fromiter(
+            (noise_sigma(cfg, 0, max(0, t - start + 1)) for t in range(int(steps.sum()))),
+            dtype=np.float64,
+        )
     per_episode = [noise_sigma(cfg, e) for e in range(len(steps))]
     return np.repeat(np.asarray(per_episode, dtype=np.float64), steps)
 
