@@ -283,3 +283,24 @@ def test_resume_of_a_float64_run_under_the_float32_default_is_refused(tmp_path, 
     (results / "run.json").write_text(json.dumps({"run_id": "abc", "config": cfg}))
     assert main(["run", smoke, "--storage", str(tmp_path), "--resume"]) == 2
     assert "differs from the run's in agent.precision" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "path", sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "tune_configs").rglob("*.yaml"))
+)
+def test_every_shipped_config_validates(path):
+    load_config(ROOT / path)
+
+
+def test_replicates_halves_are_the_whole_study_split_by_search():
+    """tune_configs/replicates/ holds the two halves of halfcheetah_replicates.yaml for
+    machines that run it in sittings: together its populations, all else the same."""
+    whole = load_config(ROOT / "tune_configs" / "halfcheetah_replicates.yaml")
+    halves = [
+        load_config(ROOT / "tune_configs" / "replicates" / f"halfcheetah_{k}.yaml")
+        for k in ("amr", "affine")
+    ]
+    assert [p for h in halves for p in h.populations] == whole.populations
+    drop = {"name", "populations"}
+    for h in halves:
+        assert h.model_dump(exclude=drop) == whole.model_dump(exclude=drop)
