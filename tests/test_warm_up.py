@@ -44,3 +44,25 @@ def test_a_nodes_warm_up_compiles_into_an_empty_cache_then_loads(tmp_path) -> No
     assert sorted(cold["compiled"]) == sorted(k.py_func.__name__ for k in TRIAL_KERNELS)
     assert cold["cache_dir"].startswith(str(tmp_path))
     assert warm()["compiled"] == []
+
+
+_WARM_ONE = (
+    "import json; from amr_ray.learner import compile_cache; from amr_ray.service import warm_up;"
+    " out = warm_up.warm_this_node(('float32',));"
+    " out['warm'] = {p: compile_cache.is_warm((p,)) for p in compile_cache.PRECISIONS};"
+    " out['start_f32'] = warm_up.start(('float32',)) is None; print(json.dumps(out))"
+)
+
+
+@pytest.mark.slow  # compiles every kernel once, float32 only
+def test_a_warm_up_of_one_precision_marks_only_that_one_warm(tmp_path) -> None:
+    """A run warms only its agent.precision: afterwards the cache counts as warm for it (no
+    background compile is started) and not for the other, whose trials still need one."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    p = subprocess.run([sys.executable, "-c", _WARM_ONE], env=env, capture_output=True,
+                       text=True, timeout=600)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.splitlines()[-1])
+    assert sorted(out["compiled"]) == sorted(k.py_func.__name__ for k in TRIAL_KERNELS)
+    assert out["warm"] == {"float32": True, "float64": False}
+    assert out["start_f32"] is True

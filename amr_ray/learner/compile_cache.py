@@ -44,11 +44,23 @@ def cache_dir() -> Path:
     return cache_root() / f"learner-{source_digest()}"
 
 
-def is_warm() -> bool:
-    """Whether the cache holds an index for each of a trial's kernels (a cheap look: whether
-    the signatures match is numba's to check when it loads them)."""
+PRECISIONS = ("float32", "float64")  # agent.precision's values: one set of signatures each
+
+
+def warm_marker(precision: str) -> Path:
+    """Written by the precompiler once every kernel has its `precision` signatures in the
+    cache: numba's index files alone do not say which precisions they hold."""
+    return cache_dir() / f".warm-{precision}"
+
+
+def is_warm(precisions: tuple[str, ...] = PRECISIONS) -> bool:
+    """Whether the cache holds an index for each of a trial's kernels and the precompiler's
+    mark for each of `precisions` (a cheap look: whether the signatures still match is
+    numba's to check when it loads them)."""
     try:
-        return len(list(cache_dir().glob("*.nbi"))) >= KERNELS
+        return len(list(cache_dir().glob("*.nbi"))) >= KERNELS and all(
+            warm_marker(p).exists() for p in precisions
+        )
     except OSError:
         return False
 

@@ -2,6 +2,7 @@
 
     python -m amr_ray.learner.precompile      # prints the seconds it took and the cache dir
     python -m amr_ray.learner.precompile --require-cached   # exit 1 if anything compiled
+    python -m amr_ray.learner.precompile --precision float32  # only that precision's signatures
 
 `amr-ray run` starts it in the background while Ray starts, when this node's cache lacks
 the kernels (`service/warm_up.py`), and holds the cache's compile lock meanwhile.
@@ -16,8 +17,11 @@ on; `tests/test_kernels.py` checks that a short real run adds no signature to th
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import sys
 import time
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -33,12 +37,16 @@ TRIAL_KERNELS = (
 )
 
 
-def compile_all() -> float:
-    """Compile every kernel in TRIAL_KERNELS for the learner's argument types, in both
-    precisions (agent.precision); seconds taken."""
+def compile_all(precisions: Iterable[str] = compile_cache.PRECISIONS) -> float:
+    """Compile every kernel in TRIAL_KERNELS for the learner's argument types in each of
+    `precisions` (agent.precision's values; default both, as the Docker image does), and
+    mark each as warm in the cache; seconds taken. A run warms only the precisions its
+    populations use: each costs a full set of signatures (about half the cold compile)."""
     t0 = time.perf_counter()
-    for dtype in (np.float64, np.float32):
-        _compile(np.dtype(dtype))
+    for precision in precisions:
+        _compile(np.dtype(precision))
+        with contextlib.suppress(OSError):  # a read-only cache: numba's own fallback holds it
+            compile_cache.warm_marker(precision).touch()
     return time.perf_counter() - t0
 
 
@@ -87,14 +95,20 @@ def cache_report() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(prog="python -m amr_ray.learner.precompile")
+    parser.add_argument("--require-cached", action="store_true",
+                        help="exit 1 if anything had to be compiled")  # fmt: skip
+    parser.add_argument("--precision", action="append", choices=compile_cache.PRECISIONS,
+                        help="only this agent.precision (repeatable; default both)")  # fmt: skip
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    precisions = tuple(args.precision or compile_cache.PRECISIONS)
     # exclusive while it compiles: a trial starting meanwhile waits, then loads the result
     with compile_cache.compile_lock(exclusive=True, wait_s=0.0):
-        seconds = compile_all()
+        seconds = compile_all(precisions)
     compiled = compiled_here()
     how = f"compiled {', '.join(compiled)}" if compiled else "all loaded from the cache"
     print(f"learner kernels ready in {seconds:.2f} s, {how} (cache: {cache_dir()})")
-    if "--require-cached" in argv and compiled:
+    if args.require_cached and compiled:
         print("precompile: --require-cached, but the cache did not have them", file=sys.stderr)
         return 1
     return 0

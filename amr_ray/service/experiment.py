@@ -464,14 +464,16 @@ def launch(
     logging.getLogger("ray.tune.tune").setLevel(logging.ERROR)
     from amr_ray.service import warm_up
 
-    compiling = warm_up.start()  # overlaps Ray's start-up; trials wait for it if they must
+    # only the precisions the run's trials use: each is a full set of signatures to compile
+    precisions = tuple(sorted({pc.agent.precision for pc in cfg.population_configs().values()}))
+    compiling = warm_up.start(precisions)  # overlaps Ray's start-up; trials wait if they must
     stop = _Stop()
     where = _init_ray(cfg, local)
     stop.install()  # after ray.init, which installs its own handlers
     full: OSError | None = None
     try:
         preflight.exit_if_cluster_refuses(cfg)
-        warming = warm_up.start_nodes()  # the cluster's other nodes, while the driver sets up
+        warming = warm_up.start_nodes(precisions)  # the cluster's other nodes, meanwhile
         run_id = write_manifest()
         _drop_stale_checkpoints(cfg, recorded)
         plan = searcher(run_id) if searcher is not None else None

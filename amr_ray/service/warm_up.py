@@ -35,16 +35,22 @@ from amr_ray.learner import compile_cache
 WAIT_S = compile_cache.LOCK_WAIT_S
 
 
-def start() -> subprocess.Popen[bytes] | None:
-    """The background compile, or None when the cache already has the kernels."""
-    if compile_cache.is_warm():
+def start(precisions: tuple[str, ...] = compile_cache.PRECISIONS) -> subprocess.Popen[bytes] | None:
+    """The background compile of `precisions` (the run's agent.precision values), or None
+    when the cache already has them."""
+    if compile_cache.is_warm(precisions):
         return None
     root = str(Path(amr_ray.__file__).resolve().parents[1])  # this copy of the code
     path = os.environ.get("PYTHONPATH")
     env = {**os.environ, "PYTHONPATH": root + (os.pathsep + path if path else "")}
     try:
         return subprocess.Popen(
-            [sys.executable, "-m", "amr_ray.learner.precompile"],
+            [
+                sys.executable,
+                "-m",
+                "amr_ray.learner.precompile",
+                *(f"--precision={p}" for p in precisions),
+            ],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
@@ -54,16 +60,16 @@ def start() -> subprocess.Popen[bytes] | None:
         return None  # the trials compile for themselves
 
 
-def warm_this_node() -> dict[str, Any]:
-    """A node's warm-up (the body of its task): compile or load every trial kernel there,
-    holding the compile lock meanwhile; what was compiled and how long it took."""
+def warm_this_node(precisions: tuple[str, ...] = compile_cache.PRECISIONS) -> dict[str, Any]:
+    """A node's warm-up (the body of its task): compile or load every trial kernel there in
+    `precisions`, holding the compile lock meanwhile; what was compiled and how long it took."""
     from amr_ray.learner import precompile
 
     t0 = time.perf_counter()
     # exclusive: a trial starting meanwhile waits, then loads; another compiler on this node
     # (an earlier run's) is waited for, and its result loaded
     with compile_cache.compile_lock(exclusive=True):
-        precompile.compile_all()
+        precompile.compile_all(precisions)
     return {
         "compiled": precompile.compiled_here(),
         "seconds": time.perf_counter() - t0,
@@ -79,8 +85,9 @@ def other_nodes(nodes: Iterable[Mapping[str, Any]], here: str | None) -> list[st
 Pending = list[tuple[str, Any]]  # (node id, ObjectRef of its warm-up)
 
 
-def start_nodes() -> Pending:
-    """One warm-up task pinned to each alive node but the driver's (which `start` covers)."""
+def start_nodes(precisions: tuple[str, ...] = compile_cache.PRECISIONS) -> Pending:
+    """One warm-up task pinned to each alive node but the driver's (which `start` covers),
+    for `precisions`."""
     import ray
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
@@ -93,7 +100,7 @@ def start_nodes() -> Pending:
             node,
             task.options(
                 scheduling_strategy=NodeAffinitySchedulingStrategy(node, soft=False)
-            ).remote(),
+            ).remote(precisions),
         )
         for node in other_nodes(ray.nodes(), here)
     ]
