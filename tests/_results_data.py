@@ -356,6 +356,8 @@ def write_study(
     episodes: int = 5,
     written_generations: dict[str, int] | None = None,
     finish: bool = True,
+    run_id: str = RUN_ID,
+    population_settings: dict[str, dict[str, Any]] | None = None,
 ) -> WrittenRun:
     """A study's store written through `ResultsWriter` like `write_run`: several populations,
     keys `<population>.g000-amr-00`, each population's returns shifted by its `shift`.
@@ -369,10 +371,13 @@ def write_study(
         episodes=episodes,
         storage=storage,
     )
-    exp["populations"] = [{"name": p, "env": env, "seed": seed} for p, env, seed, _ in populations]
+    exp["populations"] = [
+        {"name": p, "env": env, "seed": seed, **(population_settings or {}).get(p, {})}
+        for p, env, seed, _ in populations
+    ]
     exp = to_dict(from_dict(exp))
     out = WrittenRun(results=results_uri(storage, name), exp=exp)
-    writer = ResultsWriter(out.results, run_id=RUN_ID, experiment=exp, status_interval_s=0.0)
+    writer = ResultsWriter(out.results, run_id=run_id, experiment=exp, status_interval_s=0.0)
     writer.setup()
     for pop, _, seed, shift in populations:
         rng = np.random.default_rng(seed)
@@ -390,6 +395,7 @@ def write_study(
                     j,
                     genome=genomes[j] if arm == "amr" else None,
                     parent_ids=parents[j] if arm == "amr" else [],
+                    run_id=run_id,
                 )
                 m = cfg["member"]
                 m["key"] = study_key(pop, m["key"])

@@ -122,3 +122,40 @@ def test_the_amr_search_against_the_affine_search_of_its_protocol():
     rep = {"name": "r", "run_id": "i", "replicates": [], "groups": [], "searches": out}
     assert any("AMR search (E, 2) vs affine search (E (amr.kind=affine), 1)" in x
                for x in replicate_lines(rep))  # fmt: skip
+
+
+def test_the_affine_search_run_apart_is_contrasted_across_runs(tmp_path):
+    """The two halves of a study run in sittings (tune_configs/replicates/): an AMR study and
+    an affine study, each with its held-out runs, under one storage. Each run's own report
+    has no AMR-vs-affine contrast (one search each); the report's across-runs section has it,
+    once per measure and control, with every replicate of both searches."""
+    from tests._results_data import write_study
+
+    halves = {
+        "half-amr": ("id-amr", ("amr-s1", "amr-s2"), {}),
+        "half-affine": ("id-affine", ("affine-s1",), {"amr": {"kind": "affine"}}),
+    }
+    for name, (run_id, pops, settings) in halves.items():
+        write_study(str(tmp_path), name=name, run_id=run_id,
+                    populations=tuple((p, "Reacher-v5", i + 1, 0.0) for i, p in enumerate(pops)),
+                    population_settings=dict.fromkeys(pops, settings))  # fmt: skip
+        for pop in pops:
+            write_heldout_run(str(tmp_path), name=f"{name}-{pop}-eval", source_name=name,
+                              source_run_id=run_id, source_population=pop)  # fmt: skip
+    out = io.StringIO()
+    assert run_report(str(tmp_path), None, "json", stdout=out, n_boot=200) == 0
+    doc = json.loads(out.getvalue())
+    assert [r["searches"] for r in doc["replicates"]] == [[], []]
+    across = doc["searches_across_runs"]  # against the baseline (no best-shift arm here)
+    assert [(c["measure"], c["against"]) for c in across] == [
+        ("score", "baseline"), ("eval_final", "baseline")]  # fmt: skip
+    for c in across:
+        assert (c["x"], c["y"]) == ("Reacher-v5", "Reacher-v5 (amr.kind=affine)")
+        assert (c["n_x"], c["n_y"]) == (2, 1)
+        assert c["diff"] == pytest.approx(0.0)  # the synthetic held-out rows are alike
+    text = io.StringIO()
+    run_report(str(tmp_path), None, "text", stdout=text, n_boot=200)
+    assert "== AMR search vs affine search across runs ==" in text.getvalue()
+    assert "AMR search (Reacher-v5, 2) vs affine search (Reacher-v5 (amr.kind=affine), 1)" in (
+        text.getvalue()
+    )

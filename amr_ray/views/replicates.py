@@ -60,28 +60,8 @@ def replicate_report(
     state, and per protocol the across-replicates summaries. JSON-ready."""
     from amr_ray.analysis.replicates import REPLICATE_CONTROLS, replicate_summary
 
-    res = Results.open(source)
-    try:
-        info = res.info
-        protocols = _protocols(res)
-    finally:
-        res.close()
-    replicates: list[dict[str, Any]] = []
-    trials: dict[str, Any] = {}
-    for pop, uri in evals.items():
-        row: dict[str, Any] = {"population": pop, "protocol": protocols.get(pop), "results": uri}
-        runs = list_runs(uri) if uri is not None else []
-        if not runs or runs[0].run_id is None:
-            replicates.append({**row, "run": None, "state": "not run"})
-            continue
-        ev = Results.open(runs[0].uri)
-        try:
-            prog = ev.progress()
-            trials[pop] = ev.trials()
-        finally:
-            ev.close()
-        done = prog["generations_complete"] >= (prog["generations"] or 1)
-        replicates.append({**row, "run": runs[0].name, "state": "complete" if done else "partial"})
+    info, protocols = _source(source)
+    replicates, trials = _heldout_trials(protocols, evals)
     groups = []
     for i, proto in enumerate(dict.fromkeys(protocols.get(p) for p in evals)):
         members = {p: t for p, t in trials.items() if protocols.get(p) == proto}
@@ -106,6 +86,67 @@ def replicate_report(
         "groups": groups,
         "searches": _searches(protocols, trials, evals, seed=seed, n_resamples=n_resamples),
     }
+
+
+def _source(source: str) -> tuple[RunInfo, dict[str, str]]:
+    """A GA run's info and its populations' protocol labels."""
+    res = Results.open(source)
+    try:
+        return res.info, _protocols(res)
+    finally:
+        res.close()
+
+
+def _heldout_trials(
+    protocols: Mapping[str, str | None], evals: Mapping[str, str | None]
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Per replicate (population -> its held-out results dir) its state row, and the trial
+    rows of those held-out runs that exist (complete or partial)."""
+    replicates: list[dict[str, Any]] = []
+    trials: dict[str, Any] = {}
+    for pop, uri in evals.items():
+        row: dict[str, Any] = {"population": pop, "protocol": protocols.get(pop), "results": uri}
+        runs = list_runs(uri) if uri is not None else []
+        if not runs or runs[0].run_id is None:
+            replicates.append({**row, "run": None, "state": "not run"})
+            continue
+        ev = Results.open(runs[0].uri)
+        try:
+            prog = ev.progress()
+            trials[pop] = ev.trials()
+        finally:
+            ev.close()
+        done = prog["generations_complete"] >= (prog["generations"] or 1)
+        replicates.append({**row, "run": runs[0].name, "state": "complete" if done else "partial"})
+    return replicates, trials
+
+
+def searches_across_runs(
+    sources: Sequence[tuple[str, Mapping[str, str | None]]],
+    *,
+    seed: int = 0,
+    n_resamples: int = 2_000,
+) -> list[dict[str, Any]]:
+    """The AMR search against the affine search when the two ran as separate GA runs (the
+    halves of a study run in sittings, tune_configs/replicates/): `replicate_report`'s
+    `searches` over the populations of all `sources` ((GA run results dir, population ->
+    its held-out results dir) each), keyed `run/population`. Only the contrasts whose AMR
+    and affine replicates are not all in one run: those are in that run's own report."""
+    protocols: dict[str, str | None] = {}
+    trials: dict[str, Any] = {}
+    evals: dict[str, str | None] = {}
+    run_of: dict[str, str] = {}
+    for source, ev in sources:
+        info, prot = _source(source)
+        keyed = {f"{info.name}/{pop}": uri for pop, uri in ev.items()}
+        for pop in ev:
+            key = f"{info.name}/{pop}"
+            protocols[key], run_of[key] = prot.get(pop), info.name
+        evals.update(keyed)
+        trials.update(_heldout_trials({k: protocols[k] for k in keyed}, keyed)[1])
+    found = _searches(protocols, trials, evals, seed=seed, n_resamples=n_resamples)
+    runs_of = lambda proto: {run_of[k] for k in evals if protocols.get(k) == proto}  # noqa: E731
+    return [c for c in found if len(runs_of(c["x"]) | runs_of(c["y"])) > 1]
 
 
 AFFINE = "amr.kind=affine"  # query._protocol's label of the affine search's override
@@ -203,21 +244,28 @@ def replicate_lines(rep: Mapping[str, Any]) -> list[str]:
                 f" {s['positive']}/{s['n_replicates']}"
                 + (f"; no pairs: {', '.join(s['without_pairs'])}" if s["without_pairs"] else "")
             )
-    for c in rep.get("searches") or []:
-        lines.append(
-            f"  AMR search ({c['x']}, {c['n_x']}) vs affine search ({c['y']}, {c['n_y']}),"
-            f" {MEASURE_LABELS.get(c['measure'], c['measure'])} gain over"
-            f" {ARM_LABELS.get(c['against'], c['against'])}: IQM {_num(c['iqm_x'])} vs"
-            f" {_num(c['iqm_y'])}, difference {_num(c['diff'])} [95% CI {_num(c['ci_low'])},"
-            f" {_num(c['ci_high'])}], P(difference > 0) {c['p_diff_positive']:.2f},"
-            f" P(AMR replicate > affine replicate) {c['prob_x_beats_y']:.2f}"
-        )
+    lines += search_lines(rep.get("searches") or [])
     lines.append(
         "  gain of a replicate: mean over its seeds of (mean over its genomes of AMR - control"
         " on that seed); IQM over replicates; CI: stratified bootstrap (seeds resampled within"
         " each replicate), percentile; P(gain > 0): share of bootstrap IQMs above 0"
     )
     return lines
+
+
+def search_lines(searches: Sequence[Mapping[str, Any]]) -> list[str]:
+    """One line per AMR search vs affine search contrast (`_searches`' rows)."""
+    from amr_ray.analysis.compare import ARM_LABELS, MEASURE_LABELS
+
+    return [
+        f"  AMR search ({c['x']}, {c['n_x']}) vs affine search ({c['y']}, {c['n_y']}),"
+        f" {MEASURE_LABELS.get(c['measure'], c['measure'])} gain over"
+        f" {ARM_LABELS.get(c['against'], c['against'])}: IQM {_num(c['iqm_x'])} vs"
+        f" {_num(c['iqm_y'])}, difference {_num(c['diff'])} [95% CI {_num(c['ci_low'])},"
+        f" {_num(c['ci_high'])}], P(difference > 0) {c['p_diff_positive']:.2f},"
+        f" P(AMR replicate > affine replicate) {c['prob_x_beats_y']:.2f}"
+        for c in searches
+    ]
 
 
 # -- the forest plot: AMR - control per genome, per replicate, and across them -------------

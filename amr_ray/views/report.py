@@ -752,7 +752,7 @@ def run_report(
         finally:
             res.close()
     link_heldout(reports)
-    replicates = replicate_reports(runs, seed=seed)
+    replicates, across = replicate_reports(runs, seed=seed)
     if out is not None:
         from amr_ray.views.replicates import write_forest
 
@@ -764,6 +764,8 @@ def run_report(
             doc["studies"] = studies
         if replicates:
             doc["replicates"] = replicates
+        if across:
+            doc["searches_across_runs"] = across
         stdout.write(json.dumps(doc, indent=2, allow_nan=False))
         stdout.write("\n")
     elif not reports:
@@ -775,15 +777,21 @@ def run_report(
             stdout.write("\n" + render(studies))
         if replicates:
             stdout.write("\n" + render_replicates(replicates, markdown=fmt == "markdown"))
+        if across:
+            stdout.write("\n" + render_searches_across(across, markdown=fmt == "markdown"))
     return 0
 
 
-def replicate_reports(runs: Sequence[RunInfo], *, seed: int = 0) -> list[dict[str, Any]]:
+def replicate_reports(
+    runs: Sequence[RunInfo], *, seed: int = 0
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """The held-out stage across replicates (views/replicates.py) of every GA run under the
-    root that is a study or has a `heldout` stage, and has an evaluate run beside it."""
-    from amr_ray.views.replicates import evaluations_of, replicate_report
+    root that is a study or has a `heldout` stage, and has an evaluate run beside it; and
+    the AMR search vs affine search contrasts whose two searches are in different runs."""
+    from amr_ray.views.replicates import evaluations_of, replicate_report, searches_across_runs
 
     out = []
+    sources: list[tuple[str, dict[str, str | None]]] = []
     for info in runs:
         config = info.manifest.get("config") or {}
         if config.get("evaluate") or not (config.get("populations") or config.get("heldout")):
@@ -794,7 +802,19 @@ def replicate_reports(runs: Sequence[RunInfo], *, seed: int = 0) -> list[dict[st
         names = [str(p["name"]) for p in config.get("populations") or []] or [info.name]
         found = {n: (evals[n].uri if n in evals else None) for n in names}
         out.append(replicate_report(info.uri, found, seed=seed))
-    return out
+        sources.append((info.uri, found))
+    across = searches_across_runs(sources, seed=seed) if len(sources) > 1 else []
+    return out, across
+
+
+def render_searches_across(searches: Sequence[dict[str, Any]], *, markdown: bool = False) -> str:
+    from amr_ray.views.replicates import search_lines
+
+    title = "AMR search vs affine search across runs"
+    body = search_lines(searches)
+    if markdown:
+        return "\n".join([f"## {title}", "", *(f"- {x.strip()}" for x in body)]) + "\n"
+    return "\n".join([f"== {title} ==", *body]) + "\n"
 
 
 def render_replicates(reps: Sequence[dict[str, Any]], *, markdown: bool = False) -> str:

@@ -1,7 +1,7 @@
 # Half of ../halfcheetah_replicates.yaml, for a 2-core machine that runs it in sittings:
 # the AMR populations only, same budget, controls and held-out stage. Its across-replicates
 # summary is the AMR line of the whole study's; the AMR - affine contrast needs both
-# halves, read from both stores (docs/results.md §7.0c).
+# halves: `amr-ray report <storage>` prints it from both stores ("across runs").
 #
 #   amr-ray run tune_configs/replicates/halfcheetah_amr.yaml --local --storage /work/runs --start-or-resume
 name: halfcheetah-replicates-amr
