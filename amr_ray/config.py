@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -601,25 +602,40 @@ def _check_env(v: str) -> str:
 
 def _population_config(cfg: ExperimentConfig, pop: PopulationConfig) -> ExperimentConfig:
     """`pop`'s effective experiment (validated: raises ValidationError on a bad override)."""
-    data = cfg.model_dump(mode="json")
-    data["populations"] = []
-    data["env"] = cfg.env if pop.env is None else pop.env
-    data["seed"] = cfg.seed if pop.seed is None else pop.seed
+    return ExperimentConfig.model_validate(
+        population_data(cfg.model_dump(mode="json"), pop.model_dump(mode="json"))
+    )
+
+
+def population_data(data: Mapping[str, Any], pop: Mapping[str, Any]) -> dict[str, Any]:
+    """The effective experiment dict of the population `pop` (a `populations` entry as a
+    dict) of the experiment dict `data`, not validated: the run's settings with the
+    population's env, seed and section overrides, no `populations`, and only the fault rules
+    that apply to it. The one merge of a population over its run: `population_configs`
+    validates its result, and `results/plan.py` reads a recorded run's populations with it
+    (a record of an older schema, or of an env not installed here, is still read)."""
+    out = dict(data)
+    name = pop.get("name")
+    out["populations"] = []
+    out["env"] = data.get("env") if pop.get("env") is None else pop["env"]
+    out["seed"] = data.get("seed") if pop.get("seed") is None else pop["seed"]
     for section in POPULATION_SECTIONS:
-        data[section] = {**data[section], **getattr(pop, section)}
-    data["faults"] = [
-        {**f, "population": None} for f in data["faults"] if f["population"] in (None, pop.name)
+        out[section] = {**(data.get(section) or {}), **(pop.get(section) or {})}
+    out["faults"] = [
+        {**f, "population": None}
+        for f in data.get("faults") or []
+        if f.get("population") in (None, name)
     ]
     if data.get("heldout"):  # its held-out rules likewise
-        data["heldout"] = {
+        out["heldout"] = {
             **data["heldout"],
             "faults": [
                 {**f, "population": None}
-                for f in data["heldout"]["faults"]
-                if f["population"] in (None, pop.name)
+                for f in data["heldout"].get("faults") or []
+                if f.get("population") in (None, name)
             ],
         }
-    return ExperimentConfig.model_validate(data)
+    return out
 
 
 def _check_populations(cfg: ExperimentConfig) -> None:

@@ -2,14 +2,17 @@
 
 `--trial best` is the best ok AMR trial (`Results.best_trial`, the dashboard's "best agent"),
 any other value a trial id (`g003-amr-07`). The agent record is the trial's `agents/` row
-(docs/contracts.md); the run's settings (env, seed, episode cap, gamma) come from run.json.
+(docs/contracts.md); the run's settings (env, seed, episode cap, gamma) come from its
+plan (`RunPlan`, results/plan.py).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from amr_ray.results.plan import PopulationPlan, RunPlan
 from amr_ray.results.query import Results
 
 
@@ -26,10 +29,16 @@ class RunSettings:
     max_episode_steps: int | None
     gamma: float
     config: dict[str, Any] = field(default_factory=dict, repr=False)
+    plan: RunPlan | None = field(default=None, compare=False, repr=False)
+
+    def population(self, row: Mapping[str, Any]) -> PopulationPlan | None:
+        """The population the trial `row` belongs to (a plain run's one), from the plan."""
+        return self.plan.population(row.get("population")) if self.plan is not None else None
 
 
 def run_settings(res: Results) -> RunSettings:
-    cfg = dict(res.info.manifest.get("config") or {})
+    plan = res.info.plan
+    cfg = dict(plan.config) if plan is not None else {}
     agent = cfg.get("agent") or {}
     return RunSettings(
         name=res.info.name,
@@ -39,16 +48,18 @@ def run_settings(res: Results) -> RunSettings:
         max_episode_steps=agent.get("max_episode_steps"),
         gamma=float(agent.get("gamma", 0.9)),
         config=cfg,
+        plan=plan,
     )
 
 
-def trial_precision(cfg: dict[str, Any], row: dict[str, Any]) -> str:
-    """agent.precision the trial learned at: its population's override, else the run's
-    (run.json as `config.recorded_config` reads it: float64 for a run recorded before the
-    field existed)."""
-    pops = {p.get("name"): p for p in cfg.get("populations") or [] if isinstance(p, dict)}
-    own = (pops.get(row.get("population")) or {}).get("agent") or {}
-    return str(own.get("precision") or (cfg.get("agent") or {}).get("precision") or "float64")
+def trial_precision(settings: RunSettings, row: Mapping[str, Any]) -> str:
+    """agent.precision the trial learned at: its population's (its effective config in the
+    plan, whose record `config.recorded_config` reads as float64 for a run recorded before
+    the field existed)."""
+    pop = settings.population(row)
+    if pop is None:  # a study's row of a population it does not list: the run's
+        return str((settings.config.get("agent") or {}).get("precision") or "float64")
+    return str(pop.setting("agent", "precision", "float64"))
 
 
 def open_results(uri: str) -> Results:
@@ -100,7 +111,7 @@ def trial_agent(uri: str, trial: str) -> tuple[dict[str, Any], dict[str, Any], R
         )
     rec = dict(rec)
     rec.setdefault("trial_id", tid)
-    rec.setdefault("precision", trial_precision(settings.config, row))
+    rec.setdefault("precision", trial_precision(settings, row))
     for k in ("run_id", "generation", "member", "arm", "env_id"):
         if rec.get(k) is None:
             rec[k] = row.get(k)

@@ -2,7 +2,8 @@
 
 Neither torch nor any RL library is needed here: the 25 floats are in the export's
 meta.json (written by `amr_ray.export.torch_modules.export_agent`) and in the `genome` column
-of the store's `trials/` table, with beta in the run's config (run.json).
+of the store's `trials/` table, with beta in its population's config (the run's plan,
+results/plan.py).
 """
 
 from __future__ import annotations
@@ -63,8 +64,11 @@ def load_genome(source: str | Path, trial: str = "best") -> StoredGenome:
     genome = row.get("genome")
     if genome is None or (not isinstance(genome, list | np.ndarray)):
         raise SourceError(f"trial {tid} is a {row.get('arm')} trial: it has no genome")
-    beta = (settings.config.get("amr") or {}).get("beta", 1.0)
-    scale = (settings.config.get("agent") or {}).get("reward_scale", 1.0)
+    # the trial's population's settings (a study's population may set its own beta)
+    pop = settings.population(row)
+    own = pop.config if pop is not None else settings.config
+    beta = (own.get("amr") or {}).get("beta", 1.0)
+    scale = (own.get("agent") or {}).get("reward_scale", 1.0)
     return StoredGenome(
         genome=_genome(genome, f"trial {tid}"),
         beta=float(beta),

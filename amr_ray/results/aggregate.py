@@ -8,7 +8,8 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 
 from amr_ray.analysis.stats import t_mean_ci
-from amr_ray.results.catalogue import RunInfo, _population_entry
+from amr_ray.results.catalogue import RunInfo
+from amr_ray.results.plan import PopulationPlan
 from amr_ray.results.query import _none, _pct
 
 if TYPE_CHECKING:
@@ -68,10 +69,17 @@ def _population_row(res: Results, common: int | None) -> dict[str, Any]:
     return row
 
 
+def _population_plan(info: RunInfo, name: str | None) -> PopulationPlan | None:
+    return info.plan.population(name) if info.plan is not None else None
+
+
 def _population_seed(info: RunInfo) -> int | None:
-    cfg = info.manifest.get("config") or {}
-    entry = _population_entry(info.manifest, info.population_name or "") or {}
-    seed = entry.get("seed", cfg.get("seed"))
+    """The population's GA seed as the summary has always shown it: a study entry's own
+    (null where the entry leaves it to the run's), a plain run's the run's."""
+    if info.plan is None:
+        return None
+    pop = info.plan.population(info.population_name or "")
+    seed = pop.entry.get("seed", pop.seed) if pop is not None else info.plan.config.get("seed")
     return int(seed) if isinstance(seed, int) else None
 
 
@@ -81,14 +89,15 @@ def _last_complete_with_amr(res: Results) -> int | None:
     return int(s.generation.max()) if len(s) else None
 
 
-def _protocol(manifest: dict[str, Any], name: str, env_id: str | None) -> str:
+def _protocol(info: RunInfo, name: str, env_id: str | None) -> str:
     """A population's protocol label: its env, plus the settings it overrides other than
     the seed ("Reacher-v5 (agent.time_limit=2000)")."""
-    entry = _population_entry(manifest, name) or {}
+    pop = _population_plan(info, name) if info.is_study else None
+    overrides = pop.overrides if pop is not None else {}
     changed = [
         f"{section}.{k}={v}"
         for section in ("ga", "agent", "amr")
-        for k, v in sorted((entry.get(section) or {}).items())
+        for k, v in sorted((overrides.get(section) or {}).items())
     ]
     env = env_id or "unknown"
     return f"{env} ({', '.join(changed)})" if changed else env
@@ -110,7 +119,7 @@ def study_summary(res: Results, ci: float = 0.95) -> dict[str, pd.DataFrame]:
         # in their seed; a grid's cells (other settings on one env) are not replicates
         envs: dict[str, list[str]] = {}
         for name, v in views.items():
-            envs.setdefault(_protocol(res.info.manifest, name, v.info.env_id), []).append(name)
+            envs.setdefault(_protocol(res.info, name, v.info.env_id), []).append(name)
         common: dict[str, int | None] = {}
         for env, names in envs.items():
             lasts = [_last_complete_with_amr(views[n]) for n in names]

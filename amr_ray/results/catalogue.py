@@ -1,14 +1,15 @@
 """The run catalogue: which runs a storage root holds (`list_runs`), what each one's
-run.json says (`RunInfo`), a study population's view of it, and a cheap fingerprint of a
-store's content (the dashboard recomputes only when it changes)."""
+plan says (`RunInfo`, from its `RunPlan`: results/plan.py reads run.json), a study
+population's view of it, and a cheap fingerprint of a store's content (the dashboard
+recomputes only when it changes)."""
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
-from amr_ray.config import recorded_config
+from amr_ray.results.plan import ManifestError, RunPlan
 from amr_ray.results.schema import (
     EPISODES,
     GENERATIONS,
@@ -29,14 +30,24 @@ class RunInfo:
     trials_per_generation: int | None = None
     population: int | None = None
     baseline_per_generation: int | None = None
-    manifest: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    # the run's plan (run.json); None for a store without a readable one
+    plan: RunPlan | None = field(default=None, compare=False, repr=False)
     population_name: str | None = None  # set on one population's view of a study
 
     @property
+    def manifest(self) -> dict[str, Any]:
+        """run.json with its config as `config.recorded_config` reads it ({} without)."""
+        return self.plan.upgraded_manifest if self.plan is not None else {}
+
+    @property
+    def is_study(self) -> bool:
+        return self.plan is not None and self.plan.is_study
+
+    @property
     def label(self) -> str:
-        pops = _study_populations(self.manifest)
-        if pops and self.population_name is None:
-            return f"{self.name} (study of {len(pops)} populations)"
+        if self.is_study and self.population_name is None:
+            assert self.plan is not None
+            return f"{self.name} (study of {len(self.plan.populations)} populations)"
         return f"{self.name} ({self.env_id})" if self.env_id else self.name
 
 
@@ -55,34 +66,36 @@ def _is_results_dir(store: Store) -> bool:
     return store.exists(RUN_MANIFEST) or store.is_dir(TRIALS)
 
 
-def _run_name(store: Store, manifest: dict[str, Any]) -> str:
-    if manifest.get("name"):
-        return str(manifest["name"])
+def _run_name(store: Store, plan: RunPlan | None) -> str:
+    if plan is not None and plan.manifest.get("name"):
+        return str(plan.manifest["name"])
     parts = [p for p in store.root.split("/") if p]
     if len(parts) >= 2 and parts[-1] == "results":
         return parts[-2]
     return parts[-1] if parts else store.uri
 
 
+def read_plan(store: Store) -> RunPlan | None:
+    """The store's plan, None without a readable run.json (a damaged one is the integrity
+    check's to name: `integrity.run_id_of`)."""
+    try:
+        return RunPlan.read(store, strict=False)
+    except ManifestError:
+        return None
+
+
 def _run_info(store: Store) -> RunInfo:
-    m = _read_json(store, RUN_MANIFEST) or {}
-    if "config" in m:  # with what an older run ran with where its record lacks a field
-        m = {**m, "config": recorded_config(m["config"])}
-
-    def num(key: str) -> int | None:
-        v = m.get(key)
-        return int(v) if isinstance(v, int | float) else None
-
+    plan = read_plan(store)
     return RunInfo(
-        name=_run_name(store, m),
+        name=_run_name(store, plan),
         uri=store.uri,
-        run_id=m.get("run_id"),
-        env_id=m.get("env_id"),
-        generations=num("generations"),
-        trials_per_generation=num("trials_per_generation"),
-        population=num("population"),
-        baseline_per_generation=num("baseline_per_generation"),
-        manifest=m,
+        run_id=plan.run_id if plan is not None else None,
+        env_id=plan.env if plan is not None else None,
+        generations=plan.generations if plan is not None else None,
+        trials_per_generation=plan.trials_per_generation if plan is not None else None,
+        population=plan.population_size if plan is not None else None,
+        baseline_per_generation=plan.baseline_per_generation if plan is not None else None,
+        plan=plan,
     )
 
 
@@ -122,36 +135,17 @@ def fingerprint(uri: str) -> tuple[Any, ...]:
     )
 
 
-def _study_populations(manifest: dict[str, Any]) -> list[dict[str, Any]]:
-    pops = (manifest.get("config") or {}).get("populations") or []
-    return [p for p in pops if isinstance(p, dict) and p.get("name")]
-
-
-def _population_entry(manifest: dict[str, Any], name: str) -> dict[str, Any] | None:
-    return next((p for p in _study_populations(manifest) if p["name"] == name), None)
-
-
 def _population_info(info: RunInfo, name: str) -> RunInfo:
-    """A run's info narrowed to one population: its env and GA sizes from the manifest."""
-    from dataclasses import replace
-
-    entry = _population_entry(info.manifest, name)
-    if entry is None:
+    """A run's info narrowed to one population: its env and GA sizes from the plan."""
+    pop = info.plan.population(name) if info.plan is not None and info.is_study else None
+    if pop is None:
         return replace(info, population_name=name)
-    cfg = info.manifest.get("config") or {}
-    ga = {**(cfg.get("ga") or {}), **(entry.get("ga") or {})}
-
-    def num(key: str) -> int | None:
-        v = ga.get(key)
-        return int(v) if isinstance(v, int | float) else None
-
-    pop, base = num("population"), num("baseline_per_generation")
     return replace(
         info,
-        env_id=entry.get("env") or cfg.get("env") or info.env_id,
-        generations=num("generations"),
-        population=pop,
-        baseline_per_generation=base,
-        trials_per_generation=pop + base if pop is not None and base is not None else None,
+        env_id=pop.env or info.env_id,
+        generations=pop.generations,
+        population=pop.population,
+        baseline_per_generation=pop.baseline_per_generation,
+        trials_per_generation=pop.trials_per_generation,
         population_name=name,
     )

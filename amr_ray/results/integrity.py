@@ -22,7 +22,6 @@ file.
 from __future__ import annotations
 
 import contextlib
-import json
 import re
 import threading
 import uuid
@@ -37,6 +36,7 @@ import pyarrow.compute as pc
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
+from amr_ray.results.plan import ManifestError, RunPlan, parse_manifest
 from amr_ray.results.schema import (
     AGENTS,
     EPISODES,
@@ -165,19 +165,8 @@ def check_rows(
 
 def run_id_of(store: Store) -> tuple[str | None, Damaged | None]:
     """The run's id from run.json, and a Damaged entry if run.json is there but unreadable."""
-    import json
-
-    data = store.read_bytes(RUN_MANIFEST)
-    if data is None:
-        return None, None
-    try:
-        obj = json.loads(data)
-    except ValueError as e:
-        return None, Damaged(RUN_MANIFEST, f"not valid JSON ({_first_line(e)})")
-    if not isinstance(obj, dict):
-        return None, Damaged(RUN_MANIFEST, "not a JSON object")
-    rid = obj.get("run_id")
-    return (str(rid) if rid is not None else None), None
+    _, run_id, bad = _manifest(store, True)
+    return run_id, bad
 
 
 def table_files(store: Store, table: str) -> list[str]:
@@ -456,6 +445,11 @@ class StoreScan:
     trials: pa.Table  # usable trials/ rows, conformed, with a `filename` column (relative)
     tables: tuple[str, ...] = field(default=tuple(sorted(SCHEMAS)))
 
+    @property
+    def plan(self) -> RunPlan | None:
+        """The run's plan from the scan's run.json (None when missing or damaged)."""
+        return RunPlan.from_manifest(self.manifest) if self.manifest else None
+
     @classmethod
     def read(cls, uri: str | Store, tables: Iterable[str] = tuple(SCHEMAS)) -> StoreScan:
         """Scan `tables` (default all; trials/ alone is what the counts need)."""
@@ -536,16 +530,15 @@ def _list(store: Store) -> dict[str, pafs.FileInfo]:
 
 
 def _manifest(store: Store, present: bool) -> tuple[dict[str, Any], str | None, Damaged | None]:
-    """run.json as `integrity.run_id_of` reads it (not read when the listing lacks it)."""
+    """run.json (parsed by results/plan.py), its run id and a Damaged entry if it is there
+    but unreadable (not read when the listing lacks it)."""
     data = store.read_bytes(RUN_MANIFEST) if present else None
     if data is None:
         return {}, None, None
     try:
-        obj = json.loads(data)
-    except ValueError as e:
-        return {}, None, Damaged(RUN_MANIFEST, f"not valid JSON ({_first_line(e)})")
-    if not isinstance(obj, dict):
-        return {}, None, Damaged(RUN_MANIFEST, "not a JSON object")
+        obj = parse_manifest(data)
+    except ManifestError as e:
+        return {}, None, Damaged(RUN_MANIFEST, e.reason)
     rid = obj.get("run_id")
     return obj, (str(rid) if rid is not None else None), None
 

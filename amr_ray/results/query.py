@@ -45,7 +45,6 @@ from amr_ray.results.catalogue import (
     _population_info,
     _read_json,
     _run_info,
-    _study_populations,
     fingerprint,
     list_runs,
     store_exists,
@@ -273,13 +272,14 @@ class Results:
     @property
     def is_study(self) -> bool:
         """A study: the run's config lists `populations` (or its rows name several)."""
-        return bool(_study_populations(self.info.manifest)) or len(self.population_names()) > 1
+        return self.info.is_study or len(self.population_names()) > 1
 
     def population_names(self) -> list[str]:
         """The populations, in the config's order, then any others found in the rows."""
         if self.info.population_name is not None:
             return [self.info.population_name]
-        listed = [str(p.get("name")) for p in _study_populations(self.info.manifest)]
+        plan = self.info.plan
+        listed = [p.name for p in plan.study_populations] if plan is not None else []
         seen = self._trials.column("population").unique().to_pylist()
         return listed + sorted(str(p) for p in seen if p is not None and p not in listed)
 
@@ -300,7 +300,7 @@ class Results:
     def _restrict(self, name: str, marker_files: Sequence[str]) -> None:
 
         self._trials = self._trials.filter(pc.equal(self._trials.column("population"), name))
-        if _study_populations(self.info.manifest):
+        if self.info.is_study:
             self._markers = sorted(
                 g
                 for g in (generation_of(p) for p in marker_files if population_of_marker(p) == name)

@@ -26,12 +26,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from amr_ray.learner.measures import eval_auc, eval_final
+from amr_ray.results.plan import RunPlan
 from amr_ray.results.schema import (
     AGENTS_SCHEMA,
     EPISODE_RECORD_FIELDS,
     EPISODES_SCHEMA,
     EVALUATIONS_SCHEMA,
-    RUN_MANIFEST,
     SCHEMA_VERSION,
     SHIFT_ARMS,
     STATUS,
@@ -375,38 +375,30 @@ def _json_bytes(obj: Mapping[str, Any]) -> bytes:
 
 
 def write_manifest(results: Store | str, run_id: str, experiment: Mapping[str, Any]) -> bool:
-    """run.json, written once (a resumed run keeps the first manifest)."""
+    """run.json, written once (a resumed run keeps the first manifest): the `RunPlan` of
+    `experiment` (results/plan.py owns the manifest)."""
     store = _as_store(results)
-    ga = experiment.get("ga") or {}
     created, _ = _now()
-    manifest = {
-        "run_id": run_id,
-        "name": experiment.get("name"),
-        "env_id": experiment.get("env"),
-        "generations": ga.get("generations"),
-        "population": ga.get("population"),
-        "baseline_per_generation": ga.get("baseline_per_generation"),
-        "trials_per_generation": _trials_per_generation(experiment),
-        "schema_version": SCHEMA_VERSION,
-        "created_at": created,
-        "config": dict(experiment),
-    }
-    return bool(_retry(lambda: store.write_once(RUN_MANIFEST, _json_bytes(manifest))))
+    plan = RunPlan.new(run_id, experiment, created_at=created)
+    return bool(_retry(lambda: plan.write(store)))
 
 
 def study_populations(experiment: Mapping[str, Any]) -> dict[str, tuple[int, int]]:
     """A study's populations: name -> (generations, trials per generation); {} without."""
     if not experiment.get("populations"):
         return {}
-    from amr_ray.config import from_dict
+    from amr_ray.config import from_dict, to_dict
 
-    pops = from_dict(dict(experiment)).population_configs()
-    return {n: (c.ga.generations, c.trials_per_generation) for n, c in pops.items()}
+    # validated (a bad override raises here, before any trial), then read as the plan does
+    plan = RunPlan.new("", to_dict(from_dict(dict(experiment))))
+    return {
+        p.name: (int(p.generations or 0), int(p.trials_per_generation or 0))
+        for p in plan.study_populations
+    }
 
 
 def _trials_per_generation(experiment: Mapping[str, Any]) -> int:
-    ga = experiment.get("ga") or {}
-    return int(ga.get("population", 10)) + int(ga.get("baseline_per_generation", 2))
+    return int(RunPlan.new("", experiment).trials_per_generation or 0)
 
 
 def read_trial_statuses(

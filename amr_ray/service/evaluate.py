@@ -50,12 +50,11 @@ from amr_ray.config import (
     ExperimentConfig,
     apply_overrides,
     from_dict,
-    recorded_config,
     to_dict,
 )
+from amr_ray.results.plan import EVALUATE_KEY, ManifestError, RunPlan
 from amr_ray.results.schema import RUN_MANIFEST, TRIALS, results_uri
 
-EVALUATE_KEY = "evaluate"  # run.json: config.evaluate = {source, spec}
 DEFAULT_TOP, DEFAULT_SEEDS = 3, 20
 _NEGATIVE_LIST = re.compile(r"^-\.?\d[\d.,eE+-]*$")
 
@@ -167,7 +166,12 @@ class Evaluation:
     cfg: ExperimentConfig  # the evaluate run's experiment (what the trials get)
     spec: Any  # analysis.evaluation.EvaluationSpec
     source: dict[str, Any]  # name, run_id, results, env_id of the source run
-    manifest: dict[str, Any] | None  # the evaluate run's run.json when resuming
+    plan: RunPlan | None  # the evaluate run's recorded plan (run.json) when resuming
+
+    @property
+    def manifest(self) -> Mapping[str, Any] | None:
+        """The recorded run.json when resuming, None for a new evaluation."""
+        return self.plan.manifest if self.plan is not None else None
 
     @property
     def experiment(self) -> dict[str, Any]:
@@ -201,17 +205,17 @@ def _storage_root(results: str) -> str:
 
 
 def _study_source(
-    info: Any, config: dict[str, Any], population: str | None
+    info: Any, plan: RunPlan, population: str | None
 ) -> tuple[str | None, dict[str, Any]]:
     """A study's population to evaluate and its own experiment config (one line errors);
-    (None, config) for a single-population run."""
-    names = [str(p.get("name")) for p in config.get("populations") or [] if isinstance(p, dict)]
+    (None, the run's config) for a single-population run."""
+    names = [p.name for p in plan.study_populations]
     if not names:
         if population is not None and population != info.name:
             raise ConfigError(
                 f"config error: --population: {info.uri} is one population, {info.name!r}"
             )
-        return None, config
+        return None, plan.config
     if population is None:
         raise ConfigError(
             f"config error: --population: {info.uri} is a study of {len(names)} populations"
@@ -223,7 +227,7 @@ def _study_source(
             f" ({', '.join(names)})"
         )
     try:
-        own = from_dict(dict(config)).population_configs()[population]
+        own = plan.population_config(population)
     except ConfigError as e:
         raise ConfigError(f"config error: RESULTS: the source run's config: {e}") from None
     return population, to_dict(own)
@@ -247,10 +251,9 @@ def _source(
             " dir (<storage>/<name>/results)"
         )
     info = runs[0]
-    config = info.manifest.get("config")
-    if not isinstance(config, dict):
+    if info.plan is None or not isinstance(info.plan.manifest.get("config"), dict):
         raise ConfigError(f"config error: RESULTS: {info.uri} has no run manifest (run.json)")
-    population, config = _study_source(info, config, population)
+    population, config = _study_source(info, info.plan, population)
     res = Results.open(info.uri, population=population)
     try:
         trials = res.trials()
@@ -416,7 +419,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
     if damaged:  # --allow-damaged: what the plan could not consider, for its console lines
         source["skipped_trials"] = skipped
         source["damaged_files"] = len(damaged)
-    return Evaluation(cfg=cfg, spec=spec, source=source, manifest=None)
+    return Evaluation(cfg=cfg, spec=spec, source=source, plan=None)
 
 
 def _controls(controls: Mapping[str, Any], args: argparse.Namespace) -> dict[str, Any]:
@@ -466,12 +469,12 @@ _PLAN_OPTIONS = (
 )  # fmt: skip
 
 
-def plan_resume(args: argparse.Namespace, manifest: Mapping[str, Any]) -> Evaluation:
-    """The recorded evaluation of `manifest` (run.json of the evaluate run)."""
+def plan_resume(args: argparse.Namespace, plan: RunPlan) -> Evaluation:
+    """The recorded evaluation of `plan` (the evaluate run's run.json)."""
     from amr_ray.analysis.evaluation import EvaluationSpec
 
     # a record without agent.precision ran at float64 and continues so (recorded_config)
-    config = recorded_config(dict(manifest.get("config") or {}))
+    config = dict(plan.config)
     record = config.pop(EVALUATE_KEY, None)
     if not isinstance(record, dict) or "spec" not in record:
         raise ConfigError("config error: --resume: this run is not an evaluate run")
@@ -506,29 +509,20 @@ def plan_resume(args: argparse.Namespace, manifest: Mapping[str, Any]) -> Evalua
     cfg = from_dict(apply_overrides(config, allowed))
     if args.storage:
         cfg = cfg.model_copy(update={"storage": _absolute(args.storage)})
-    return Evaluation(
-        cfg=cfg, spec=spec, source=dict(record.get("source") or {}), manifest=dict(manifest)
-    )
+    return Evaluation(cfg=cfg, spec=spec, source=dict(record.get("source") or {}), plan=plan)
 
 
 _RESUME_FREE = ("ray", "faults")
 
 
-def _read_manifest(results: str) -> dict[str, Any] | None:
-    import json
-
-    from amr_ray.results.store import Store
-
-    data = Store.open(results).read_bytes(RUN_MANIFEST)
-    if data is None:
-        return None
+def _read_plan(results: str) -> RunPlan | None:
+    """The evaluate run's recorded plan; ConfigError (one line) for a damaged run.json."""
     try:
-        manifest = json.loads(data)
-    except ValueError:
-        manifest = None
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("run_id"), str):
-        raise ConfigError(f"results error: {results}/{RUN_MANIFEST}: damaged run manifest")
-    return manifest
+        return RunPlan.read(results)
+    except ManifestError:
+        raise ConfigError(
+            f"results error: {results}/{RUN_MANIFEST}: damaged run manifest"
+        ) from None
 
 
 def resolve(args: argparse.Namespace) -> Evaluation:
@@ -548,10 +542,10 @@ def resolve(args: argparse.Namespace) -> Evaluation:
         if name is None or storage is None:
             raise ConfigError("config error: --resume: pass --name and --storage of the run")
         results = results_uri(_absolute(storage), name)
-        manifest = _read_manifest(results)
-        if manifest is None:
+        plan = _read_plan(results)
+        if plan is None:
             raise ConfigError(f"config error: --resume: no evaluate run {name!r} at {results}")
-        ev = plan_resume(args, manifest)
+        ev = plan_resume(args, plan)
         return ev if ev.cfg.storage == _absolute(storage) else _with_storage(ev, storage)
     ev = plan_new(args)
     results = results_uri(ev.cfg.storage, ev.cfg.name)
@@ -566,7 +560,7 @@ def resolve(args: argparse.Namespace) -> Evaluation:
 
 def _with_storage(ev: Evaluation, storage: str) -> Evaluation:
     cfg = ev.cfg.model_copy(update={"storage": _absolute(storage)})
-    return Evaluation(cfg=cfg, spec=ev.spec, source=ev.source, manifest=ev.manifest)
+    return Evaluation(cfg=cfg, spec=ev.spec, source=ev.source, plan=ev.plan)
 
 
 def describe(ev: Evaluation) -> Sequence[str]:
@@ -625,8 +619,8 @@ def _write_manifest(ev: Evaluation) -> str:
 
     from amr_ray.results.writer import write_manifest
 
-    if ev.manifest is not None:
-        return str(ev.manifest["run_id"])
+    if ev.plan is not None:
+        return str(ev.plan.run_id)
     run_id = uuid.uuid4().hex[:12]
     write_manifest(results_uri(ev.cfg.storage, ev.cfg.name), run_id, ev.manifest_config)
     return run_id
@@ -669,7 +663,7 @@ def _run_leased(args: argparse.Namespace, t0: float) -> int:
 
     try:
         ev = resolve(args)  # again: what the store says now that no other driver writes it
-        recorded = svc.stored_state(ev.cfg, ev.manifest)
+        recorded = svc.stored_state(ev.cfg, ev.plan)
     except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
         return svc.refuse(e)
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import os
 import signal
@@ -40,11 +39,11 @@ from amr_ray.config import (
     ExperimentConfig,
     from_dict,
     load_run_config,
-    recorded_config,
     resume_config,
     to_dict,
 )
 from amr_ray.results import integrity
+from amr_ray.results.plan import ManifestError, RunPlan
 from amr_ray.results.schema import RUN_MANIFEST, TRIALS, results_uri
 from amr_ray.service import preflight
 from amr_ray.service.checkpoints import checkpoints_uri
@@ -179,8 +178,8 @@ def config_changes(old: Mapping[str, Any], new: ExperimentConfig) -> list[str]:
 def resumed(cfg: ExperimentConfig) -> ExperimentConfig:
     """`cfg` for a resume: with what the run ran with where its record predates a field
     (`config.resume_config`: a run.json without agent.precision continues at float64)."""
-    raw = read_manifest(cfg, upgrade=False)
-    out = resume_config(cfg, (raw or {}).get("config"))
+    plan = read_plan(cfg)
+    out = resume_config(cfg, plan.manifest.get("config") if plan is not None else None)
     if out is not cfg:
         print(
             "amr-ray: the run was recorded before agent.precision existed; it continues at "
@@ -190,52 +189,44 @@ def resumed(cfg: ExperimentConfig) -> ExperimentConfig:
     return out
 
 
-def read_manifest(cfg: ExperimentConfig, upgrade: bool = True) -> dict[str, Any] | None:
-    """run.json of the run, None if there is none; its config as `recorded_config` reads it
-    (what an older run ran with where it lacks a field), unless not `upgrade`."""
+def read_plan(cfg: ExperimentConfig) -> RunPlan | None:
+    """The run's plan (its run.json), None if there is none; ConfigError (one line) for a
+    damaged one."""
     from amr_ray.results.store import Store
 
     store = Store.open(results_path(cfg))
-    data = store.read_bytes(RUN_MANIFEST)
-    if data is None:
-        return None
     try:
-        manifest = json.loads(data)
-        if not isinstance(manifest, dict) or not isinstance(manifest.get("run_id"), str):
-            raise ValueError("no run_id")
-    except ValueError:
+        return RunPlan.read(store)
+    except ManifestError:
         raise ConfigError(
             f"results error: {store.path(RUN_MANIFEST)}: damaged run manifest"
         ) from None
-    if upgrade and "config" in manifest:
-        manifest["config"] = recorded_config(manifest["config"])
-    return manifest
 
 
-def check_store(cfg: ExperimentConfig, resume: bool) -> dict[str, Any] | None:
-    """What the store says about this run, before anything starts: the manifest of the run
-    to resume (None for a new run). Refuses (ConfigError, one line) a new run over a store
+def check_store(cfg: ExperimentConfig, resume: bool) -> RunPlan | None:
+    """What the store says about this run, before anything starts: the plan of the run to
+    resume (None for a new run). Refuses (ConfigError, one line) a new run over a store
     holding results, a --resume of nothing, and a --resume with a changed config."""
     from amr_ray.results.store import Store
 
-    manifest = read_manifest(cfg)
+    plan = read_plan(cfg)
     path = results_path(cfg)
     if not resume:
-        if manifest is not None or Store.open(path).list_files(TRIALS, ".parquet"):
+        if plan is not None or Store.open(path).list_files(TRIALS, ".parquet"):
             raise ConfigError(
                 f"config error: name: {path} holds the results of experiment {cfg.name!r}; "
                 "pass --resume to continue it or choose another --name"
             )
         return None
-    if manifest is None:
+    if plan is None:
         raise ConfigError(f"config error: --resume: no experiment {cfg.name!r} at {path}")
-    changed = config_changes(manifest.get("config") or {}, cfg)
+    changed = config_changes(plan.config, cfg)
     if changed:
         raise ConfigError(
             f"config error: --resume: the config differs from the run's in {', '.join(changed)}"
             " (only ga.generations may grow)"
         )
-    return manifest
+    return plan
 
 
 def recorded_fitness(cfg: ExperimentConfig, scan: Any = None) -> dict[str, float]:
@@ -262,23 +253,19 @@ def _drop_stale_checkpoints(cfg: ExperimentConfig, done: Mapping[str, float]) ->
             ckpts.delete(key)
 
 
-def _write_manifest(cfg: ExperimentConfig, manifest: Mapping[str, Any] | None) -> str:
-    """run.json for a new run; on a resume with more generations, the new size. Run id."""
+def _write_manifest(cfg: ExperimentConfig, plan: RunPlan | None) -> str:
+    """run.json for a new run (its plan, from the validated config); on a resume with more
+    generations, the plan grown to the new size. Run id."""
     from amr_ray.results.store import Store
-    from amr_ray.results.writer import _json_bytes, write_manifest
+    from amr_ray.results.writer import write_manifest
 
-    if manifest is None:
+    if plan is None:
         run_id = uuid.uuid4().hex[:12]
         write_manifest(results_path(cfg), run_id, to_dict(cfg))
         return run_id
-    if manifest.get("generations") != cfg.ga.generations:
-        grown = {
-            **manifest,
-            "generations": cfg.ga.generations,
-            "config": {**(manifest.get("config") or {}), "ga": to_dict(cfg)["ga"]},
-        }
-        Store.open(results_path(cfg)).overwrite(RUN_MANIFEST, _json_bytes(grown))
-    return str(manifest["run_id"])
+    if plan.manifest.get("generations") != cfg.ga.generations:
+        plan.grown(cfg).overwrite(Store.open(results_path(cfg)))
+    return str(plan.run_id)
 
 
 def build_tuner(
@@ -424,12 +411,12 @@ def refuse(e: Exception) -> int:
     return 2
 
 
-def stored_state(cfg: ExperimentConfig, manifest: Mapping[str, Any] | None) -> dict[str, float]:
+def stored_state(cfg: ExperimentConfig, plan: RunPlan | None) -> dict[str, float]:
     """The recorded fitness of a run to continue (none for a new run), once damaged or
     foreign trial files are set aside. Raises ValueError for a damaged trial file."""
     path = results_path(cfg)
     integrity.withdraw(path)  # no scan of an earlier run in this process is taken
-    if manifest is None:
+    if plan is None:
         return {}
     # one scan of the store serves the integrity check, the recorded fitness and, through
     # the hand-over, the writer's and the console's counts (read once: issue 17)
@@ -544,11 +531,11 @@ def _run_leased(args: argparse.Namespace, cfg: ExperimentConfig, t0: float) -> i
     """`run` once this driver holds the lease: the store's verdict, then the run."""
     try:
         if getattr(args, "start_or_resume", False):
-            args.resume = read_manifest(cfg) is not None
+            args.resume = read_plan(cfg) is not None
         if args.resume:
             cfg = resumed(cfg)
-        manifest = check_store(cfg, args.resume)
-        recorded = stored_state(cfg, manifest)
+        plan = check_store(cfg, args.resume)
+        recorded = stored_state(cfg, plan)
     except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
         return refuse(e)
 
@@ -556,19 +543,19 @@ def _run_leased(args: argparse.Namespace, cfg: ExperimentConfig, t0: float) -> i
 
     def announce(where: str) -> list[str]:
         if cfg.is_study:
-            lines = _study_lines(cfg, manifest is not None, where, len(recorded))
+            lines = _study_lines(cfg, plan is not None, where, len(recorded))
             return lines + heldout.describe(cfg)
         total = cfg.ga.generations * cfg.trials_per_generation
         return [
-            f"amr-ray: {'resuming' if manifest else 'starting'} {cfg.name!r} on {cfg.env}: "
+            f"amr-ray: {'resuming' if plan else 'starting'} {cfg.name!r} on {cfg.env}: "
             f"{cfg.ga.generations} generations x ({cfg.ga.population} AMR + "
             f"{cfg.ga.baseline_per_generation} baseline) = {total} trials of "
             f"{cfg.agent.episodes} episodes, on {where}"
-            + (f"; {len(recorded)} already in the store" if manifest else ""),
+            + (f"; {len(recorded)} already in the store" if plan else ""),
             *heldout.describe(cfg),
         ]
 
-    if cfg.heldout is not None and manifest is not None and _ga_finished(cfg, recorded):
+    if cfg.heldout is not None and plan is not None and _ga_finished(cfg, recorded):
         # the store holds the whole GA: straight to the held-out stage (no Ray for nothing)
         print(
             f"amr-ray: the GA of {cfg.name!r} is complete in the store ({len(recorded)} trials)",
@@ -581,7 +568,7 @@ def _run_leased(args: argparse.Namespace, cfg: ExperimentConfig, t0: float) -> i
             local=args.local,
             t0=t0,
             recorded=recorded,
-            write_manifest=lambda: _write_manifest(cfg, manifest),
+            write_manifest=lambda: _write_manifest(cfg, plan),
             announce=announce,
         )
     if code != 0 or cfg.heldout is None:

@@ -43,7 +43,7 @@ def stored_trials(results: str | None) -> list[Any]:
 
     scan = integrity.take(results, "progress") or integrity.StoreScan.read(results, [TRIALS])
     # Results: a row names its population (else the run's), a key read twice counts once
-    rows = _with_population(scan.trials, _run_name(scan.store, scan.manifest))
+    rows = _with_population(scan.trials, _run_name(scan.store, scan.plan))
     df = rows.drop_columns(["filename"]).to_pandas().drop_duplicates("trial_id", keep="first")
     df = df.sort_values(
         ["generation", "arm", "member", "population", "trial_id"], kind="stable", na_position="last"

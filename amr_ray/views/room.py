@@ -11,24 +11,22 @@ from __future__ import annotations
 from typing import Any
 
 from amr_ray.analysis.room import RoomCheck, room_check
-from amr_ray.config import ExperimentConfig, from_dict
+from amr_ray.config import ExperimentConfig
 from amr_ray.results.query import Results
 
 
 def effective_config(res: Results) -> ExperimentConfig | None:
-    """The config the run's (or the population's) trials ran with, from run.json; None for a
-    store without a readable one."""
-    cfg = (res.info.manifest or {}).get("config")
-    if not isinstance(cfg, dict):
+    """The config the run's (or the population's) trials ran with, from its plan
+    (`RunPlan.population_config`); None for a store without a readable one."""
+    plan = res.info.plan
+    if plan is None or not isinstance(plan.manifest.get("config"), dict):
         return None
-    known = {k: v for k, v in cfg.items() if k in ExperimentConfig.model_fields}
     try:
-        exp = from_dict(known)
+        return plan.population_config(res.info.population_name)
     except ValueError:  # a manifest of an older schema, or an env not installed here
         return None
-    pops = exp.population_configs()
-    name = res.info.population_name or exp.name
-    return pops.get(name) or (exp if not exp.is_study else None)
+    except KeyError:  # a population the study does not list
+        return None
 
 
 def run_room_check(res: Results) -> RoomCheck | None:
