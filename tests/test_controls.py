@@ -347,7 +347,8 @@ def test_freeze_arms_in_the_plan_and_the_store() -> None:
     from amr_ray.evolution.genetics import Arm
     from amr_ray.learner.amr import N_FEATURES
     from amr_ray.learner.features import FEATURE_NAMES
-    from amr_ray.results.schema import ARMS, parse_member_key
+    from amr_ray.results.member_id import parse_member_key
+    from amr_ray.results.schema import ARMS
     from tests.test_evaluation_plan import source_trials
 
     assert len(FEATURE_NAMES) == N_FEATURES  # the names are amr.py's features, in order

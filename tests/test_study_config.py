@@ -8,11 +8,10 @@ import pytest
 
 from amr_ray.config import ConfigError, load_config
 from amr_ray.evolution.genetics import member_key, study_key
+from amr_ray.results.member_id import parse_member_key, split_population
 from amr_ray.results.query import Results
 from amr_ray.results.schema import (
     is_hidden,
-    parse_member_key,
-    split_population,
     trial_file,
 )
 from amr_ray.results.writer import write_trial

@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from amr_ray.config import GAConfig
+from amr_ray.results.member_id import MemberId
 
 GENOME_SIZE = 25  # W1 (4x4, row = hidden unit), b1 (4), W2 (4), b2 (1)
 # genes per amr.kind: the network's weights, or (c, k) of r' = (1 + k) r + c
@@ -49,12 +50,13 @@ FloatArray = npt.NDArray[np.float64]
 
 
 def member_key(generation: int, arm: str, member: int) -> str:
-    return f"g{generation:03d}-{arm}-{member:02d}"
+    """A member's key within its population, `g003-amr-07` (results/member_id.py's form)."""
+    return MemberId(None, generation, arm, member).key
 
 
 def study_key(population: str, key: str) -> str:
     """A member key in a study: prefixed by its population, `reacher-s1.g003-amr-07`."""
-    return f"{population}.{key}"
+    return MemberId.parse(key).in_population(population).key
 
 
 @dataclass(frozen=True)

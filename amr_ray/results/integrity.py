@@ -36,6 +36,7 @@ import pyarrow.compute as pc
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
+from amr_ray.results.member_id import GENERATION_SQL_RE, population_of
 from amr_ray.results.plan import ManifestError, RunPlan, parse_manifest
 from amr_ray.results.schema import (
     AGENTS,
@@ -48,7 +49,6 @@ from amr_ray.results.schema import (
     generation_of,
     is_hidden,
     population_of_marker,
-    split_population,
     trial_file,
 )
 from amr_ray.results.store import Store
@@ -58,7 +58,6 @@ QUARANTINE = "_damaged"
 KEY_COLUMNS = ("trial_id", "member", "arm", "status", "episode")
 ROWS_PER_FILE = {TRIALS: 1, AGENTS: 1}
 _PATH_RE = re.compile(r"^(?P<table>[^/]+)/generation=(?P<gen>\d+)/(?P<key>[^/]+)\.parquet$")
-_KEY_GEN_RE = r"(?:^|\.)g(\d{3,})-[a-z]+-\d{2,}$"
 
 
 @dataclass(frozen=True)
@@ -145,7 +144,7 @@ def check_rows(
     con = duckdb.connect()
     try:
         con.register("rows_checked", rows.select(["filename", "trial_id", "run_id"]))
-        got = con.execute(_ROWS_SQL, {"key_re": _KEY_GEN_RE, "run_id": run_id}).fetchall()
+        got = con.execute(_ROWS_SQL, {"key_re": GENERATION_SQL_RE, "run_id": run_id}).fetchall()
     finally:
         con.close()
     want_rows = ROWS_PER_FILE.get(table)
@@ -195,13 +194,6 @@ def complete_generations(store: Store) -> set[tuple[str | None, int]]:
     return out
 
 
-def _population(key: str) -> str | None:
-    try:
-        return split_population(key)[0]
-    except ValueError:
-        return None
-
-
 def incomplete_trials(
     listed: dict[str, list[str]], damaged: dict[str, str], complete: set[tuple[str | None, int]]
 ) -> list[Damaged]:
@@ -243,7 +235,7 @@ def incomplete_trials(
         for key, (gen, _) in usable[t].items():
             orphans.setdefault(key, gen)
     for key, gen in sorted(orphans.items()):
-        if key not in committed and (_population(key), gen) in complete:
+        if key not in committed and (population_of(key), gen) in complete:
             out.append(
                 Damaged(
                     trial_file(gen, key),

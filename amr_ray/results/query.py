@@ -51,6 +51,7 @@ from amr_ray.results.catalogue import (
 )
 from amr_ray.results.integrity import read_checked
 from amr_ray.results.loading import FileCache
+from amr_ray.results.member_id import population_of
 from amr_ray.results.schema import (
     AGENTS,
     AGENTS_SCHEMA,
@@ -66,7 +67,6 @@ from amr_ray.results.schema import (
     gene_names,
     generation_of,
     population_of_marker,
-    split_population,
 )
 from amr_ray.results.store import Store
 
@@ -624,13 +624,6 @@ class Results:
 # -- studies: several populations in one store -----------------------------------------------
 
 
-def _key_population(key: Any) -> str | None:
-    try:
-        return split_population(str(key))[0]
-    except ValueError:
-        return None
-
-
 def _with_population(table: pa.Table, default: str) -> pa.Table:
     """Every trial row names its population: the `population` column where written, else the
     key's prefix (`reacher-s1.g003-amr-07`), else the run's name (a single population)."""
@@ -642,7 +635,7 @@ def _with_population(table: pa.Table, default: str) -> pa.Table:
     )
     pops = pa.array(
         [
-            p if p is not None else (_key_population(k) or default)
+            p if p is not None else (population_of(k) or default)
             for p, k in zip(have, ids, strict=True)
         ],
         pa.string(),

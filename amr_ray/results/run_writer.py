@@ -10,7 +10,8 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from amr_ray.results.schema import STATUS, generation_marker, split_population
+from amr_ray.results.member_id import split_population
+from amr_ray.results.schema import STATUS, generation_marker
 from amr_ray.results.store import StorageFull, Store
 from amr_ray.results.writer import (
     _as_store,

@@ -195,30 +195,8 @@ EPISODE_RECORD_FIELDS: Final = (
     "wall_s",
 )
 
-_KEY_RE: Final = re.compile(rf"^g(\d{{3,}})-({'|'.join(ARMS)})-(\d{{2,}})$")
 _GEN_RE: Final = re.compile(r"(?:^|/)generation=(\d+)(?:/|\.json$|$)")
-
-
-def parse_member_key(key: str) -> tuple[int, str, int]:
-    """(generation, arm, member) of `g003-amr-07`, also of a study's `reacher-s1.g003-amr-07`."""
-    m = _KEY_RE.match(split_population(key)[1])
-    if m is None:
-        raise ValueError(f"not a member key: {key!r}")
-    return int(m.group(1)), m.group(2), int(m.group(3))
-
-
-# In a study, a key is `<population>.<member key>` (population names have no '.').
-_POPULATION_RE: Final = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
-
-
-def split_population(key: str) -> tuple[str | None, str]:
-    """`reacher-s1.g003-amr-07` -> ('reacher-s1', 'g003-amr-07'); no prefix -> (None, key)."""
-    population, sep, rest = key.rpartition(".")
-    if not sep:
-        return None, key
-    if not _POPULATION_RE.match(population):
-        raise ValueError(f"not a member key: {key!r}")
-    return population, rest
+# A member's key (`g003-amr-07`, `reacher-s1.g003-amr-07`) is results/member_id.py's.
 
 
 def gene_names(size: int = 25) -> list[str]:

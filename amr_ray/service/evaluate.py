@@ -273,16 +273,13 @@ def _damaged_of(damaged: Mapping[str, str], population: str | None) -> list[Any]
     """The damaged files (integrity.Damaged) that concern `population` of a study (another
     population's trials are not candidates), or all of them."""
     from amr_ray.results.integrity import Damaged, file_key
-    from amr_ray.results.schema import split_population
+    from amr_ray.results.member_id import population_of
 
     out = []
     for path, why in sorted(damaged.items()):
         parsed = file_key(path)
         if population is not None and parsed is not None:
-            try:
-                pop = split_population(parsed[2])[0]
-            except ValueError:
-                pop = None
+            pop = population_of(parsed[2])
             if pop is not None and pop != population:
                 continue
         out.append(Damaged(path, why))
