@@ -40,6 +40,16 @@ class RunInfo:
         return self.plan.upgraded_manifest if self.plan is not None else {}
 
     @property
+    def config(self) -> dict[str, Any]:
+        """The recorded config as the plan reads it ({} without a readable run.json)."""
+        return self.plan.config if self.plan is not None else {}
+
+    @property
+    def evaluation(self) -> dict[str, Any] | None:
+        """An evaluate run's record {source, spec} (`RunPlan.evaluation`); None otherwise."""
+        return self.plan.evaluation if self.plan is not None else None
+
+    @property
     def is_study(self) -> bool:
         return self.plan is not None and self.plan.is_study
 

@@ -96,9 +96,9 @@ def final_diagnostics(res: Results) -> pd.DataFrame:
 
 
 def source_of(info: RunInfo) -> dict[str, Any] | None:
-    """The `source` block of an evaluate run's manifest (name, run_id, results), or None."""
-    evaluate = (info.manifest.get("config") or {}).get("evaluate")
-    return (evaluate.get("source") or {}) if isinstance(evaluate, dict) else None
+    """The `source` block of an evaluate run's plan (name, run_id, results), or None."""
+    evaluate = info.evaluation
+    return (evaluate.get("source") or {}) if evaluate is not None else None
 
 
 def heldout_runs_of(runs: Sequence[RunInfo], run_id: str | None) -> list[RunInfo]:

@@ -49,7 +49,7 @@ def evaluation_data(res: Results) -> dict[str, Any]:
         comps = compare.heldout_comparisons(trials, n_resamples=4_999)
     else:
         comps = compare.in_run_comparisons(trials, n_resamples=4_999)
-    evaluate = (res.info.manifest.get("config") or {}).get("evaluate") or {}
+    evaluate = res.info.evaluation or {}
     # the headline: the learning score over all generations, the in-run table's own row
     pooled = compare.by_labels(comps, measure="score", scope="all generations")
     return {

@@ -57,7 +57,7 @@ def _evaluate_run(results: str) -> tuple[PooledRun, pd.DataFrame]:
         trials = res.trials()
     finally:
         res.close()
-    evaluate = (info.manifest.get("config") or {}).get("evaluate") or {}
+    evaluate = info.evaluation or {}
     source = evaluate.get("source") or {}
     src = source.get("run_id") or (evaluate.get("spec") or {}).get("source_run_id")
     if not evaluate or not src:

@@ -134,9 +134,9 @@ def statistics_sections(
     out: dict[str, Any] = {"measures": measures, "in_run": None, "heldout": None}
     out["heldout_runs"] = []
     if compare.is_heldout(trials, manifest):
-        evaluate = (manifest.get("config") or {}).get("evaluate") or {}
+        evaluate = res.info.evaluation or {}
         comps = compare.heldout_comparisons(trials, seed=seed, n_resamples=n_resamples)
-        fitness = ((manifest.get("config") or {}).get("ga") or {}).get("fitness") or "score"
+        fitness = (res.info.config.get("ga") or {}).get("fitness") or "score"
         out["heldout"] = {
             "source": evaluate.get("source") or {},
             "spec": evaluate.get("spec") or {},
@@ -785,13 +785,13 @@ def replicate_reports(runs: Sequence[RunInfo], *, seed: int = 0) -> list[dict[st
 
     out = []
     for info in runs:
-        config = info.manifest.get("config") or {}
-        if config.get("evaluate") or not (config.get("populations") or config.get("heldout")):
+        config = info.config
+        if info.evaluation or not (info.is_study or config.get("heldout")):
             continue
         evals = evaluations_of(info, runs)
         if not evals:
             continue
-        names = [str(p["name"]) for p in config.get("populations") or []] or [info.name]
+        names = info.plan.population_names() if info.is_study and info.plan else [info.name]
         found = {n: (evals[n].uri if n in evals else None) for n in names}
         out.append(replicate_report(info.uri, found, seed=seed))
     return out
