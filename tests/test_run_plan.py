@@ -132,3 +132,21 @@ def test_a_grown_plan_keeps_the_record_and_takes_the_new_ga(tmp_path):
     assert grown.generations == 5 and grown.config["ga"]["generations"] == 5
     assert grown.run_id == "r1" and grown.manifest["created_at"] == plan.manifest["created_at"]
     assert plan.generations == 2  # a new plan, the old one unchanged
+
+
+def test_a_population_view_of_a_study_reads_its_sizes_from_the_plan():
+    from amr_ray.results.query import Results
+
+    res = Results.open(str(STUDY))
+    try:
+        assert res.is_study and res.population_names()[:2] == ["text", "t2000-linear"]
+        view = res.for_population("tutorial")
+        info = view.info
+        pop = res.info.plan.population("tutorial")
+        assert (info.env_id, info.generations, info.trials_per_generation) == (
+            pop.env, pop.generations, pop.trials_per_generation
+        )  # fmt: skip
+        assert info.population_name == "tutorial" and info.plan == res.info.plan
+        view.close()
+    finally:
+        res.close()
