@@ -22,7 +22,6 @@ file.
 from __future__ import annotations
 
 import contextlib
-import json
 import re
 import threading
 import uuid
@@ -37,6 +36,8 @@ import pyarrow.compute as pc
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
+from amr_ray.results.member_id import GENERATION_SQL_RE, population_of
+from amr_ray.results.plan import ManifestError, RunPlan, parse_manifest
 from amr_ray.results.schema import (
     AGENTS,
     EPISODES,
@@ -48,7 +49,6 @@ from amr_ray.results.schema import (
     generation_of,
     is_hidden,
     population_of_marker,
-    split_population,
     trial_file,
 )
 from amr_ray.results.store import Store
@@ -58,7 +58,6 @@ QUARANTINE = "_damaged"
 KEY_COLUMNS = ("trial_id", "member", "arm", "status", "episode")
 ROWS_PER_FILE = {TRIALS: 1, AGENTS: 1}
 _PATH_RE = re.compile(r"^(?P<table>[^/]+)/generation=(?P<gen>\d+)/(?P<key>[^/]+)\.parquet$")
-_KEY_GEN_RE = r"(?:^|\.)g(\d{3,})-[a-z]+-\d{2,}$"
 
 
 @dataclass(frozen=True)
@@ -145,7 +144,7 @@ def check_rows(
     con = duckdb.connect()
     try:
         con.register("rows_checked", rows.select(["filename", "trial_id", "run_id"]))
-        got = con.execute(_ROWS_SQL, {"key_re": _KEY_GEN_RE, "run_id": run_id}).fetchall()
+        got = con.execute(_ROWS_SQL, {"key_re": GENERATION_SQL_RE, "run_id": run_id}).fetchall()
     finally:
         con.close()
     want_rows = ROWS_PER_FILE.get(table)
@@ -165,19 +164,8 @@ def check_rows(
 
 def run_id_of(store: Store) -> tuple[str | None, Damaged | None]:
     """The run's id from run.json, and a Damaged entry if run.json is there but unreadable."""
-    import json
-
-    data = store.read_bytes(RUN_MANIFEST)
-    if data is None:
-        return None, None
-    try:
-        obj = json.loads(data)
-    except ValueError as e:
-        return None, Damaged(RUN_MANIFEST, f"not valid JSON ({_first_line(e)})")
-    if not isinstance(obj, dict):
-        return None, Damaged(RUN_MANIFEST, "not a JSON object")
-    rid = obj.get("run_id")
-    return (str(rid) if rid is not None else None), None
+    _, run_id, bad = _manifest(store, True)
+    return run_id, bad
 
 
 def table_files(store: Store, table: str) -> list[str]:
@@ -204,13 +192,6 @@ def complete_generations(store: Store) -> set[tuple[str | None, int]]:
         if g is not None:
             out.add((population_of_marker(p), g))
     return out
-
-
-def _population(key: str) -> str | None:
-    try:
-        return split_population(key)[0]
-    except ValueError:
-        return None
 
 
 def incomplete_trials(
@@ -254,7 +235,7 @@ def incomplete_trials(
         for key, (gen, _) in usable[t].items():
             orphans.setdefault(key, gen)
     for key, gen in sorted(orphans.items()):
-        if key not in committed and (_population(key), gen) in complete:
+        if key not in committed and (population_of(key), gen) in complete:
             out.append(
                 Damaged(
                     trial_file(gen, key),
@@ -456,6 +437,11 @@ class StoreScan:
     trials: pa.Table  # usable trials/ rows, conformed, with a `filename` column (relative)
     tables: tuple[str, ...] = field(default=tuple(sorted(SCHEMAS)))
 
+    @property
+    def plan(self) -> RunPlan | None:
+        """The run's plan from the scan's run.json (None when missing or damaged)."""
+        return RunPlan.from_manifest(self.manifest) if self.manifest else None
+
     @classmethod
     def read(cls, uri: str | Store, tables: Iterable[str] = tuple(SCHEMAS)) -> StoreScan:
         """Scan `tables` (default all; trials/ alone is what the counts need)."""
@@ -536,16 +522,15 @@ def _list(store: Store) -> dict[str, pafs.FileInfo]:
 
 
 def _manifest(store: Store, present: bool) -> tuple[dict[str, Any], str | None, Damaged | None]:
-    """run.json as `integrity.run_id_of` reads it (not read when the listing lacks it)."""
+    """run.json (parsed by results/plan.py), its run id and a Damaged entry if it is there
+    but unreadable (not read when the listing lacks it)."""
     data = store.read_bytes(RUN_MANIFEST) if present else None
     if data is None:
         return {}, None, None
     try:
-        obj = json.loads(data)
-    except ValueError as e:
-        return {}, None, Damaged(RUN_MANIFEST, f"not valid JSON ({_first_line(e)})")
-    if not isinstance(obj, dict):
-        return {}, None, Damaged(RUN_MANIFEST, "not a JSON object")
+        obj = parse_manifest(data)
+    except ManifestError as e:
+        return {}, None, Damaged(RUN_MANIFEST, e.reason)
     rid = obj.get("run_id")
     return obj, (str(rid) if rid is not None else None), None
 

@@ -45,13 +45,13 @@ from amr_ray.results.catalogue import (
     _population_info,
     _read_json,
     _run_info,
-    _study_populations,
     fingerprint,
     list_runs,
     store_exists,
 )
 from amr_ray.results.integrity import read_checked
 from amr_ray.results.loading import FileCache
+from amr_ray.results.member_id import population_of
 from amr_ray.results.schema import (
     AGENTS,
     AGENTS_SCHEMA,
@@ -67,7 +67,6 @@ from amr_ray.results.schema import (
     gene_names,
     generation_of,
     population_of_marker,
-    split_population,
 )
 from amr_ray.results.store import Store
 
@@ -273,13 +272,14 @@ class Results:
     @property
     def is_study(self) -> bool:
         """A study: the run's config lists `populations` (or its rows name several)."""
-        return bool(_study_populations(self.info.manifest)) or len(self.population_names()) > 1
+        return self.info.is_study or len(self.population_names()) > 1
 
     def population_names(self) -> list[str]:
         """The populations, in the config's order, then any others found in the rows."""
         if self.info.population_name is not None:
             return [self.info.population_name]
-        listed = [str(p.get("name")) for p in _study_populations(self.info.manifest)]
+        plan = self.info.plan
+        listed = [p.name for p in plan.study_populations] if plan is not None else []
         seen = self._trials.column("population").unique().to_pylist()
         return listed + sorted(str(p) for p in seen if p is not None and p not in listed)
 
@@ -300,7 +300,7 @@ class Results:
     def _restrict(self, name: str, marker_files: Sequence[str]) -> None:
 
         self._trials = self._trials.filter(pc.equal(self._trials.column("population"), name))
-        if _study_populations(self.info.manifest):
+        if self.info.is_study:
             self._markers = sorted(
                 g
                 for g in (generation_of(p) for p in marker_files if population_of_marker(p) == name)
@@ -624,13 +624,6 @@ class Results:
 # -- studies: several populations in one store -----------------------------------------------
 
 
-def _key_population(key: Any) -> str | None:
-    try:
-        return split_population(str(key))[0]
-    except ValueError:
-        return None
-
-
 def _with_population(table: pa.Table, default: str) -> pa.Table:
     """Every trial row names its population: the `population` column where written, else the
     key's prefix (`reacher-s1.g003-amr-07`), else the run's name (a single population)."""
@@ -642,7 +635,7 @@ def _with_population(table: pa.Table, default: str) -> pa.Table:
     )
     pops = pa.array(
         [
-            p if p is not None else (_key_population(k) or default)
+            p if p is not None else (population_of(k) or default)
             for p, k in zip(have, ids, strict=True)
         ],
         pa.string(),
