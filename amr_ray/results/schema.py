@@ -217,6 +217,13 @@ def results_uri(storage: str, name: str) -> str:
     return f"{base.rstrip('/')}/{name}/results{sep}{query}"
 
 
+def eval_run_name(source: str, population: str | None) -> str:
+    """The default name of an `amr-ray evaluate` run of run `source` (of one `population`
+    of a study): `<source>-eval`, `<source>-<population>-eval`. Evaluate names its store so,
+    a run's held-out stage finds it so, and the views prefer it among several."""
+    return f"{source}-eval" if population is None else f"{source}-{population}-eval"
+
+
 def table_dir(table: str) -> str:
     if table not in SCHEMAS:
         raise ValueError(f"unknown table {table!r}")

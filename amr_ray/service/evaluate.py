@@ -53,7 +53,7 @@ from amr_ray.config import (
     to_dict,
 )
 from amr_ray.results.plan import EVALUATE_KEY, ManifestError, RunPlan
-from amr_ray.results.schema import RUN_MANIFEST, TRIALS, results_uri
+from amr_ray.results.schema import RUN_MANIFEST, TRIALS, eval_run_name, results_uri
 
 DEFAULT_TOP, DEFAULT_SEEDS = 3, 20
 _NEGATIVE_LIST = re.compile(r"^-\.?\d[\d.,eE+-]*$")
@@ -441,22 +441,18 @@ _CONTROL_OPTIONS = {
 
 
 def _default_name(source: str, population: str | None) -> str:
-    """`_eval_name`, refused in one line naming --name when it is longer than a name may be
-    (a source named near the limit): else the user would read of a name they never gave."""
+    """`schema.eval_run_name`, refused in one line naming --name when it is longer than a
+    name may be (a source named near the limit): else the user would read of a name they
+    never gave."""
     from amr_ray.config import MAX_NAME
 
-    name = _eval_name(source, population)
+    name = eval_run_name(source, population)
     if len(name) > MAX_NAME:
         raise ConfigError(
             f"config error: --name: the default name {name[:20]}...-eval has {len(name)}"
             f" characters, at most {MAX_NAME}; pass a shorter --name"
         )
     return name
-
-
-def _eval_name(source: str, population: str | None) -> str:
-    """The default name of an evaluate run: `<source>-eval`, `<source>-<population>-eval`."""
-    return f"{source}-eval" if population is None else f"{source}-{population}-eval"
 
 
 # options that define the plan: on --resume they must be absent or equal to the recorded ones
@@ -534,7 +530,7 @@ def resolve(args: argparse.Namespace) -> Evaluation:
 
             runs = list_runs(args.results)
             if len(runs) == 1:
-                name = name or _eval_name(runs[0].name, getattr(args, "population", None))
+                name = name or eval_run_name(runs[0].name, getattr(args, "population", None))
                 storage = storage or _storage_root(runs[0].uri)
         if name is None or storage is None:
             raise ConfigError("config error: --resume: pass --name and --storage of the run")

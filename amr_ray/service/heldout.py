@@ -26,14 +26,12 @@ import json
 from collections.abc import Mapping
 
 from amr_ray.config import ExperimentConfig
-from amr_ray.results.schema import results_uri
+from amr_ray.results.schema import eval_run_name, results_uri
 
 
 def eval_name(cfg: ExperimentConfig, population: str | None) -> str:
     """The evaluate run of a population: evaluate's default name (`--name` not given)."""
-    from amr_ray.service.evaluate import _eval_name
-
-    return _eval_name(cfg.name, population)
+    return eval_run_name(cfg.name, population)
 
 
 def stages(cfg: ExperimentConfig) -> list[tuple[str | None, ExperimentConfig]]:

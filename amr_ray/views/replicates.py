@@ -19,6 +19,7 @@ import numpy as np
 
 from amr_ray.results.aggregate import study_summary
 from amr_ray.results.query import Results, RunInfo, list_runs
+from amr_ray.results.schema import eval_run_name
 
 # the measures shown: the paper's learning score and the final noise-free return (issue 16
 # asks about both); others stay in each evaluate run's own table
@@ -37,7 +38,7 @@ def evaluations_of(source: RunInfo, runs: Sequence[RunInfo]) -> dict[str, RunInf
         found.setdefault(str(src.get("population") or source.name), []).append(r)
     out = {}
     for pop, cands in found.items():
-        default = f"{source.name}-{pop}-eval" if pop != source.name else f"{source.name}-eval"
+        default = eval_run_name(source.name, pop if pop != source.name else None)
         cands = sorted(cands, key=lambda r: (r.name != default, r.name))
         out[pop] = cands[0]
     return out
