@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 
 COMMANDS = {
-    "run": ("amr_ray.service.experiment", "run a GA experiment on Ray Tune"),
+    "run": ("amr_ray.service.run_command", "run a GA experiment on Ray Tune"),
     "evaluate": ("amr_ray.service.evaluate", "re-run a run's best genomes on fresh seeds"),
     "report": ("amr_ray.views.report", "compare AMR with the baseline; write figures"),
     "pool": ("amr_ray.views.pool", "pool held-out evaluations of one run (disjoint seeds)"),
