@@ -3,7 +3,8 @@
 learner/jit.py plugs a content-keyed cache into numba through numba's private cache classes
 and sets numba's optimisation level while it compiles; service/results_callback.py trims the
 payload out of the result dict Tune hands its callbacks, relying on Tune keeping that very
-dict as the trial's last result. Neither is a public API, so a new numba or Ray may change
+dict as the trial's last result; service/evaluate.py sets argparse's private negative-number
+matcher so that `--shifts -3,-2` parses. Neither is a public API, so a new numba or Ray may change
 them without notice, and the symptom would be far from the cause or silent: every trial
 compiling again, the cache keyed by path again, OPT_LEVEL ignored, Tune's experiment state
 growing with every report. Each test here fails naming the private API and the version it
@@ -195,3 +196,24 @@ def test_tune_keeps_the_result_a_callback_trimmed_in_place() -> None:
         TUNE_PRIVATE, "ray", "Tune keeps a copy taken before the callbacks ran"
     )
     assert kept[0]["return"] == 1.0
+
+
+# -- argparse: service/evaluate.py ----------------------------------------------------------
+def test_argparse_reads_a_negative_list_as_a_value_through_its_private_matcher() -> None:
+    """evaluate sets ArgumentParser._negative_number_matcher (private) so that
+    `--shifts -3,-2` reads "-3,-2" as the option's value, not as an unknown option; a new
+    Python that renames or ignores it would break that form (`--shifts=-3,-2` keeps working)."""
+    import argparse
+    import sys
+
+    from amr_ray.cli import build_parser
+
+    assert hasattr(argparse.ArgumentParser(), "_negative_number_matcher"), (
+        f"private API argparse.ArgumentParser._negative_number_matcher is gone in Python"
+        f" {sys.version.split()[0]}: service/evaluate.py sets it"
+    )
+    args = build_parser("evaluate").parse_args(["evaluate", "x/results", "--shifts", "-3,-2"])
+    assert args.shifts == [-3.0, -2.0], (
+        "private API argparse.ArgumentParser._negative_number_matcher no longer makes"
+        " `--shifts -3,-2` a value (service/evaluate.py)"
+    )
