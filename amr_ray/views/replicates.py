@@ -13,6 +13,7 @@ resampled within each replicate) and P(gain > 0).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -54,55 +55,26 @@ def _protocols(res: Results) -> dict[str, str]:
     return dict(zip(pops.population, pops.protocol, strict=True))
 
 
-def replicate_report(
-    source: str, evals: Mapping[str, str | None], *, seed: int = 0, n_resamples: int = 2_000
-) -> dict[str, Any]:
-    """Per replicate (population -> its held-out run's results dir, None: none known) its
-    state, and per protocol the across-replicates summaries. JSON-ready."""
-    from amr_ray.analysis.replicates import REPLICATE_CONTROLS, replicate_summary
+@dataclass(frozen=True)
+class HeldoutSource:
+    """A GA run and its replicates' held-out runs, read once: what `replicate_report` and
+    `searches_across_runs` compute from (the report needs both, from the same reads)."""
 
-    info, protocols = _source(source)
-    replicates, trials = _heldout_trials(protocols, evals)
-    groups = []
-    for i, proto in enumerate(dict.fromkeys(protocols.get(p) for p in evals)):
-        members = {p: t for p, t in trials.items() if protocols.get(p) == proto}
-        summaries = []
-        for j, measure in enumerate(MEASURES):
-            for k, against in enumerate(REPLICATE_CONTROLS):
-                s = replicate_summary(
-                    members,
-                    against=against,
-                    measure=measure,
-                    rng=np.random.default_rng([seed, i, j, k]),
-                    n_resamples=n_resamples,
-                )
-                if s is not None:
-                    summaries.append(s)
-        groups.append({"protocol": proto, "summaries": summaries})
-    return {
-        "name": info.name,
-        "run_id": info.run_id,
-        "results": source,
-        "replicates": replicates,
-        "groups": groups,
-        "searches": _searches(protocols, trials, evals, seed=seed, n_resamples=n_resamples),
-    }
+    results: str  # the GA run's results dir
+    info: RunInfo
+    protocols: dict[str, str]  # population -> its protocol label
+    evals: dict[str, str | None]  # population -> its held-out results dir (None: none known)
+    replicates: list[dict[str, Any]]  # per population its held-out run's state row
+    trials: dict[str, Any]  # population -> its held-out run's trials/ rows (where it exists)
 
 
-def _source(source: str) -> tuple[RunInfo, dict[str, str]]:
-    """A GA run's info and its populations' protocol labels."""
+def load_source(source: str, evals: Mapping[str, str | None]) -> HeldoutSource:
+    """Read a GA run's protocols and each replicate's held-out run (state and trials)."""
     res = Results.open(source)
     try:
-        return res.info, _protocols(res)
+        info, protocols = res.info, _protocols(res)
     finally:
         res.close()
-
-
-def _heldout_trials(
-    protocols: Mapping[str, str | None], evals: Mapping[str, str | None]
-) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """Per replicate (population -> its held-out results dir) its state row, and the trial
-    rows of those held-out runs that exist (complete or partial)."""
     replicates: list[dict[str, Any]] = []
     trials: dict[str, Any] = {}
     for pop, uri in evals.items():
@@ -119,32 +91,66 @@ def _heldout_trials(
             ev.close()
         done = prog["generations_complete"] >= (prog["generations"] or 1)
         replicates.append({**row, "run": runs[0].name, "state": "complete" if done else "partial"})
-    return replicates, trials
+    return HeldoutSource(source, info, protocols, dict(evals), replicates, trials)
+
+
+def replicate_report(
+    source: str, evals: Mapping[str, str | None], *, seed: int = 0, n_resamples: int = 2_000
+) -> dict[str, Any]:
+    """Per replicate (population -> its held-out run's results dir, None: none known) its
+    state, and per protocol the across-replicates summaries. JSON-ready."""
+    return report_of(load_source(source, evals), seed=seed, n_resamples=n_resamples)
+
+
+def report_of(src: HeldoutSource, *, seed: int = 0, n_resamples: int = 2_000) -> dict[str, Any]:
+    """`replicate_report` of what `load_source` read."""
+    from amr_ray.analysis.replicates import REPLICATE_CONTROLS, replicate_summary
+
+    protocols, trials = src.protocols, src.trials
+    groups = []
+    for i, proto in enumerate(dict.fromkeys(protocols.get(p) for p in src.evals)):
+        members = {p: t for p, t in trials.items() if protocols.get(p) == proto}
+        summaries = []
+        for j, measure in enumerate(MEASURES):
+            for k, against in enumerate(REPLICATE_CONTROLS):
+                s = replicate_summary(
+                    members,
+                    against=against,
+                    measure=measure,
+                    rng=np.random.default_rng([seed, i, j, k]),
+                    n_resamples=n_resamples,
+                )
+                if s is not None:
+                    summaries.append(s)
+        groups.append({"protocol": proto, "summaries": summaries})
+    return {
+        "name": src.info.name,
+        "run_id": src.info.run_id,
+        "results": src.results,
+        "replicates": src.replicates,
+        "groups": groups,
+        "searches": _searches(protocols, trials, src.evals, seed=seed, n_resamples=n_resamples),
+    }
 
 
 def searches_across_runs(
-    sources: Sequence[tuple[str, Mapping[str, str | None]]],
-    *,
-    seed: int = 0,
-    n_resamples: int = 2_000,
+    sources: Sequence[HeldoutSource], *, seed: int = 0, n_resamples: int = 2_000
 ) -> list[dict[str, Any]]:
     """The AMR search against the affine search when the two ran as separate GA runs (the
     halves of a study run in sittings, tune_configs/replicates/): `replicate_report`'s
-    `searches` over the populations of all `sources` ((GA run results dir, population ->
-    its held-out results dir) each), keyed `run/population`. Only the contrasts whose AMR
-    and affine replicates are not all in one run: those are in that run's own report."""
+    `searches` over the populations of all `sources`, keyed `run/population`. Only the
+    contrasts whose AMR and affine replicates are not all in one run: those are in that
+    run's own report."""
     protocols: dict[str, str | None] = {}
     trials: dict[str, Any] = {}
     evals: dict[str, str | None] = {}
     run_of: dict[str, str] = {}
-    for source, ev in sources:
-        info, prot = _source(source)
-        keyed = {f"{info.name}/{pop}": uri for pop, uri in ev.items()}
-        for pop in ev:
-            key = f"{info.name}/{pop}"
-            protocols[key], run_of[key] = prot.get(pop), info.name
-        evals.update(keyed)
-        trials.update(_heldout_trials({k: protocols[k] for k in keyed}, keyed)[1])
+    for src in sources:
+        for pop, uri in src.evals.items():
+            key = f"{src.info.name}/{pop}"
+            protocols[key], evals[key], run_of[key] = src.protocols.get(pop), uri, src.info.name
+            if pop in src.trials:
+                trials[key] = src.trials[pop]
     found = _searches(protocols, trials, evals, seed=seed, n_resamples=n_resamples)
     runs_of = lambda proto: {run_of[k] for k in evals if protocols.get(k) == proto}  # noqa: E731
     return [c for c in found if len(runs_of(c["x"]) | runs_of(c["y"])) > 1]

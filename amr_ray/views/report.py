@@ -788,10 +788,15 @@ def replicate_reports(
     """The held-out stage across replicates (views/replicates.py) of every GA run under the
     root that is a study or has a `heldout` stage, and has an evaluate run beside it; and
     the AMR search vs affine search contrasts whose two searches are in different runs."""
-    from amr_ray.views.replicates import evaluations_of, replicate_report, searches_across_runs
+    from amr_ray.views.replicates import (
+        evaluations_of,
+        load_source,
+        report_of,
+        searches_across_runs,
+    )
 
     out = []
-    sources: list[tuple[str, dict[str, str | None]]] = []
+    sources = []  # read once: each run's report and the contrasts across runs use them
     for info in runs:
         config = info.config
         if info.evaluation or not (info.is_study or config.get("heldout")):
@@ -801,8 +806,9 @@ def replicate_reports(
             continue
         names = info.plan.population_names() if info.is_study and info.plan else [info.name]
         found = {n: (evals[n].uri if n in evals else None) for n in names}
-        out.append(replicate_report(info.uri, found, seed=seed))
-        sources.append((info.uri, found))
+        src = load_source(info.uri, found)
+        out.append(report_of(src, seed=seed))
+        sources.append(src)
     across = searches_across_runs(sources, seed=seed) if len(sources) > 1 else []
     return out, across
 
