@@ -11,7 +11,7 @@ import math
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -110,6 +110,11 @@ class GAConfig(_Section):
         return self
 
 
+# agent.precision's values: the learner's dtypes (the compile cache warms each separately)
+Precision = Literal["float32", "float64"]
+PRECISIONS: tuple[str, ...] = get_args(Precision)
+
+
 class AgentConfig(_Section):
     algorithm: Literal["ddpg", "td3"] = Field(
         "ddpg",
@@ -197,7 +202,7 @@ class AgentConfig(_Section):
         ge=1,
         description="Episodes per evaluation point (the same env seeds at every point).",
     )
-    precision: Literal["float32", "float64"] = Field(
+    precision: Precision = Field(
         "float32",
         description="The learner's floating-point type (networks, Adam moments, replay rows,"
         " arithmetic): `float32` (as torch and the paper's TensorFlow; about twice the"

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from amr_ray.config import PRECISIONS
 from amr_ray.learner.amr import GENOME_SIZE
 
 REQUIRED = ("obs_dim", "act_dim", "actor_hidden", "action_low", "action_high", "actor")
@@ -38,7 +39,7 @@ def check_agent(agent: Mapping[str, Any]) -> dict[str, Any]:
     # the learner's precision (run.json's agent.precision, float64 for older runs): the
     # actor and its bounds in that dtype act exactly as the learner's evaluations did
     precision = agent.get("precision") or "float64"
-    if precision not in ("float32", "float64"):
+    if precision not in PRECISIONS:
         raise ValueError(f"agent record: precision must be float32 or float64, got {precision!r}")
     out["precision"] = precision
     dtype = np.dtype(precision)

@@ -18,6 +18,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from amr_ray.config import PRECISIONS  # agent.precision's values: one set of signatures each
+
 SOURCES = ("jit.py", "kernels.py", "amr.py")  # every module of this package with compiled code
 KERNELS = 5  # entry points a trial compiles (precompile.TRIAL_KERNELS): one index file each
 
@@ -42,9 +44,6 @@ def cache_root() -> Path:
 
 def cache_dir() -> Path:
     return cache_root() / f"learner-{source_digest()}"
-
-
-PRECISIONS = ("float32", "float64")  # agent.precision's values: one set of signatures each
 
 
 def warm_marker(precision: str) -> Path:
