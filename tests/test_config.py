@@ -304,3 +304,14 @@ def test_replicates_halves_are_the_whole_study_split_by_search():
     drop = {"name", "populations"}
     for h in halves:
         assert h.model_dump(exclude=drop) == whole.model_dump(exclude=drop)
+
+
+def test_replicates_fourth_seed_is_the_amr_half_but_its_population():
+    """halfcheetah_amr_s0.yaml is the AMR half's protocol with GA seed 0 (issue 16's fourth
+    replicate): the report pools replicates across runs only by an equal protocol."""
+    half = load_config(ROOT / "tune_configs" / "replicates" / "halfcheetah_amr.yaml")
+    s0 = load_config(ROOT / "tune_configs" / "replicates" / "halfcheetah_amr_s0.yaml")
+    drop = {"name", "populations"}
+    assert s0.model_dump(exclude=drop) == half.model_dump(exclude=drop)
+    assert [(p.name, p.seed, p.amr) for p in s0.populations] == [("amr-s0", 0, {})]
+    assert 0 not in {p.seed for p in half.populations}
