@@ -159,3 +159,41 @@ def test_the_affine_search_run_apart_is_contrasted_across_runs(tmp_path):
     assert "AMR search (Reacher-v5, 2) vs affine search (Reacher-v5 (amr.kind=affine), 1)" in (
         text.getvalue()
     )
+
+
+def test_replicates_of_one_protocol_in_two_runs_are_pooled(tmp_path):
+    """A fourth GA seed run apart (tune_configs/replicates/halfcheetah_amr_s0.yaml): its
+    replicate and the three of the first run are one protocol's replicates. The report pools
+    them, keyed run/population, once; a protocol all in one run is not repeated there."""
+    from tests._results_data import write_study
+
+    runs = {
+        "three": ("id-3", ("amr-s1", "amr-s2"), "Reacher-v5"),
+        "fourth": ("id-4", ("amr-s0",), "Reacher-v5"),
+        "other": ("id-o", ("pend-s1",), "Pendulum-v1"),
+    }
+    for name, (run_id, pops, env) in runs.items():
+        write_study(str(tmp_path), name=name, run_id=run_id,
+                    populations=tuple((p, env, i + 1, 0.0) for i, p in enumerate(pops)))  # fmt: skip
+        for k, pop in enumerate(pops):
+            write_heldout_run(str(tmp_path), name=f"{name}-{pop}-eval", source_name=name,
+                              source_run_id=run_id, source_population=pop,
+                              shift=3.0 * k)  # fmt: skip
+    out = io.StringIO()
+    assert run_report(str(tmp_path), None, "json", stdout=out, n_boot=200) == 0
+    doc = json.loads(out.getvalue())
+    [group] = doc["replicates_across_runs"]
+    assert group["protocol"] == "Reacher-v5"
+    [score] = [s for s in group["summaries"] if (s["measure"], s["against"]) ==
+               ("score", "baseline")]  # fmt: skip
+    assert sorted(r["replicate"] for r in score["replicates"]) == [
+        "fourth/amr-s0", "three/amr-s1", "three/amr-s2"]  # fmt: skip
+    gain = _gain()  # a shift of a whole evaluate run cancels in its pairs
+    assert [r["gain"] for r in score["replicates"]] == pytest.approx([gain] * 3)
+    assert score["iqm"] == pytest.approx(gain) and score["n_replicates"] == 3
+    assert score["positive"] == (3 if gain > 0 else 0)
+    text = io.StringIO()
+    run_report(str(tmp_path), None, "text", stdout=text, n_boot=200)
+    body = text.getvalue().split("== held out across GA replicates, pooled across runs")[1]
+    assert "Reacher-v5, learning score, AMR - baseline: per replicate" in body
+    assert "Pendulum-v1" not in body.split("==")[1]

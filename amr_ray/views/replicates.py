@@ -104,11 +104,32 @@ def replicate_report(
 
 def report_of(src: HeldoutSource, *, seed: int = 0, n_resamples: int = 2_000) -> dict[str, Any]:
     """`replicate_report` of what `load_source` read."""
+    groups = _groups(src.protocols, src.trials, src.evals, (seed,), n_resamples)
+    return {
+        "name": src.info.name,
+        "run_id": src.info.run_id,
+        "results": src.results,
+        "replicates": src.replicates,
+        "groups": groups,
+        "searches": _searches(
+            src.protocols, src.trials, src.evals, seed=seed, n_resamples=n_resamples
+        ),
+    }
+
+
+def _groups(
+    protocols: Mapping[str, str | None],
+    trials: Mapping[str, Any],
+    evals: Mapping[str, str | None],
+    stream: tuple[int, ...],
+    n_resamples: int,
+) -> list[dict[str, Any]]:
+    """Per protocol (in the order of `evals`) its across-replicates summaries, one per
+    (measure, control) with held-out pairs; `stream` seeds their bootstraps."""
     from amr_ray.analysis.replicates import REPLICATE_CONTROLS, replicate_summary
 
-    protocols, trials = src.protocols, src.trials
     groups = []
-    for i, proto in enumerate(dict.fromkeys(protocols.get(p) for p in src.evals)):
+    for i, proto in enumerate(dict.fromkeys(protocols.get(p) for p in evals)):
         members = {p: t for p, t in trials.items() if protocols.get(p) == proto}
         summaries = []
         for j, measure in enumerate(MEASURES):
@@ -117,20 +138,50 @@ def report_of(src: HeldoutSource, *, seed: int = 0, n_resamples: int = 2_000) ->
                     members,
                     against=against,
                     measure=measure,
-                    rng=np.random.default_rng([seed, i, j, k]),
+                    rng=np.random.default_rng([*stream, i, j, k]),
                     n_resamples=n_resamples,
                 )
                 if s is not None:
                     summaries.append(s)
         groups.append({"protocol": proto, "summaries": summaries})
-    return {
-        "name": src.info.name,
-        "run_id": src.info.run_id,
-        "results": src.results,
-        "replicates": src.replicates,
-        "groups": groups,
-        "searches": _searches(protocols, trials, src.evals, seed=seed, n_resamples=n_resamples),
-    }
+    return groups
+
+
+@dataclass(frozen=True)
+class _Pooled:
+    """The populations of several GA runs keyed `run/population` (one name space)."""
+
+    protocols: dict[str, str | None]
+    trials: dict[str, Any]
+    evals: dict[str, str | None]
+    run_of: dict[str, str]
+
+    def runs_of(self, protocol: str | None) -> set[str]:
+        return {self.run_of[k] for k in self.evals if self.protocols.get(k) == protocol}
+
+
+def _pool(sources: Sequence[HeldoutSource]) -> _Pooled:
+    pooled = _Pooled({}, {}, {}, {})
+    for src in sources:
+        for pop, uri in src.evals.items():
+            key = f"{src.info.name}/{pop}"
+            pooled.protocols[key] = src.protocols.get(pop)
+            pooled.evals[key], pooled.run_of[key] = uri, src.info.name
+            if pop in src.trials:
+                pooled.trials[key] = src.trials[pop]
+    return pooled
+
+
+def replicates_across_runs(
+    sources: Sequence[HeldoutSource], *, seed: int = 0, n_resamples: int = 2_000
+) -> list[dict[str, Any]]:
+    """The across-replicates summaries of the protocols whose replicates are in more than one
+    GA run (a study run in sittings, tune_configs/replicates/: three seeds in one run, a
+    fourth in another), over all of them, keyed `run/population`: `report_of`'s `groups`.
+    A protocol whose replicates are all in one run is in that run's own report only."""
+    pooled = _pool(sources)
+    groups = _groups(pooled.protocols, pooled.trials, pooled.evals, (seed, 98), n_resamples)
+    return [g for g in groups if len(pooled.runs_of(g["protocol"])) > 1]
 
 
 def searches_across_runs(
@@ -141,19 +192,11 @@ def searches_across_runs(
     `searches` over the populations of all `sources`, keyed `run/population`. Only the
     contrasts whose AMR and affine replicates are not all in one run: those are in that
     run's own report."""
-    protocols: dict[str, str | None] = {}
-    trials: dict[str, Any] = {}
-    evals: dict[str, str | None] = {}
-    run_of: dict[str, str] = {}
-    for src in sources:
-        for pop, uri in src.evals.items():
-            key = f"{src.info.name}/{pop}"
-            protocols[key], evals[key], run_of[key] = src.protocols.get(pop), uri, src.info.name
-            if pop in src.trials:
-                trials[key] = src.trials[pop]
-    found = _searches(protocols, trials, evals, seed=seed, n_resamples=n_resamples)
-    runs_of = lambda proto: {run_of[k] for k in evals if protocols.get(k) == proto}  # noqa: E731
-    return [c for c in found if len(runs_of(c["x"]) | runs_of(c["y"])) > 1]
+    pooled = _pool(sources)
+    found = _searches(
+        pooled.protocols, pooled.trials, pooled.evals, seed=seed, n_resamples=n_resamples
+    )
+    return [c for c in found if len(pooled.runs_of(c["x"]) | pooled.runs_of(c["y"])) > 1]
 
 
 AFFINE = "amr.kind=affine"  # query._protocol's label of the affine search's override
@@ -220,7 +263,6 @@ def _num(x: float | None, spec: str = "+.2f") -> str:
 def replicate_lines(rep: Mapping[str, Any]) -> list[str]:
     """The text of `replicate_report`: the replicates' held-out runs, then per protocol one
     line per (measure, control)."""
-    from amr_ray.analysis.compare import ARM_LABELS, MEASURE_LABELS
 
     lines = [
         f"held out across GA replicates: run {rep['name']} (run_id {rep['run_id']}),"
@@ -231,7 +273,18 @@ def replicate_lines(rep: Mapping[str, Any]) -> list[str]:
             f"  {r['population']}: {r['run'] or r['results'] or 'no held-out run'} ({r['state']})"
             + (f", protocol {r['protocol']}" if r.get("protocol") else "")
         )
-    for g in rep["groups"]:
+    lines += group_lines(rep["groups"])
+    lines += search_lines(rep.get("searches") or [])
+    lines.append(GAIN_NOTE)
+    return lines
+
+
+def group_lines(groups: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Per protocol one line per (measure, control): per replicate its gain, then the IQM."""
+    from amr_ray.analysis.compare import ARM_LABELS, MEASURE_LABELS
+
+    lines = []
+    for g in groups:
         if not g["summaries"]:
             lines.append(f"  {g['protocol']}: no held-out pairs yet")
             continue
@@ -251,13 +304,14 @@ def replicate_lines(rep: Mapping[str, Any]) -> list[str]:
                 f" {s['positive']}/{s['n_replicates']}"
                 + (f"; no pairs: {', '.join(s['without_pairs'])}" if s["without_pairs"] else "")
             )
-    lines += search_lines(rep.get("searches") or [])
-    lines.append(
-        "  gain of a replicate: mean over its seeds of (mean over its genomes of AMR - control"
-        " on that seed); IQM over replicates; CI: stratified bootstrap (seeds resampled within"
-        " each replicate), percentile; P(gain > 0): share of bootstrap IQMs above 0"
-    )
     return lines
+
+
+GAIN_NOTE = (
+    "  gain of a replicate: mean over its seeds of (mean over its genomes of AMR - control"
+    " on that seed); IQM over replicates; CI: stratified bootstrap (seeds resampled within"
+    " each replicate), percentile; P(gain > 0): share of bootstrap IQMs above 0"
+)
 
 
 def search_lines(searches: Sequence[Mapping[str, Any]]) -> list[str]:

@@ -752,7 +752,7 @@ def run_report(
         finally:
             res.close()
     link_heldout(reports)
-    replicates, across = replicate_reports(runs, seed=seed)
+    replicates, pooled, across = replicate_reports(runs, seed=seed)
     if out is not None:
         from amr_ray.views.replicates import write_forest
 
@@ -764,6 +764,8 @@ def run_report(
             doc["studies"] = studies
         if replicates:
             doc["replicates"] = replicates
+        if pooled:
+            doc["replicates_across_runs"] = pooled
         if across:
             doc["searches_across_runs"] = across
         stdout.write(json.dumps(doc, indent=2, allow_nan=False))
@@ -777,6 +779,8 @@ def run_report(
             stdout.write("\n" + render(studies))
         if replicates:
             stdout.write("\n" + render_replicates(replicates, markdown=fmt == "markdown"))
+        if pooled:
+            stdout.write("\n" + render_pooled(pooled, markdown=fmt == "markdown"))
         if across:
             stdout.write("\n" + render_searches_across(across, markdown=fmt == "markdown"))
     return 0
@@ -784,13 +788,15 @@ def run_report(
 
 def replicate_reports(
     runs: Sequence[RunInfo], *, seed: int = 0
-) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[dict[str, Any]]]:
     """The held-out stage across replicates (views/replicates.py) of every GA run under the
-    root that is a study or has a `heldout` stage, and has an evaluate run beside it; and
+    root that is a study or has a `heldout` stage, and has an evaluate run beside it; the
+    same summaries over the replicates of a protocol that are in several runs (pooled); and
     the AMR search vs affine search contrasts whose two searches are in different runs."""
     from amr_ray.views.replicates import (
         evaluations_of,
         load_source,
+        replicates_across_runs,
         report_of,
         searches_across_runs,
     )
@@ -809,8 +815,23 @@ def replicate_reports(
         src = load_source(info.uri, found)
         out.append(report_of(src, seed=seed))
         sources.append(src)
-    across = searches_across_runs(sources, seed=seed) if len(sources) > 1 else []
-    return out, across
+    if len(sources) < 2:
+        return out, [], []
+    pooled = replicates_across_runs(sources, seed=seed)
+    return out, pooled, searches_across_runs(sources, seed=seed)
+
+
+def render_pooled(groups: Sequence[dict[str, Any]], *, markdown: bool = False) -> str:
+    from amr_ray.views.replicates import GAIN_NOTE, group_lines
+
+    title = "held out across GA replicates, pooled across runs (replicates as run/population)"
+    body = [*group_lines(groups), GAIN_NOTE]
+    if markdown:
+        return (
+            "\n".join([f"## {title[0].upper()}{title[1:]}", "", *(f"- {x.strip()}" for x in body)])
+            + "\n"
+        )
+    return "\n".join([f"== {title} ==", *body]) + "\n"
 
 
 def render_searches_across(searches: Sequence[dict[str, Any]], *, markdown: bool = False) -> str:
