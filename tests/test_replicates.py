@@ -50,7 +50,8 @@ def test_shapes_are_checked():
 
 
 # -- from an evaluate run's trials/ rows (analysis/replicates.heldout_replicate) ------------
-def _eval_trials(pop: str, amr: dict[str, list], baseline: list, bestshift: list | None = None):
+def _eval_trials(pop: str, amr: dict[str, list], baseline: list, bestshift: list | None = None,
+                 shift: dict[str, list] | None = None):  # fmt: skip
     """trials/ rows of one evaluate run: AMR genome k (its source trial id) on seed s is
     member k*N + s, the controls member s; None = a failed trial."""
     import pandas as pd
@@ -73,6 +74,9 @@ def _eval_trials(pop: str, amr: dict[str, list], baseline: list, bestshift: list
         add("baseline", s, s, v)
     for s, v in enumerate(bestshift or []):
         add("bestshift", s, s, v)
+    for k, (source, values) in enumerate((shift or {}).items()):  # each genome's own shift
+        for s, v in enumerate(values):
+            add("shift", k * n + s, s, v, source)
     return pd.DataFrame(rows)
 
 
@@ -90,6 +94,25 @@ def test_replicate_from_trials_keeps_the_seeds_every_genome_has():
     assert (
         heldout_replicate("s1", t.assign(arm=t.arm.replace("bestshift", "x")), "bestshift") is None
     )
+
+
+def test_a_per_genome_control_pairs_each_genome_with_its_own():
+    """Against each genome's own shift (its mean beta*A) the replicate's gain is the mean
+    over seeds of the mean over genomes of (AMR_k - shift_k), not against genome 0's."""
+    from amr_ray.analysis.replicates import heldout_replicate, replicate_summary
+
+    t = _eval_trials("s1", {"a": [3, 5], "b": [1, 3]}, baseline=[0, 0],
+                     shift={"a": [1, 1], "b": [4, 4]})  # fmt: skip
+    r = heldout_replicate("s1", t, "shift")
+    assert r.control == [[1.0, 1.0], [4.0, 4.0]]  # one row per genome
+    # seed 0: ((3 - 1) + (1 - 4)) / 2 = -0.5; seed 1: ((5 - 1) + (3 - 4)) / 2 = 1.5
+    assert r.seed_differences().tolist() == [-0.5, 1.5]
+    s = replicate_summary({"s1": t}, against="shift", measure="score",
+                          rng=np.random.default_rng(0), n_resamples=200)  # fmt: skip
+    [row] = s["replicates"]
+    assert (row["gain"], row["seeds"], row["genomes"]) == (0.5, 2, 2)
+    assert [g["diff"] for g in row["per_genome"]] == [3.0, -2.0]  # a - 1, b - 4
+    assert heldout_replicate("s1", t, "baseline").control == [0.0, 0.0]  # shared: one row
 
 
 def test_replicate_summary_hand_worked():

@@ -65,8 +65,17 @@ def test_report_prints_each_replicate_and_the_iqm_over_them(storage, tmp_path):
     genome = score["replicates"][0]["per_genome"][0]
     assert genome["genome"] == HELDOUT_GENOMES[0] and genome["n"] == len(HELDOUT_SEEDS)
     assert genome["ci_low"] <= genome["diff"] <= genome["ci_high"]
-    # no best-shift arm in these runs: no such summary, rather than an empty one
-    assert {s["against"] for s in groups["Reacher-v5"]} == {"baseline"}
+    # no best-shift, realised or affine arm in these runs: no such summary, rather than an
+    # empty one; each genome's own shift is there, each genome paired with its own
+    assert {s["against"] for s in groups["Reacher-v5"]} == {"baseline", "shift"}
+    [own] = [s for s in groups["Reacher-v5"] if (s["measure"], s["against"]) ==
+             ("score", "shift")]  # fmt: skip
+    own_gain = float(np.mean([
+        np.mean([heldout_value("amr", r, s, "fitness") - heldout_value("shift", r, s, "fitness")
+                 for r in range(len(HELDOUT_GENOMES))])
+        for s in range(len(HELDOUT_SEEDS))
+    ]))  # fmt: skip
+    assert [r["gain"] for r in own["replicates"]] == pytest.approx([own_gain] * 2)
     [figure] = rep["figures"]
     assert Path(figure).name == "heldout_replicates.png" and Path(figure).stat().st_size > 0
     text = io.StringIO()

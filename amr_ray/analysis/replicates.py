@@ -29,19 +29,32 @@ FloatArray = npt.NDArray[np.float64]
 
 @dataclass(frozen=True)
 class ReplicateHeldout:
-    """One replicate's held-out scores: amr[k][s] for genome k on seed s, control[s]."""
+    """One replicate's held-out scores: amr[k][s] for genome k on seed s; control[s] for a
+    control the genomes share (plain DDPG, the best shift), or control[k][s] for one each
+    genome has its own of (its mean-A shift, realised offset, affine fit)."""
 
     name: str
     amr: Sequence[Sequence[float]]
-    control: Sequence[float]
+    control: Sequence[float] | Sequence[Sequence[float]]
     genomes: Sequence[str] = ()  # the K genomes' names (source trial ids), where known
 
-    def seed_differences(self) -> FloatArray:
+    def arrays(self) -> tuple[FloatArray, FloatArray]:
+        """amr as K x S and the control as K x S (a shared one repeated per genome)."""
         a = np.asarray(self.amr, dtype=np.float64)
         c = np.asarray(self.control, dtype=np.float64)
-        if a.ndim != 2 or a.shape[1] != c.size or c.size == 0:
-            raise ValueError(f"{self.name}: amr must be K x S with S = len(control) > 0")
-        return a.mean(axis=0) - c
+        if a.ndim != 2 or a.shape[1] == 0 or c.ndim not in (1, 2) or c.shape[-1] != a.shape[1]:
+            raise ValueError(f"{self.name}: amr must be K x S with S = the control's seeds > 0")
+        if c.ndim == 2 and c.shape[0] != a.shape[0]:
+            raise ValueError(f"{self.name}: a per-genome control needs one row per genome")
+        return a, np.broadcast_to(c, a.shape)
+
+    @property
+    def n_seeds(self) -> int:
+        return int(np.shape(self.control)[-1])
+
+    def seed_differences(self) -> FloatArray:
+        a, c = self.arrays()
+        return (a - c).mean(axis=0)
 
 
 @dataclass(frozen=True)
@@ -97,6 +110,11 @@ def across_replicates(
 # The controls a replicate's gain is taken against: plain DDPG, and the best constant shift
 # of a sweep (chosen on selection seeds, confirmed on the evaluation seeds).
 REPLICATE_CONTROLS: tuple[str, ...] = ("baseline", "bestshift")
+# ... and, secondary (docs/results.md §7.0), each genome's own controls fitted to its source
+# trial: the constant shift of its mean beta*A, its realised per-episode offset, its affine
+# fit (1 + k) r + c. A replicate's gain against one is the mean over seeds of the mean over
+# its genomes of (AMR_k - control_k).
+PER_GENOME_CONTROLS: tuple[str, ...] = ("shift", "realised", "affine")
 
 
 def heldout_replicate(
@@ -106,8 +124,9 @@ def heldout_replicate(
     genome (`compare.genome_ids`), its AMR trials paired by seed with `against` through the
     one pairing function (`compare.heldout_pairs`); kept are the seeds on which every genome
     has a pair (a failed trial drops its seed from the replicate, not just one genome's
-    pair, so that d_rs is a mean over the same K genomes on every seed). None when no seed
-    is left (or the run has no such control)."""
+    pair, so that d_rs is a mean over the same K genomes on every seed). Against a
+    per-genome control each genome is paired with its own (control K x S). None when no
+    seed is left (or the run has no such control)."""
     from amr_ray.analysis.compare import genome_ids, heldout_pairs
 
     genomes = genome_ids(trials)
@@ -117,10 +136,12 @@ def heldout_replicate(
     common = sorted(set.intersection(*(set(p.index) for p in per)))
     if not common:
         return None
+    controls = [p.loc[common, "y"].to_numpy(float).tolist() for p in per]
+    shared = all(c == controls[0] for c in controls)  # the same trial paired with every genome
     return ReplicateHeldout(
         name=name,
         amr=[p.loc[common, "x"].to_numpy(float).tolist() for p in per],
-        control=per[0].loc[common, "y"].to_numpy(float).tolist(),
+        control=controls[0] if shared else controls,
         genomes=tuple(genomes),
     )
 
@@ -158,13 +179,13 @@ def replicate_summary(
     a = across_replicates(reps, rng, level=level, n_resamples=n_resamples)
     rows = []
     for r in reps:  # after the across-replicates bootstrap: its draws stay what they were
-        amr, control = np.asarray(r.amr, float), np.asarray(r.control, float)
+        amr, control = r.arrays()
         gain = _mean_ci(r.seed_differences(), rng, level)
         rows.append(
             {
                 "replicate": r.name,
                 "genomes": len(r.amr),
-                "seeds": len(r.control),
+                "seeds": r.n_seeds,
                 "gain": a.gains[r.name],
                 "gain_pct": a.gains_pct[r.name],
                 "control_mean": float(np.mean(r.control)),
@@ -172,7 +193,7 @@ def replicate_summary(
                 "ci_high": gain["ci_high"],
                 # per genome: AMR_k - control on the replicate's seeds (the forest's rows)
                 "per_genome": [
-                    {"genome": str(name), **_mean_ci(amr[k] - control, rng, level)}
+                    {"genome": str(name), **_mean_ci(amr[k] - control[k], rng, level)}
                     for k, name in enumerate(r.genomes or [f"#{k}" for k in range(len(amr))])
                 ],
             }

@@ -125,15 +125,21 @@ def _groups(
     n_resamples: int,
 ) -> list[dict[str, Any]]:
     """Per protocol (in the order of `evals`) its across-replicates summaries, one per
-    (measure, control) with held-out pairs; `stream` seeds their bootstraps."""
-    from amr_ray.analysis.replicates import REPLICATE_CONTROLS, replicate_summary
+    (measure, control) with held-out pairs: the shared controls (plain DDPG, the best
+    shift), then each genome's own (its shift, realised offset, affine fit); `stream` seeds
+    their bootstraps."""
+    from amr_ray.analysis.replicates import (
+        PER_GENOME_CONTROLS,
+        REPLICATE_CONTROLS,
+        replicate_summary,
+    )
 
     groups = []
     for i, proto in enumerate(dict.fromkeys(protocols.get(p) for p in evals)):
         members = {p: t for p, t in trials.items() if protocols.get(p) == proto}
         summaries = []
         for j, measure in enumerate(MEASURES):
-            for k, against in enumerate(REPLICATE_CONTROLS):
+            for k, against in enumerate(REPLICATE_CONTROLS + PER_GENOME_CONTROLS):
                 s = replicate_summary(
                     members,
                     against=against,
@@ -383,7 +389,13 @@ def write_forest(rep: Mapping[str, Any], out_dir: str) -> list[str]:
     fig = Figure(figsize=(6.5 * len(panels), height), dpi=110, layout="constrained")
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     controls = list(dict.fromkeys(r["against"] for r in rows))
-    colors = dict(zip(controls, ("tab:blue", "tab:orange", "tab:green", "tab:red"), strict=False))
+    colors = dict(
+        zip(
+            controls,
+            ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"),
+            strict=False,
+        )
+    )
     for ax, panel in zip(axes, panels, strict=True):
         ys = {lab: i for i, lab in enumerate(labels[panel])}
         for j, c in enumerate(controls):
