@@ -174,6 +174,8 @@ def test_partial_generation_and_list_runs(tmp_path: Path) -> None:
     assert [r.env_id for r in runs] == ["Ant-v5", "Reacher-v5"]
     reacher = runs[1]
     assert list_runs(reacher.uri) == [reacher]  # a results dir itself
+    # a run's dir (Tune's experiment dir beside its results/): that run once, not twice
+    assert list_runs(str(Path(reacher.uri).parent)) == [reacher]
     res = Results(reacher.uri)
     s = res.generation_summary()
     assert s.generation.tolist() == [0, 1] and s.complete.tolist() == [True, False]

@@ -124,6 +124,8 @@ def list_runs(root: str) -> list[RunInfo]:
     if _is_results_dir(store.child("results")):
         found.append(store.child("results"))
     for name in store.list_dirs():
+        if name == "results" and found:  # `root/results` itself, found above: not twice
+            continue
         for cand in (store.child(f"{name}/results"), store.child(name)):
             if _is_results_dir(cand):
                 found.append(cand)
