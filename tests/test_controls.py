@@ -493,3 +493,36 @@ def test_final_diagnostics_per_arm_from_the_store(tmp_path) -> None:
     assert d.loc["amr", "saturation"] == pytest.approx(0.25)
     (line,) = report._diagnostic_lines(report._records(d.reset_index()))
     assert "AMR g002-amr-03 +4.00 (se 1.00) sat 0.25" in line and "baseline -1.50" in line
+
+
+def test_freezing_family_is_holm_over_the_inputs_of_one_genome_and_measure():
+    """The "which input carries it" family (results.md §7.3): per genome and measure the
+    AMR - frozen contrasts only, Holm over those inputs; other contrasts stay out of it."""
+    from amr_ray.analysis.compare import freezing_families
+    from amr_ray.analysis.stats import holm, paired_comparison
+
+    rng = np.random.default_rng(0)
+    base = rng.normal(0.0, 1.0, 12)
+    comps = []
+    for g, rank in (("p.g1", 0), ("p.g2", 1)):
+        for k, against in enumerate(("freeze_delta", "freeze_r", "baseline", "freeze_hs")):
+            comps.append(paired_comparison(
+                base + 0.3 * k + rng.normal(0.0, 0.5, 12), base, measure="score",
+                n_resamples=200, labels={"genome": g, "genome_rank": rank, "arm": "amr",
+                                         "against": against}))  # fmt: skip
+    fam = freezing_families(comps)
+    assert [(f["genome"], f["measure"]) for f in fam] == [("p.g1", "score"), ("p.g2", "score")]
+    for f in fam:
+        mine = [c for c in comps if c.labels["genome"] == f["genome"]
+                and c.labels["against"] != "baseline"]  # fmt: skip
+        assert [x["arm"] for x in f["inputs"]] == ["freeze_delta", "freeze_r", "freeze_hs"]
+        assert [x["p_holm_inputs"] for x in f["inputs"]] == pytest.approx(
+            holm([c.p_t for c in mine])
+        )
+        assert f["inputs"][1]["label"] == "r frozen"
+    assert freezing_families([c for c in comps if c.labels["against"] == "baseline"]) == []
+    from amr_ray.views.report import freezing_lines
+
+    first = freezing_lines(fam[:1])
+    assert len(first) == 1 and "#0 p.g1, learning score" in first[0]
+    assert "(Holm over the 3 inputs): |delta| frozen" in first[0]

@@ -285,6 +285,34 @@ def heldout_comparisons(
     return with_holm(out)
 
 
+def freezing_families(comparisons: Sequence[PairedComparison]) -> list[dict[str, Any]]:
+    """Per genome and measure, AMR - (that genome with input i frozen at its running mean)
+    for every input frozen, with the t-test's p Holm-corrected over those inputs only: the
+    family of "which input carries the effect" (docs/results.md §7.3), apart from the whole
+    table's Holm. JSON-ready; [] without freeze arms."""
+    from amr_ray.analysis.stats import holm_adjust
+
+    groups: dict[tuple[Any, str], list[PairedComparison]] = {}
+    for c in comparisons:
+        if c.labels.get("arm") == "amr" and c.labels.get("against") in FREEZE_ARMS:
+            groups.setdefault((c.labels.get("genome"), c.measure), []).append(c)
+    out = []
+    for (genome, measure), comps in groups.items():
+        adjusted = holm_adjust([c.p_t for c in comps])
+        out.append({
+            "genome": genome,
+            "genome_rank": comps[0].labels.get("genome_rank"),
+            "measure": measure,
+            "inputs": [
+                {"arm": c.labels["against"], "label": ARM_LABELS[c.labels["against"]],
+                 "n": c.n, "mean_diff": c.mean_diff, "ci_low": c.ci_low, "ci_high": c.ci_high,
+                 "too_small": c.too_small, "p_t": c.p_t, "p_holm_inputs": p}
+                for c, p in zip(comps, adjusted, strict=True)
+            ],
+        })  # fmt: skip
+    return out
+
+
 def sweep_summary(trials: pd.DataFrame, measure: str = "score") -> dict[str, Any] | None:
     """The shift sweep of a held-out run: per value its selection-seed trials (n, ok, mean
     of `measure` over the ok ones) and the value confirmed (the bestshift rows'); None

@@ -147,6 +147,7 @@ def statistics_sections(
             "genomes": compare.genome_ids(trials),
             "family": FAMILY,
             "comparisons": [_clean_dict(c.to_dict()) for c in comps],
+            "freezing": [_clean_dict(f) for f in compare.freezing_families(comps)],
         }
     else:
         comps = compare.in_run_comparisons(trials, seed=seed, n_resamples=n_resamples)
@@ -501,6 +502,22 @@ def _diagnostic_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
     ]
 
 
+def freezing_lines(families: Sequence[dict[str, Any]]) -> list[str]:
+    """One line per genome and measure: AMR - each input frozen, Holm over the inputs."""
+    out = []
+    for f in families:
+        parts = "; ".join(
+            f"{x['label']} {_diff_ci(x)} (t p {_p(x['p_t'])}, Holm {_p(x['p_holm_inputs'])})"
+            for x in f["inputs"]
+        )
+        out.append(
+            f"which input carries the effect, #{f['genome_rank']} {f['genome']},"
+            f" {_measure_label(f['measure'])}, AMR - the genome with one input frozen at its"
+            f" running mean (Holm over the {len(f['inputs'])} inputs): {parts}"
+        )
+    return out
+
+
 def _min_n(comps: Sequence[dict[str, Any]]) -> int:
     return int(comps[0]["min_n"]) if comps else MIN_N
 
@@ -516,6 +533,7 @@ def statistics_text(r: dict[str, Any]) -> tuple[list[str], list[str]]:
         first += ["  " + x for x in _genome_lines(h["spec"]) + _control_lines(h)]
         first += ["  " + _STAT_HEAD] + ["  " + _stat_row(c) for c in comps]
         first.append("  " + _STAT_LEGEND.format(min_n=_min_n(comps)))
+        first += ["  " + x for x in freezing_lines(h.get("freezing") or [])]
     for e in r.get("heldout_runs") or []:
         comps = e["comparisons"]
         first.append(
@@ -655,6 +673,8 @@ def statistics_markdown(r: dict[str, Any], *, first: bool) -> list[str]:
             lines += [""]
             lines += _md_table(h["comparisons"])
             lines += ["", _STAT_LEGEND.format(min_n=_min_n(h["comparisons"])) + ".", ""]
+            freezing = freezing_lines(h.get("freezing") or [])
+            lines += [*(f"- {x[0].upper()}{x[1:]}" for x in freezing), *([""] if freezing else [])]
         for e in r.get("heldout_runs") or []:
             lines += [
                 "",
