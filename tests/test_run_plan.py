@@ -92,7 +92,19 @@ def test_stores_written_by_earlier_versions_read(results):
         assert (pop.env, pop.seed, pop.generations, pop.trials_per_generation) == (
             own.env, own.seed, own.ga.generations, own.trials_per_generation
         )  # fmt: skip
-    assert (plan.evaluation is not None) == results.parent.name.endswith("-eval")
+    assert (plan.evaluation is not None) == _has_source_rows(results)
+
+
+def _has_source_rows(results: Path) -> bool:
+    """An evaluate run's trials name their source run (source_run_id): evidence apart from
+    run.json of whether the store is one (its name need not end in -eval: `--name`)."""
+    import pyarrow.parquet as pq
+
+    for f in sorted((results / "trials").rglob("*.parquet")):
+        t = pq.read_table(f)
+        if "source_run_id" in t.column_names and t.column("source_run_id").null_count < len(t):
+            return True
+    return False
 
 
 def test_an_old_study_record_reads_with_what_it_ran_with():
