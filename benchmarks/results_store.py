@@ -241,8 +241,8 @@ def steps(cfg: ExperimentConfig) -> list[tuple[str, Callable[[dict], Any]]]:
         experiment._drop_stale_checkpoints(cfg, st["recorded"])
 
     def resume_writer(st: dict) -> None:
-        m = st["manifest"]
-        ResultsWriter(results, run_id=m["run_id"], experiment=m["config"]).setup()
+        plan = st["manifest"]  # check_store's RunPlan
+        ResultsWriter(results, run_id=plan.run_id, experiment=plan.recorded).setup()
 
     def resume_progress(st: dict) -> None:
         experiment._progress(cfg).setup()

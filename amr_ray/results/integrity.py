@@ -341,7 +341,7 @@ def _read_files(
     else:
         parts = []
         for rel in files:
-            t = pq.read_table(store.path(rel), filesystem=store.fs)
+            t = store.read_table(rel)
             if "generation" not in t.column_names:
                 gen = generation_of(rel)
                 t = t.append_column("generation", pa.array([gen] * t.num_rows, pa.int64()))
@@ -552,8 +552,7 @@ def _read(store: Store, table: str, rel: str, schema: pa.Schema, keep: bool) -> 
     if m is None or m.group("table") != table:
         return _Read(rel, reason=f"not a {table}/generation=N/<key>.parquet file (stray file?)")
     try:
-        with store.fs.open_input_stream(store.path(rel)) as f:
-            pf = pq.ParquetFile(pa.BufferReader(pa.py_buffer(f.read())))
+        pf = pq.ParquetFile(pa.BufferReader(pa.py_buffer(store.read_object(rel))))
         got = pf.schema_arrow
     except Exception as e:
         return _Read(rel, reason=f"not a readable Parquet file, truncated or damaged "
@@ -582,7 +581,7 @@ def _read_once(
     store: Store, table: str, files: Sequence[str], schema: pa.Schema, run_id: str | None
 ) -> tuple[pa.Table, dict[str, str]]:
     """`read_checked` on an object store: each file read once, whole, concurrently, and
-    checked in memory (the same verdicts; 2 requests a file instead of about 7)."""
+    checked in memory (the same verdicts; 1 request a file on S3 instead of about 7)."""
     reads = _map(store, lambda rel: _read(store, table, rel, schema, True), list(files))
     bad = {r.rel: r.reason for r in reads if r.reason}
     good = [r for r in reads if not r.reason]

@@ -295,19 +295,11 @@ class _S3Backend:
     """s3:// through boto3: conditional PutObject and DeleteObject (If-None-Match, If-Match)."""
 
     def __init__(self, uri: str, root: str) -> None:
-        import boto3
+        from amr_ray.results.store import s3_client
 
         bucket, _, prefix = root.partition("/")
         self.bucket, self.key = bucket, f"{prefix}/{LEASE}" if prefix else LEASE
-        kw: dict[str, Any] = {}
-        query = dict(p.split("=", 1) for p in uri.partition("?")[2].split("&") if "=" in p)
-        endpoint = query.get("endpoint_override")
-        if endpoint:
-            scheme = query.get("scheme", "https")
-            kw["endpoint_url"] = endpoint if "://" in endpoint else f"{scheme}://{endpoint}"
-        if query.get("region"):
-            kw["region_name"] = query["region"]
-        self.s3 = boto3.client("s3", **kw)
+        self.s3 = s3_client(uri)  # the store's readers' client (store.py owns the options)
 
     def _precondition_failed(self, e: Exception) -> bool:
         code = getattr(e, "response", {}).get("Error", {}).get("Code", "")

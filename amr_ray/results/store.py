@@ -11,6 +11,11 @@ Visibility rules (SPEC §4):
 - object stores: one `open_output_stream` to the final key; the object appears only when the
   upload completes.
 Write-once means: when the final file exists, nothing is written.
+
+Reads: `read_object` reads a whole file. On S3 that is one GetObject through boto3 (which
+the run lease needs anyway), where pyarrow's streams first HEAD the object for its size:
+the resume scan and `Results.open` read thousands of small files, so this halves their
+requests (benchmarks/README.md, "results read once").
 """
 
 from __future__ import annotations
@@ -18,10 +23,15 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import threading
 import time
 from dataclasses import dataclass
+from typing import Any
+from urllib.parse import unquote, urlsplit
 
+import pyarrow as pa
 import pyarrow.fs as pafs
+import pyarrow.parquet as pq
 
 from amr_ray.results.schema import is_hidden, temp_name
 
@@ -63,6 +73,70 @@ def open_filesystem(uri: str) -> tuple[pafs.FileSystem, str]:
     return fs, path.rstrip("/")
 
 
+def _s3_options(uri: str) -> dict[str, str]:
+    """The query options of an s3:// URI (endpoint_override, scheme, region, ...)."""
+    return dict(p.split("=", 1) for p in uri.partition("?")[2].split("&") if "=" in p)
+
+
+def s3_client_kwargs(uri: str) -> dict[str, Any]:
+    """boto3.client("s3", **kw) arguments for the store at an s3:// URI, read as pyarrow
+    reads it: the endpoint from `endpoint_override` (with `scheme`, default https) or else
+    the environment (AWS_ENDPOINT_URL, which boto3 honours too), the region from `region`,
+    keys from the URI's user info (s3://KEY:SECRET@bucket/...), else boto3's own chain (the
+    AWS_* variables, ~/.aws, instance metadata), which is pyarrow's chain as well."""
+    query = _s3_options(uri)
+    kw: dict[str, Any] = {}
+    endpoint = query.get("endpoint_override")
+    if endpoint:
+        scheme = query.get("scheme", "https")
+        kw["endpoint_url"] = endpoint if "://" in endpoint else f"{scheme}://{endpoint}"
+    if query.get("region"):
+        kw["region_name"] = query["region"]
+    parts = urlsplit(uri.partition("?")[0])
+    if parts.username:
+        kw["aws_access_key_id"] = unquote(parts.username)
+        kw["aws_secret_access_key"] = unquote(parts.password or "")
+    return kw
+
+
+_CLIENT_ENV = (
+    "AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY", "AWS_SESSION_TOKEN", "AWS_ENDPOINT_URL",
+    "AWS_ENDPOINT_URL_S3", "AWS_REGION", "AWS_DEFAULT_REGION", "AWS_PROFILE",
+)  # fmt: skip
+_clients: dict[tuple[tuple[str, Any], ...], Any] = {}
+_clients_lock = threading.Lock()
+
+
+def s3_client(uri: str) -> Any:
+    """One boto3 S3 client per set of connection options, shared by the threads that read a
+    store (boto3's clients are thread-safe; creating one costs ~50 ms). ImportError without
+    boto3."""
+    import boto3
+
+    # boto3 reads these when a client is made: a change (a test's moto server, rotated keys)
+    # must make a new client, not reuse one made with the old values
+    env = tuple((v, os.environ.get(v)) for v in _CLIENT_ENV)
+    key = (*sorted(s3_client_kwargs(uri).items()), *env)
+    with _clients_lock:
+        client = _clients.get(key)
+        if client is None:
+            client = _clients[key] = boto3.client("s3", **s3_client_kwargs(uri))
+        return client
+
+
+def _get_object(uri: str, path: str) -> bytes:
+    """The whole object at `path` ("bucket/key", as pyarrow names it) in one GetObject.
+    FileNotFoundError when there is none, OSError for any other failure (as pyarrow)."""
+    bucket, _, key = path.partition("/")
+    client = s3_client(uri)
+    try:
+        return client.get_object(Bucket=bucket, Key=key)["Body"].read()
+    except client.exceptions.NoSuchKey:
+        raise FileNotFoundError(path) from None
+    except Exception as e:  # botocore's errors are not OSErrors; callers expect one
+        raise OSError(f"{path}: {e}") from e
+
+
 @dataclass
 class Store:
     """A results root on some filesystem; every path argument is relative to the root."""
@@ -95,11 +169,30 @@ class Store:
     def is_dir(self, rel: str = "") -> bool:
         return self.fs.get_file_info(self.path(rel)).type == pafs.FileType.Directory
 
+    def read_object(self, rel: str) -> bytes:
+        """The whole file `rel`: on S3 one request (a GetObject through boto3), elsewhere a
+        pyarrow stream. FileNotFoundError when it is not there, OSError when it cannot be
+        read."""
+        if self.uri.startswith("s3://"):
+            try:
+                return _get_object(self.uri, self.path(rel))
+            except ImportError:
+                pass  # no boto3: pyarrow's stream (a HEAD, then the GET)
+        with self.fs.open_input_stream(self.path(rel)) as f:
+            return f.read()
+
+    def read_table(self, rel: str, columns: list[str] | None = None) -> pa.Table:
+        """The Parquet file `rel` as a table (its `columns`, or all): on S3 the whole file in
+        one request (`read_object`), elsewhere read in place."""
+        if self.is_local or not self.uri.startswith("s3://"):
+            return pq.read_table(self.path(rel), filesystem=self.fs, columns=columns)
+        return pq.read_table(pa.BufferReader(self.read_object(rel)), columns=columns)
+
     def read_bytes(self, rel: str) -> bytes | None:
+        """`read_object`, or None when the file is missing or unreadable."""
         try:
-            with self.fs.open_input_stream(self.path(rel)) as f:
-                return f.read()
-        except (FileNotFoundError, OSError):
+            return self.read_object(rel)
+        except OSError:  # FileNotFoundError is one
             return None
 
     def list_files(self, rel: str = "", suffix: str = "") -> list[str]:

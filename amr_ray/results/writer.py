@@ -417,7 +417,7 @@ def read_trial_statuses(
         if rel in rows:
             status = rows[rel]["status"]
         else:
-            t = pq.read_table(store.path(rel), filesystem=store.fs, columns=["status"])
+            t = store.read_table(rel, columns=["status"])
             status = t.column("status")[0].as_py() if t.num_rows else "error"
         out[key] = (generation_of(rel) or 0, str(status))
     return out
@@ -444,7 +444,7 @@ def read_trial_values(
         row = rows.get(rel)
         if row is None:
             try:
-                t = pq.read_table(store.path(rel), filesystem=store.fs)
+                t = store.read_table(rel)
             except (OSError, pa.ArrowException) as e:
                 raise DamagedFile(f"{store.path(rel)}: unreadable ({e})".splitlines()[0]) from None
             row = t.to_pylist()[0] if t.num_rows else None
@@ -474,9 +474,7 @@ def write_generation_marker(
         return False
     rows = []
     for rel in files:
-        t = pq.read_table(
-            store.path(rel), filesystem=store.fs, columns=["arm", "status", "fitness"]
-        )
+        t = store.read_table(rel, columns=["arm", "status", "fitness"])
         rows.extend(t.to_pylist())
     ok = [r for r in rows if r["status"] == "ok" and r["fitness"] is not None]
     amr = [r["fitness"] for r in ok if r["arm"] == "amr"]
