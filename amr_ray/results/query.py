@@ -181,7 +181,12 @@ class Results:
         self.info = _run_info(self.store) if self.store.exists() else RunInfo(uri, uri)
         # files skipped as damaged, foreign or stray, with why (`damaged`, `damaged_lines()`)
         self._damaged: dict[str, str] = {}
-        run_id, bad_manifest = _integrity_run_id(self.store)
+        # run.json was read once, for the plan; only when it gave none (missing or damaged)
+        # is it looked at again, for the integrity check's verdict
+        if self.info.plan is not None:
+            run_id, bad_manifest = self.info.plan.run_id, None
+        else:
+            run_id, bad_manifest = _integrity_run_id(self.store)
         if bad_manifest is not None:
             self._damaged[bad_manifest.path] = bad_manifest.reason
         self._run_id = run_id
