@@ -6,6 +6,7 @@ import argparse
 import io
 import json
 import math
+import re
 import statistics
 import struct
 import sys
@@ -273,3 +274,39 @@ def test_heldout_text_and_markdown(heldout_store: Path) -> None:
     assert "**Held-out evaluation of this run**: run `reacher-eval`" in md
     assert "| learning score | #0 g002-amr-03 | AMR - baseline | 6 |" in md
     assert "| n too small |" in md
+
+
+def _figures(line: str) -> list[str]:
+    """The figures of a rendered row in order: what may differ between formats is layout."""
+    return re.findall(r"<0\.001|n/a|[-+]?\d+(?:\.\d+)?", line)
+
+
+def test_text_and_markdown_of_a_section_carry_the_same_figures(
+    store: Path, heldout_store: Path
+) -> None:
+    """One renderer per section: its text and its markdown show the same numbers, in the
+    same order, for every paired-comparison table, per-generation table and GA summary."""
+    runs = _json_report(str(store))["runs"] + _json_report(str(heldout_store))["runs"]
+    tables = [r[k]["comparisons"] for r in runs for k in ("in_run", "heldout") if r[k] is not None]
+    tables += [e["comparisons"] for r in runs for e in r["heldout_runs"]]
+    assert sum(map(len, tables)) > 10
+    for comps in tables:
+        text = report.comparison_table(comps, "text")[1:]  # under the header
+        md = report.comparison_table(comps, "markdown")[2:]  # under the header and its rule
+        assert [_figures(x) for x in text] == [_figures(x) for x in md]
+
+    ga = [r for r in runs if r["heldout"] is None]
+    assert ga
+    for r in ga:
+        # rows with both means: text shows mean +/- std as one cell, "n/a" for both
+        rows = [
+            i
+            for i, row in enumerate(r["per_generation"])
+            if row["amr_mean"] is not None and row["baseline_mean"] is not None
+        ]
+        assert rows
+        text = report.generations_section(r, "text")[1:]
+        md = report.generations_section(r, "markdown")[2:]
+        assert [_figures(text[i]) for i in rows] == [_figures(md[i]) for i in rows]
+        text = report.fitness_section(r, "text")
+        assert report.fitness_section(r, "markdown") == [f"- {x}" for x in text]

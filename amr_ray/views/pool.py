@@ -128,10 +128,8 @@ def render_text(doc: dict[str, Any]) -> str:
     for key in ("primary", "secondary"):
         fam = doc[key]
         lines.append(f"{key}: {fam['family']}")
-        lines += ["  " + report._STAT_HEAD]
-        lines += ["  " + report._stat_row(c) for c in fam["comparisons"]]
-    comps = doc["primary"]["comparisons"]
-    lines.append(report._STAT_LEGEND.format(min_n=report._min_n(comps)))
+        lines += ["  " + x for x in report.comparison_table(fam["comparisons"], "text")]
+    lines.append(report.stat_legend(doc["primary"]["comparisons"], "text"))
     return "\n".join(lines) + "\n"
 
 
@@ -146,9 +144,8 @@ def render_markdown(doc: dict[str, Any]) -> str:
     for key in ("primary", "secondary"):
         fam = doc[key]
         lines += ["", f"{key.capitalize()}: {fam['family']}.", ""]
-        lines += report._md_table(fam["comparisons"])
-    comps = doc["primary"]["comparisons"]
-    lines += ["", report._STAT_LEGEND.format(min_n=report._min_n(comps)) + "."]
+        lines += report.comparison_table(fam["comparisons"], "markdown")
+    lines += ["", report.stat_legend(doc["primary"]["comparisons"], "markdown")]
     return "\n".join(lines) + "\n"
 
 

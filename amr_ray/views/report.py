@@ -16,7 +16,7 @@ import math
 import os
 import sys
 from collections.abc import Sequence
-from typing import Any, TextIO
+from typing import Any, Literal, TextIO
 
 from amr_ray.analysis.stats import MIN_N, N_RESAMPLES, PRIMARY_TEST, ROBUSTNESS_TEST
 from amr_ray.outputs import out_problem
@@ -522,176 +522,231 @@ def _min_n(comps: Sequence[dict[str, Any]]) -> int:
     return int(comps[0]["min_n"]) if comps else MIN_N
 
 
-def statistics_text(r: dict[str, Any]) -> tuple[list[str], list[str]]:
-    """(lines that come first: held-out evaluations; lines of the in-run section)."""
-    first: list[str] = []
-    h = r.get("heldout")
-    if h is not None:
-        comps = h["comparisons"]
-        first.append("held-out evaluation (fresh seeds, not selection-biased): ")
-        first[-1] += _spec_line(h["spec"], h["source"])
-        first += ["  " + x for x in _genome_lines(h["spec"]) + _control_lines(h)]
-        first += ["  " + _STAT_HEAD] + ["  " + _stat_row(c) for c in comps]
-        first.append("  " + _STAT_LEGEND.format(min_n=_min_n(comps)))
-        first += ["  " + x for x in freezing_lines(h.get("freezing") or [])]
-    for e in r.get("heldout_runs") or []:
-        comps = e["comparisons"]
-        first.append(
-            f"held-out evaluation of this run: run {e['name']} on {e['env_id']}"
-            f" (fresh seeds, not selection-biased), {_spec_line(e['spec'], None)}"
-        )
-        first += ["  " + _STAT_HEAD] + ["  " + _stat_row(c) for c in comps]
-        first.append(f"  (Holm over the whole table of run {e['name']})")
-    in_run: list[str] = []
-    i = r.get("in_run")
-    if i is not None and i["comparisons"]:
-        comps = i["comparisons"]
-        in_run.append(f"per measure, in-run ({i['note']}):")
-        in_run += ["  " + _STAT_HEAD] + ["  " + _stat_row(c) for c in comps]
-        in_run.append("  " + _STAT_LEGEND.format(min_n=_min_n(comps)))
-    return first, in_run
+# -- rendering: one renderer per section, the format a parameter ------------------------------
+# Each section is worded once; "text" and "markdown" differ in layout only (text: lines
+# indented under what they belong to, fixed-width tables; markdown: headings, bold leads,
+# bullets, pipe tables, blank lines between blocks). Where the two formats have always shown
+# different things (noted at the spot), that is kept: the output is unchanged by design.
+Fmt = Literal["text", "markdown"]
 
 
-def render_text(reports: Sequence[dict[str, Any]]) -> str:
-    lines: list[str] = []
-    for env, runs in _by_env(reports):
-        lines += [f"== {env} ==", ""]
-        for r in runs:
-            lines.append(f"{_run_title(r)} (run_id {r['run_id']}): {r['results']}")
-            lines += ["  " + x for x in room_lines(r.get("room"))]
-            lines += ["  " + x for x in _header(r)]
-            first, in_run = statistics_text(r)
-            lines += ["  " + x for x in first]
-            if r.get("heldout") is not None:  # an evaluate run: no GA generations to show
-                lines += ["  " + _paper_line(r)] + [f"  figure: {f}" for f in r["figures"]]
-                lines.append("")
-                continue
-            if first:
-                lines.append(f"  {IN_RUN_FIGURES}:")
-            lines.append(
-                f"  {'gen':>4} {'AMR n':>5} {'AMR mean +/- std':>22} {'AMR best':>10}"
-                f" {'base n':>6} {'baseline mean +/- std':>24} {'vs pooled':>9}"
-            )
-            for row in r["per_generation"]:
-                mark = "" if row["complete"] else " *"
-                lines.append(
-                    f"  {row['generation']:>4} {row['amr_n']:>5}"
-                    f" {_mean_std(row['amr_mean'], row['amr_std']):>22}"
-                    f" {_f(row['amr_best']):>10} {row['baseline_n']:>6}"
-                    f" {_mean_std(row['baseline_mean'], row['baseline_std']):>24}"
-                    f" {_pct(row['pct_vs_pooled']):>9}{mark}"
-                )
-            if any(not row["complete"] for row in r["per_generation"]):
-                lines.append("  (* generation not complete yet)")
-            lines += ["  improvement: " + x for x in _improvement_lines(r)]
-            lines.append("  " + _paired_line(r["paired"]["all"], "all generations"))
-            lines.append("  " + _paired_line(r["paired"]["last"], _last_paired(r)))
-            lines += ["  " + x for x in in_run]
-            lines += ["  " + x for x in selected_lines(r.get("selected_on"))]
-            lines.append("  " + _paper_line(r))
-            for f in r["figures"]:
-                lines.append(f"  figure: {f}")
-            lines.append("")
-    return "\n".join(lines).rstrip() + "\n"
+def _cap(s: str) -> str:
+    """Markdown headings and leads start with a capital; text keeps the lower-case line."""
+    return s[:1].upper() + s[1:]
 
 
-def render_markdown(reports: Sequence[dict[str, Any]]) -> str:
-    lines: list[str] = ["# AMR vs baseline", ""]
-    for env, runs in _by_env(reports):
-        lines += [f"## {env}", ""]
-        for r in runs:
-            title = f"Run `{r['name']}`"
-            if r.get("population"):
-                title = f"Population `{r['population']}` of study `{r['name']}`"
-            lines += [f"### {title}", "", f"Results: `{r['results']}`", ""]
-            room = room_lines(r.get("room"))
-            if room:
-                lines += [f"**{room[0]}**", "", *[f"- {x.strip()}" for x in room[1:]], ""]
-            lines += [f"- {x}" for x in _header(r)]
-            lines += statistics_markdown(r, first=True)
-            if r.get("heldout") is not None:  # an evaluate run: no GA generations to show
-                lines += [f"- {_paper_line(r)}", ""]
-                lines += [f"![{os.path.basename(f)}]({f})" for f in r["figures"]] + [""]
-                continue
-            lines += [f"- improvement: {x}" for x in _improvement_lines(r)]
-            lines.append(f"- {_paired_line(r['paired']['all'], 'all generations')}")
-            lines.append(f"- {_paired_line(r['paired']['last'], _last_paired(r))}")
-            lines += [f"- {_paper_line(r)}", ""]
-            lines += statistics_markdown(r, first=False)
-            lines += [
-                "| gen | complete | AMR n | AMR mean | AMR std | AMR best | baseline n |"
-                " baseline mean | baseline std | vs pooled baseline |",
-                "|---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-            ]
-            for row in r["per_generation"]:
-                lines.append(
-                    f"| {row['generation']} | {'yes' if row['complete'] else 'no'} |"
-                    f" {row['amr_n']} | {_f(row['amr_mean'])} | {_f(row['amr_std'])} |"
-                    f" {_f(row['amr_best'])} | {row['baseline_n']} |"
-                    f" {_f(row['baseline_mean'])} | {_f(row['baseline_std'])} |"
-                    f" {_pct(row['pct_vs_pooled'])} |"
-                )
-            lines.append("")
-            for f in r["figures"]:
-                lines.append(f"![{os.path.basename(f)}]({f})")
-            lines.append("")
-    return "\n".join(lines).rstrip() + "\n"
+def _heading(title: str, fmt: Fmt) -> str:
+    return f"== {title} ==" if fmt == "text" else f"## {title}"
 
 
-def _md_table(comps: Sequence[dict[str, Any]]) -> list[str]:
-    out = [
+def _code(s: Any, fmt: Fmt) -> str:
+    """A name (run, population, path): in markdown as code."""
+    return str(s) if fmt == "text" else f"`{s}`"
+
+
+def _strong(s: str, fmt: Fmt) -> str:
+    return s if fmt == "text" else f"**{_cap(s)}**"
+
+
+def _items(lines: Sequence[str], fmt: Fmt) -> list[str]:
+    """Lines that are list items in markdown."""
+    return list(lines) if fmt == "text" else [f"- {x}" for x in lines]
+
+
+def _end(fmt: Fmt) -> list[str]:
+    """The blank line that ends a markdown block; text runs on."""
+    return [] if fmt == "text" else [""]
+
+
+def _paragraph(lead: str, parts: Sequence[Sequence[str]], fmt: Fmt) -> list[str]:
+    """A lead line and the parts under it: in text each part's lines indented under the lead,
+    in markdown the lead and every part ended by a blank line."""
+    if fmt == "text":
+        return [lead, *("  " + x for part in parts for x in part)]
+    return [lead, "", *(x for part in parts for x in [*part, ""])]
+
+
+def figure_lines(paths: Sequence[str], fmt: Fmt) -> list[str]:
+    if fmt == "text":
+        return [f"figure: {f}" for f in paths]
+    return [f"![{os.path.basename(f)}]({f})" for f in paths]
+
+
+def comparison_table(comps: Sequence[dict[str, Any]], fmt: Fmt) -> list[str]:
+    """The paired comparisons (stats.py dicts), one row each, under a header. Text puts the
+    mean difference and its CI in one column, markdown in two."""
+    if fmt == "text":
+        return [_STAT_HEAD, *(_stat_row(c) for c in comps)]
+    return [
         "| measure | what | contrast | n | mean diff | 95% CI | per episode | d_z |"
         " vs \\|Y\\| | p (t-test) | p (t-test, Holm) | p Wilcoxon (robustness) | P(X>Y) |",
         "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        *(_md_row(c) for c in comps),
     ]
-    for c in comps:
-        ci = (
-            "n too small"
-            if c["too_small"]
-            else (
-                f"[{c['ci_low']:+.2f}, {c['ci_high']:+.2f}]" if c["ci_low"] is not None else "n/a"
-            )
+
+
+def _md_row(c: dict[str, Any]) -> str:
+    if c["too_small"]:
+        ci = "n too small"
+    else:
+        ci = "n/a" if c["ci_low"] is None else f"[{c['ci_low']:+.2f}, {c['ci_high']:+.2f}]"
+    diff = "n/a" if c["mean_diff"] is None else f"{c['mean_diff']:+.2f}"
+    return (
+        f"| {_measure_label(c['measure'])} | {_what(c)} | {_contrast(c)} | {c['n']} |"
+        f" {diff} | {ci} | {_per_episode(c)} | {_f(c['d_z'], '+.2f')} | {_pct(c['pct'])} |"
+        f" {_p(c['p_t'])} | {_p(c['p_holm'])} | {_p(c['p_wilcoxon'])} | {_prob(c)} |"
+    )
+
+
+def stat_legend(comps: Sequence[dict[str, Any]], fmt: Fmt) -> str:
+    """What the columns of `comparison_table` mean (a sentence in markdown)."""
+    legend = _STAT_LEGEND.format(min_n=_min_n(comps))
+    return legend if fmt == "text" else legend + "."
+
+
+def heldout_section(r: dict[str, Any], fmt: Fmt) -> list[str]:
+    """The held-out evaluations, which come first: the run's own (an evaluate run) or those
+    of this GA run found beside it; then, over a GA run's own figures, a note that those
+    are in-run."""
+    out: list[str] = []
+    h = r.get("heldout")
+    if h is not None:
+        comps = h["comparisons"]
+        lead = f"{_strong('held-out evaluation', fmt)} (fresh seeds, not selection-biased): "
+        freezing = freezing_lines(h.get("freezing") or [])
+        if fmt == "markdown":
+            freezing = [_cap(x) for x in freezing]
+        parts = [
+            _items(_genome_lines(h["spec"]) + _control_lines(h), fmt),
+            comparison_table(comps, fmt),
+            [stat_legend(comps, fmt)],
+        ]
+        if freezing:  # an empty part would still be a blank line in markdown
+            parts.append(_items(freezing, fmt))
+        out += _end(fmt) + _paragraph(lead + _spec_line(h["spec"], h["source"]), parts, fmt)
+    for e in r.get("heldout_runs") or []:
+        lead = (
+            f"{_strong('held-out evaluation of this run', fmt)}: run {_code(e['name'], fmt)} on"
+            f" {e['env_id']} (fresh seeds, not selection-biased), {_spec_line(e['spec'], None)}"
         )
-        diff = "n/a" if c["mean_diff"] is None else f"{c['mean_diff']:+.2f}"
-        out.append(
-            f"| {_measure_label(c['measure'])} | {_what(c)} | {_contrast(c)} | {c['n']} |"
-            f" {diff} | {ci} | {_per_episode(c)} | {_f(c['d_z'], '+.2f')} | {_pct(c['pct'])} |"
-            f" {_p(c['p_t'])} | {_p(c['p_holm'])} | {_p(c['p_wilcoxon'])} | {_prob(c)} |"
-        )
+        parts = [comparison_table(e["comparisons"], fmt)]
+        if fmt == "text":  # markdown has never carried this note
+            parts.append([f"(Holm over the whole table of run {e['name']})"])
+        out += _end(fmt) + _paragraph(lead, parts, fmt)
+    if out and r.get("in_run"):
+        out += [f"{IN_RUN_FIGURES}:"] if fmt == "text" else [f"{_cap(IN_RUN_FIGURES)} follow.", ""]
     return out
 
 
-def statistics_markdown(r: dict[str, Any], *, first: bool) -> list[str]:
-    """Held-out tables (first=True, they come first) or the in-run table (first=False)."""
-    lines: list[str] = []
-    if first:
-        h = r.get("heldout")
-        if h is not None:
-            lines += ["", "**Held-out evaluation** (fresh seeds, not selection-biased): "]
-            lines[-1] += _spec_line(h["spec"], h["source"])
-            lines += [""] + [f"- {x}" for x in _genome_lines(h["spec"]) + _control_lines(h)]
-            lines += [""]
-            lines += _md_table(h["comparisons"])
-            lines += ["", _STAT_LEGEND.format(min_n=_min_n(h["comparisons"])) + ".", ""]
-            freezing = freezing_lines(h.get("freezing") or [])
-            lines += [*(f"- {x[0].upper()}{x[1:]}" for x in freezing), *([""] if freezing else [])]
-        for e in r.get("heldout_runs") or []:
-            lines += [
-                "",
-                f"**Held-out evaluation of this run**: run `{e['name']}` on {e['env_id']}"
-                f" (fresh seeds, not selection-biased), {_spec_line(e['spec'], None)}",
-                "",
-            ]
-            lines += [*_md_table(e["comparisons"]), ""]
-        if lines and r.get("in_run"):
-            lines += [f"{IN_RUN_FIGURES[0].upper()}{IN_RUN_FIGURES[1:]} follow.", ""]
-        return lines
+def in_run_section(r: dict[str, Any], fmt: Fmt) -> list[str]:
+    """The in-run paired comparisons per measure (a GA run with pairs)."""
     i = r.get("in_run")
-    if i is not None and i["comparisons"]:
-        lines += [f"Per measure, in-run ({i['note']}):", ""]
-        lines += _md_table(i["comparisons"])
-        lines += ["", _STAT_LEGEND.format(min_n=_min_n(i["comparisons"])) + ".", ""]
-    return lines
+    if i is None or not i["comparisons"]:
+        return []
+    comps = i["comparisons"]
+    lead = f"{'per measure' if fmt == 'text' else 'Per measure'}, in-run ({i['note']}):"
+    return _paragraph(lead, [comparison_table(comps, fmt), [stat_legend(comps, fmt)]], fmt)
+
+
+def generations_section(r: dict[str, Any], fmt: Fmt) -> list[str]:
+    """AMR and baseline per generation. Text: mean +/- std in one column and a mark on a
+    generation not complete; markdown: a column each, and a `complete` column."""
+    rows = r["per_generation"]
+    if fmt == "markdown":
+        return [
+            "| gen | complete | AMR n | AMR mean | AMR std | AMR best | baseline n |"
+            " baseline mean | baseline std | vs pooled baseline |",
+            "|---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+            *(
+                f"| {row['generation']} | {'yes' if row['complete'] else 'no'} |"
+                f" {row['amr_n']} | {_f(row['amr_mean'])} | {_f(row['amr_std'])} |"
+                f" {_f(row['amr_best'])} | {row['baseline_n']} |"
+                f" {_f(row['baseline_mean'])} | {_f(row['baseline_std'])} |"
+                f" {_pct(row['pct_vs_pooled'])} |"
+                for row in rows
+            ),
+            "",
+        ]
+    out = [
+        f"{'gen':>4} {'AMR n':>5} {'AMR mean +/- std':>22} {'AMR best':>10}"
+        f" {'base n':>6} {'baseline mean +/- std':>24} {'vs pooled':>9}"
+    ]
+    out += [
+        f"{row['generation']:>4} {row['amr_n']:>5}"
+        f" {_mean_std(row['amr_mean'], row['amr_std']):>22}"
+        f" {_f(row['amr_best']):>10} {row['baseline_n']:>6}"
+        f" {_mean_std(row['baseline_mean'], row['baseline_std']):>24}"
+        f" {_pct(row['pct_vs_pooled']):>9}{'' if row['complete'] else ' *'}"
+        for row in rows
+    ]
+    if any(not row["complete"] for row in rows):
+        out.append("(* generation not complete yet)")
+    return out
+
+
+def fitness_section(r: dict[str, Any], fmt: Fmt) -> list[str]:
+    """The GA summary: improvement at the last and the best generation, and the headline
+    paired comparisons of the learning score."""
+    return _items(
+        [
+            *("improvement: " + x for x in _improvement_lines(r)),
+            _paired_line(r["paired"]["all"], "all generations"),
+            _paired_line(r["paired"]["last"], _last_paired(r)),
+        ],
+        fmt,
+    )
+
+
+def room_section(room: dict[str, Any] | None, fmt: Fmt) -> list[str]:
+    """The room check (SPEC §3b): in markdown a bold title over its lines as a list."""
+    lines = room_lines(room)
+    if fmt == "text" or not lines:
+        return lines
+    return [f"**{lines[0]}**", "", *(f"- {x.strip()}" for x in lines[1:]), ""]
+
+
+def run_section(r: dict[str, Any], fmt: Fmt) -> list[str]:
+    """One run's or population's report. The two formats order the sections differently
+    (markdown puts the per-generation table last) and only text shows what an augmented GA
+    selected on; both as they always were."""
+    body = [
+        *room_section(r.get("room"), fmt),
+        *_items(_header(r), fmt),
+        *heldout_section(r, fmt),
+    ]
+    paper = [*_items([_paper_line(r)], fmt), *_end(fmt)]
+    if r.get("heldout") is not None:  # an evaluate run: no GA generations to show
+        body += paper
+    elif fmt == "text":
+        body += [
+            *generations_section(r, fmt),
+            *fitness_section(r, fmt),
+            *in_run_section(r, fmt),
+            *selected_lines(r.get("selected_on")),
+            *paper,
+        ]
+    else:
+        body += [
+            *fitness_section(r, fmt),
+            *paper,
+            *in_run_section(r, fmt),
+            *generations_section(r, fmt),
+        ]
+    body += figure_lines(r["figures"], fmt)
+    if fmt == "text":
+        title = f"{_run_title(r, fmt)} (run_id {r['run_id']}): {r['results']}"
+        return [title, *("  " + x for x in body), ""]
+    return [f"### {_cap(_run_title(r, fmt))}", "", f"Results: `{r['results']}`", "", *body, ""]
+
+
+def render_runs(reports: Sequence[dict[str, Any]], fmt: Fmt) -> str:
+    """Every run's and population's report, by environment."""
+    lines = [] if fmt == "text" else ["# AMR vs baseline", ""]
+    for env, runs in _by_env(reports):
+        lines += [_heading(env, fmt), ""]
+        for r in runs:
+            lines += run_section(r, fmt)
+    return "\n".join(lines).rstrip() + "\n"
 
 
 def _by_env(reports: Sequence[dict[str, Any]]) -> list[tuple[str, list[dict[str, Any]]]]:
@@ -778,32 +833,38 @@ def run_report(
 
         for rep in replicates:
             rep["figures"] = write_forest(rep, os.path.join(out, rep["name"]))
-    if fmt == "json":
-        doc: dict[str, Any] = {"results": results, "runs": reports}
-        if studies:
-            doc["studies"] = studies
-        if replicates:
-            doc["replicates"] = replicates
-        if pooled:
-            doc["replicates_across_runs"] = pooled
-        if across:
-            doc["searches_across_runs"] = across
+    doc: dict[str, Any] = {"results": results, "runs": reports}
+    if studies:
+        doc["studies"] = studies
+    if replicates:
+        doc["replicates"] = replicates
+    if pooled:
+        doc["replicates_across_runs"] = pooled
+    if across:
+        doc["searches_across_runs"] = across
+    if fmt == "json":  # the data itself; text and markdown are renderings of it
         stdout.write(json.dumps(doc, indent=2, allow_nan=False))
         stdout.write("\n")
-    elif not reports:
-        stdout.write(f"No results yet under {results}: no trial has been written.\n")
     else:
-        stdout.write(render_text(reports) if fmt == "text" else render_markdown(reports))
-        if studies:
-            render = render_study_text if fmt == "text" else render_study_markdown
-            stdout.write("\n" + render(studies))
-        if replicates:
-            stdout.write("\n" + render_replicates(replicates, markdown=fmt == "markdown"))
-        if pooled:
-            stdout.write("\n" + render_pooled(pooled, markdown=fmt == "markdown"))
-        if across:
-            stdout.write("\n" + render_searches_across(across, markdown=fmt == "markdown"))
+        stdout.write(render(doc, "text" if fmt == "text" else "markdown"))
     return 0
+
+
+def render(doc: dict[str, Any], fmt: Fmt) -> str:
+    """The text or markdown of `run_report`'s JSON document: the runs, then the studies, the
+    held-out stage across replicates, pooled across runs, and the searches across runs."""
+    if not doc["runs"]:
+        return f"No results yet under {doc['results']}: no trial has been written.\n"
+    parts = [render_runs(doc["runs"], fmt)]
+    if doc.get("studies"):
+        parts.append(render_studies(doc["studies"], fmt))
+    if doc.get("replicates"):
+        parts.append(render_replicates(doc["replicates"], fmt))
+    if doc.get("replicates_across_runs"):
+        parts.append(render_pooled(doc["replicates_across_runs"], fmt))
+    if doc.get("searches_across_runs"):
+        parts.append(render_searches_across(doc["searches_across_runs"], fmt))
+    return "\n".join(parts)
 
 
 def replicate_reports(
@@ -841,50 +902,44 @@ def replicate_reports(
     return out, pooled, searches_across_runs(sources, seed=seed)
 
 
-def render_pooled(groups: Sequence[dict[str, Any]], *, markdown: bool = False) -> str:
+def _section(title: str, body: Sequence[str], fmt: Fmt) -> list[str]:
+    """A titled section of lines: in markdown a heading over a list (the text's indentation
+    dropped)."""
+    if fmt == "text":
+        return [_heading(title, fmt), *body]
+    return [_heading(_cap(title), fmt), "", *(f"- {x.strip()}" for x in body)]
+
+
+def render_pooled(groups: Sequence[dict[str, Any]], fmt: Fmt) -> str:
     from amr_ray.views.replicates import GAIN_NOTE, group_lines
 
     title = "held out across GA replicates, pooled across runs (replicates as run/population)"
-    body = [*group_lines(groups), GAIN_NOTE]
-    if markdown:
-        return (
-            "\n".join([f"## {title[0].upper()}{title[1:]}", "", *(f"- {x.strip()}" for x in body)])
-            + "\n"
-        )
-    return "\n".join([f"== {title} ==", *body]) + "\n"
+    return "\n".join(_section(title, [*group_lines(groups), GAIN_NOTE], fmt)) + "\n"
 
 
-def render_searches_across(searches: Sequence[dict[str, Any]], *, markdown: bool = False) -> str:
+def render_searches_across(searches: Sequence[dict[str, Any]], fmt: Fmt) -> str:
     from amr_ray.views.replicates import search_lines
 
     title = "AMR search vs affine search across runs"
-    body = search_lines(searches)
-    if markdown:
-        return "\n".join([f"## {title}", "", *(f"- {x.strip()}" for x in body)]) + "\n"
-    return "\n".join([f"== {title} ==", *body]) + "\n"
+    return "\n".join(_section(title, search_lines(searches), fmt)) + "\n"
 
 
-def render_replicates(reps: Sequence[dict[str, Any]], *, markdown: bool = False) -> str:
+def render_replicates(reps: Sequence[dict[str, Any]], fmt: Fmt) -> str:
     from amr_ray.views.replicates import replicate_lines
 
     lines: list[str] = []
     for rep in reps:
-        body = replicate_lines(rep)
-        figures = rep.get("figures") or []
-        if markdown:
-            lines += [f"## {body[0][0].upper()}{body[0][1:]}", ""]
-            lines += [f"- {x.strip()}" for x in body[1:]] + [""]
-            lines += [f"![{os.path.basename(f)}]({f})" for f in figures] + [""]
-        else:
-            lines += [f"== {body[0]} ==", *body[1:], *(f"figure: {f}" for f in figures), ""]
+        title, *body = replicate_lines(rep)
+        lines += _section(title, body, fmt) + _end(fmt)
+        lines += [*figure_lines(rep.get("figures") or [], fmt), ""]
     return "\n".join(lines).rstrip() + "\n"
 
 
 # -- studies ---------------------------------------------------------------------------------
-def _run_title(r: dict[str, Any]) -> str:
+def _run_title(r: dict[str, Any], fmt: Fmt) -> str:
     if r.get("population"):
-        return f"population {r['population']} of study {r['name']}"
-    return f"run {r['name']}"
+        return f"population {_code(r['population'], fmt)} of study {_code(r['name'], fmt)}"
+    return f"run {_code(r['name'], fmt)}"
 
 
 def _records(df: Any) -> list[dict[str, Any]]:
@@ -972,40 +1027,31 @@ def _study_lines(st: dict[str, Any]) -> list[str]:
     return lines
 
 
-def render_study_text(studies: Sequence[dict[str, Any]]) -> str:
-    lines: list[str] = []
-    for st in studies:
-        lines += [
-            f"== study {st['name']}: across populations (mean and 95% CI over GA seeds) ==",
-            "",
-        ]
-        lines += _study_lines(st)
-        for f in st["figures"]:
-            lines.append(f"figure: {f}")
-        lines.append("")
-    return "\n".join(lines).rstrip() + "\n"
-
-
-def render_study_markdown(studies: Sequence[dict[str, Any]]) -> str:
-    lines: list[str] = []
-    for st in studies:
-        lines += [f"## Study `{st['name']}`: across populations", ""]
-        lines += [
+def study_section(st: dict[str, Any], fmt: Fmt) -> list[str]:
+    """A study's summary across its populations. Text: per protocol its populations, then
+    every metric's mean over the replicates; markdown: one table row per protocol."""
+    if fmt == "text":
+        title = f"study {st['name']}: across populations (mean and 95% CI over GA seeds)"
+        body = _study_lines(st)
+    else:
+        title = f"Study `{st['name']}`: across populations"
+        body = [
             "| env | replicates | generation | "
             + " | ".join(_STUDY_LABELS[m] for m in STUDY_METRICS)
             + " |",
             "|---|---:|---:|" + "---:|" * len(STUDY_METRICS),
-        ]
-        for row in st["across"]:
-            cells = " | ".join(_ci_text(row, m) for m in STUDY_METRICS)
-            lines.append(
+            *(
                 f"| {row.get('protocol') or row['env_id']} | {row['replicates']} |"
-                f" {row['generation']} | {cells} |"
-            )
-        lines.append("")
-        for f in st["figures"]:
-            lines.append(f"![{os.path.basename(f)}]({f})")
-        lines.append("")
+                f" {row['generation']} | {' | '.join(_ci_text(row, m) for m in STUDY_METRICS)} |"
+                for row in st["across"]
+            ),
+            "",
+        ]
+    return [_heading(title, fmt), "", *body, *figure_lines(st["figures"], fmt), ""]
+
+
+def render_studies(studies: Sequence[dict[str, Any]], fmt: Fmt) -> str:
+    lines = [x for st in studies for x in study_section(st, fmt)]
     return "\n".join(lines).rstrip() + "\n"
 
 
