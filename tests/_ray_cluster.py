@@ -424,13 +424,17 @@ def parse_job_status(out: str) -> str:
     raise ClusterError(f"cannot parse `ray job status` output:\n{out}")
 
 
-def cluster_root(tmp_path_factory: Any, prefix: str) -> Path:
-    """A fresh directory for a cluster's temp dirs; under /tmp when --basetemp is so long that
-    Ray's unix sockets would not fit (MAX_TEMP_DIR)."""
-    root = tmp_path_factory.mktemp(prefix)
+def short_root(root: Path, prefix: str) -> Path:
+    """`root` for a cluster's temp dirs, or a fresh directory under /tmp when `root` is so long
+    that Ray's unix sockets would not fit (MAX_TEMP_DIR)."""
     if len(str(root / "head")) > MAX_TEMP_DIR:
         root = Path(tempfile.mkdtemp(prefix=f"amr-{prefix}-", dir="/tmp"))
     return root
+
+
+def cluster_root(tmp_path_factory: Any, prefix: str) -> Path:
+    """A fresh directory for a cluster's temp dirs (see `short_root`)."""
+    return short_root(tmp_path_factory.mktemp(prefix), prefix)
 
 
 @contextlib.contextmanager

@@ -49,6 +49,13 @@ def small_experiment(generations: int, population: int, baseline: int, episodes:
     ]
 
 
+def smoke_run(storage: Path, name: str, overrides: list[str] = ()) -> list[str]:
+    """The arguments of `amr-ray run` of the smoke config on an embedded Ray (`--local`), as
+    run `name` under `storage`, with `--set` overrides (e.g. TINY)."""
+    return ["run", str(SMOKE), "--local", "--storage", str(storage), "--name", name,
+            *sets(list(overrides))]  # fmt: skip
+
+
 @contextmanager
 def ray_tmpdir() -> Iterator[str]:
     """A short private RAY_TMPDIR (Ray's unix sockets must fit in 107 bytes)."""
@@ -163,6 +170,36 @@ def wait_for(cond, driver, log: Path, what: str, timeout_s: float = 300) -> None
         assert driver.poll() is None, log.read_text()
         assert time.monotonic() < deadline, f"never reached: {what}\n{log.read_text()}"
         time.sleep(0.1)
+
+
+def hold_rule(release: Path, where: str, at_episode: int) -> str:
+    """A fault rule (one item of a `faults=[...]` override) that holds the trial `where`
+    (fault-rule fields, e.g. "generation: 0, member: 1") at `at_episode` until `release`
+    exists. The trial's hold hook writes `<release>.reached` once it waits there."""
+    return f"{{{where}, at_episode: {at_episode}, hold_until: '{release}'}}"
+
+
+def faults(*rules: str) -> str:
+    """The `--set` override of the fault rules `rules` (see `hold_rule`, `rendezvous`)."""
+    return f"faults=[{', '.join(rules)}]"
+
+
+def wait_held(release: Path, driver, log: Path, what: str, written=None,
+              timeout_s: float = 300) -> None:  # fmt: skip
+    """Wait (for a state, not a time) until what is held on `release` (a trial's `hold_rule`,
+    a held write) waits at its hold and `written()` (if given) is true, the driver alive
+    throughout."""
+    reached = Path(f"{release}.reached")
+    wait_for(lambda: reached.exists() and (written is None or written()), driver, log, what,
+             timeout_s)  # fmt: skip
+
+
+def sigkill(driver: subprocess.Popen) -> None:
+    """SIGKILL the driver alone, as a crash would; then wait for the rest of its session (what
+    it spawned) to exit, killing what remains."""
+    driver.kill()
+    driver.wait(timeout=30)
+    reap_session(driver.pid)
 
 
 def free_port() -> int:

@@ -14,15 +14,18 @@ import pytest
 
 from amr_ray.views import report
 from tests._service import (
+    ROOT,
     SMOKE,
     count_files,
+    faults,
+    hold_rule,
     ray_tmpdir,
-    reap_session,
     run_amr,
     sets,
+    sigkill,
     start_amr,
     table,
-    wait_for,
+    wait_held,
 )
 
 pytestmark = pytest.mark.e2e
@@ -123,21 +126,17 @@ def test_evaluate_writes_every_row_once_and_the_report_renders(evaluated: Path) 
 def test_evaluate_survives_sigkill_and_resume(evaluated: Path, tmp_path: Path) -> None:
     clean = table(evaluated / "smoke-eval" / "results", "trials").set_index("trial_id")
     release = tmp_path / "release"
-    hold = (f"faults=[{{generation: 0, member: 1, arm: amr, at_episode: 3,"
-            f" hold_until: '{release}'}}]")  # fmt: skip
+    hold = faults(hold_rule(release, "generation: 0, member: 1, arm: amr", at_episode=3))
     args = ["evaluate", str(evaluated / "smoke" / "results"), "--top", str(TOP), "--seeds",
             str(SEEDS), "--local", "--name", "killed", *sets(["ray.checkpoint_s=0", hold])]  # fmt: skip
     results = evaluated / "killed" / "results"
     log = tmp_path / "first.log"
     with ray_tmpdir() as tmp:
         driver = start_amr(*args, tmp=tmp, log=log)
-        reached = Path(f"{release}.reached")
         # g000-amr-01 held at episode 3; every other trial written
-        wait_for(lambda: reached.exists() and count_files(results, "trials") == TRIALS - 1,
-                  driver, log, "g000-amr-01 held, all others written")  # fmt: skip
-        driver.kill()  # SIGKILL the driver alone, as a crash would
-        driver.wait(timeout=30)
-        reap_session(driver.pid)
+        wait_held(release, driver, log, "g000-amr-01 held, all others written",
+                  written=lambda: count_files(results, "trials") == TRIALS - 1)  # fmt: skip
+        sigkill(driver)
         assert count_files(results, "trials") == TRIALS - 1
         release.write_text("go")
         p = run_amr(*args, "--resume", tmp=tmp)
@@ -156,29 +155,20 @@ def test_evaluate_survives_sigkill_and_resume(evaluated: Path, tmp_path: Path) -
 def test_evaluate_as_a_ray_job(evaluated: Path, tmp_path: Path) -> None:
     """`ray job submit -- amr-ray evaluate ...` on a throwaway cluster (a head of 2 CPUs):
     it joins the cluster and writes its rows like a local run."""
-    import tempfile
+    from tests._ray_cluster import RUNTIME_ENV, LocalCluster, running, short_root
 
-    from tests._ray_cluster import MAX_TEMP_DIR, LocalCluster
-
-    root = tmp_path / "rc"
-    if len(str(root / "head")) > MAX_TEMP_DIR:
-        root = Path(tempfile.mkdtemp(prefix="amr-rc-", dir="/tmp"))
-    cluster = LocalCluster(root, workers=0, num_cpus=2)
-    repo = Path(__file__).resolve().parents[1]
-    try:
-        cluster.start()
+    root = short_root(tmp_path / "rc", "rc")
+    with running(LocalCluster(root, workers=0, num_cpus=2)) as cluster:
         cluster.submit(
             "amr-eval-job",
             ["amr-ray", "evaluate", str(evaluated / "smoke" / "results"), "--top", "1",
              "--seeds", "2", "--name", "jobeval"],
-            working_dir=str(repo),
-            runtime_env=str(repo / "deploy" / "runtime_env.yaml"),
+            working_dir=str(ROOT),
+            runtime_env=str(RUNTIME_ENV),
         )  # fmt: skip
         status = cluster.wait_job("amr-eval-job", ("SUCCEEDED",), timeout=900)
         logs = cluster.job_logs("amr-eval-job")
         assert status == "SUCCEEDED", logs[-6000:]
-    finally:
-        cluster.stop()
     assert "Ray cluster at" in logs and "1/1 generations complete" in logs
     trials = table(evaluated / "jobeval" / "results", "trials")
     assert len(trials) == 2 * 1 * 2 + 2 * 2 and trials.trial_id.is_unique
@@ -203,8 +193,7 @@ def test_evaluate_with_every_control_survives_sigkill_and_resume(
     """The controls through Tune: the best shift's trials join once the sweep is done; a
     driver killed after they ran (one AMR trial held) resumes without re-running any."""
     release = tmp_path / "release"
-    hold = (f"faults=[{{generation: 0, member: 1, arm: amr, at_episode: 3,"
-            f" hold_until: '{release}'}}]")  # fmt: skip
+    hold = faults(hold_rule(release, "generation: 0, member: 1, arm: amr", at_episode=3))
     total = sum(CONTROL_ARMS.values())
     args = ["evaluate", str(evaluated / "smoke" / "results"), "--top", "1", "--seeds", "2",
             *CONTROLS, "--local", "--name", "controls", *sets(["ray.checkpoint_s=0", hold])]  # fmt: skip
@@ -212,12 +201,9 @@ def test_evaluate_with_every_control_survives_sigkill_and_resume(
     log = tmp_path / "first.log"
     with ray_tmpdir() as tmp:
         driver = start_amr(*args, tmp=tmp, log=log)
-        reached = Path(f"{release}.reached")
-        wait_for(lambda: reached.exists() and count_files(results, "trials") == total - 1,
-                  driver, log, "g000-amr-01 held, all others written")  # fmt: skip
-        driver.kill()
-        driver.wait(timeout=30)
-        reap_session(driver.pid)
+        wait_held(release, driver, log, "g000-amr-01 held, all others written",
+                  written=lambda: count_files(results, "trials") == total - 1)  # fmt: skip
+        sigkill(driver)
         release.write_text("go")
         p = run_amr(*args, "--resume", tmp=tmp)
     assert p.returncode == 0, p.stdout + p.stderr
