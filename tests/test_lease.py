@@ -13,6 +13,7 @@ import pytest
 
 from amr_ray.results import lease
 from amr_ray.results.lease import LEASE, Holder, LeaseHeld
+from tests._s3 import moto_server
 
 
 def _stale_holder(driver_id: str = "deadbeef0001", age_s: float = 3600.0) -> Holder:
@@ -158,29 +159,10 @@ def test_experiment_of_results() -> None:
 def s3_uri(monkeypatch: pytest.MonkeyPatch) -> str:
     """A moto S3 server on loopback with one bucket, reached through AWS_ENDPOINT_URL (as
     pyarrow and boto3 both honour it)."""
-    pytest.importorskip("moto.server")
-    import boto3
-    from moto.server import ThreadedMotoServer
-
-    from tests._service import free_port
-
-    port = free_port()
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
-    server.start()
-    env = {
-        "AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}",
-        "AWS_ACCESS_KEY_ID": "testing",
-        "AWS_SECRET_ACCESS_KEY": "testing",
-        "AWS_DEFAULT_REGION": "us-east-1",
-        "AWS_EC2_METADATA_DISABLED": "true",
-    }
-    for k, v in env.items():
-        monkeypatch.setenv(k, v)
-    boto3.client("s3").create_bucket(Bucket="lease-bucket")
-    try:
+    with moto_server("lease-bucket") as env:
+        for k, v in env.items():
+            monkeypatch.setenv(k, v)
         yield "s3://lease-bucket/prefix/run"
-    finally:
-        server.stop()
 
 
 def test_s3_lease_is_conditional(s3_uri: str) -> None:
