@@ -11,17 +11,18 @@ import pandas as pd
 import pytest
 
 from tests._service import (
-    SMOKE,
     TINY,
     count_files,
+    faults,
+    hold_rule,
     ray_tmpdir,
-    reap_session,
     rendezvous,
     run_amr,
-    sets,
+    sigkill,
+    smoke_run,
     start_amr,
     table,
-    wait_for,
+    wait_held,
 )
 
 pytestmark = pytest.mark.e2e
@@ -79,8 +80,7 @@ def alone(tmp_path_factory) -> dict[str, pd.DataFrame]:
     for pop, (env, seed) in POPULATIONS.items():
         storage = tmp_path_factory.mktemp(f"alone-{pop}")
         with ray_tmpdir() as tmp:
-            p = run_amr("run", str(SMOKE), "--local", "--storage", str(storage), "--name", pop,
-                        *sets([*TINY, f"env={env}", f"seed={seed}"]), tmp=tmp)  # fmt: skip
+            p = run_amr(*smoke_run(storage, pop, [*TINY, f"env={env}", f"seed={seed}"]), tmp=tmp)
         assert p.returncode == 0, p.stdout + p.stderr
         out[pop] = table(storage / pop / "results", "trials").set_index("trial_id").sort_index()
         assert len(out[pop]) == G * (P + B)
@@ -99,8 +99,7 @@ def clean_study(tmp_path_factory) -> tuple[Path, str]:
         "population: p2, generation: 0, member: 0",
     )
     with ray_tmpdir() as tmp:
-        p = run_amr("run", str(SMOKE), "--local", "--storage", str(storage), "--name", "study",
-                    *sets([*TINY, STUDY, f"faults=[{', '.join(meet)}]"]), tmp=tmp)  # fmt: skip
+        p = run_amr(*smoke_run(storage, "study", [*TINY, STUDY, faults(*meet)]), tmp=tmp)
     assert p.returncode == 0, p.stdout + p.stderr
     return storage / "study" / "results", p.stdout
 
@@ -143,17 +142,14 @@ def test_study_driver_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path,
     next baseline runs ahead. Once that state is reached (12 trials written, one held), the
     driver is killed with SIGKILL and the run resumed."""
     release = tmp_path / "release"
-    hold = (f"faults=[{{population: p2, generation: 0, member: 2, at_episode: 3,"
-            f" hold_until: '{release}'}}]")  # fmt: skip
-    args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "killed",
-            *sets([*TINY, STUDY])]  # fmt: skip
+    hold = faults(hold_rule(release, "population: p2, generation: 0, member: 2", at_episode=3))
+    args = smoke_run(tmp_path, "killed", [*TINY, STUDY])
     results = tmp_path / "killed" / "results"
     log = tmp_path / "first.log"
     with ray_tmpdir() as tmp:
         driver = start_amr(*args, "--set", hold, tmp=tmp, log=log)
-        reached = Path(f"{release}.reached")
-        wait_for(lambda: reached.exists() and count_files(results, "trials") == 12, driver, log,
-                  "p2.g000-amr-02 held, 12 trials written")  # fmt: skip
+        wait_held(release, driver, log, "p2.g000-amr-02 held, 12 trials written",
+                  written=lambda: count_files(results, "trials") == 12)  # fmt: skip
         written = table(results, "trials")
         assert sorted(written.trial_id) == sorted(
             [f"r1.g00{g}-{a}" for g in (0, 1) for a in ("amr-00", "amr-01", "amr-02",
@@ -161,9 +157,7 @@ def test_study_driver_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path,
             + ["p2.g000-amr-00", "p2.g000-amr-01", "p2.g000-baseline-00", "p2.g001-baseline-00"]
         )  # fmt: skip
         before = _digests(results)
-        driver.kill()  # SIGKILL the driver alone, as a crash would
-        driver.wait(timeout=30)
-        reap_session(driver.pid)
+        sigkill(driver)
         release.write_text("go")
         p = run_amr(*args, "--set", hold, "--resume", tmp=tmp)
     assert p.returncode == 0, p.stdout + p.stderr
