@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tests._service import ROOT, sets
+
 try:
     import psutil
 except ImportError:  # Ray vendors psutil (ray/thirdparty_files), on sys.path once ray is imported
@@ -50,7 +52,7 @@ MAX_TEMP_DIR = 107 - _SESSION_SUFFIX
 TERMINAL = ("SUCCEEDED", "FAILED", "STOPPED")
 
 # what deploy/README.md tells a user to submit a job with
-RUNTIME_ENV = Path(__file__).resolve().parents[1] / "deploy" / "runtime_env.yaml"
+RUNTIME_ENV = ROOT / "deploy" / "runtime_env.yaml"
 
 
 class ClusterError(RuntimeError):
@@ -359,6 +361,16 @@ class LocalCluster:
         if runtime_env:
             args.append(f"--runtime-env={runtime_env}")
         return self.ray(*args, "--", *entrypoint, timeout=300)
+
+    def submit_run(self, submission_id: str, name: str, overrides: list[str], *extra: str) -> str:
+        """`ray job submit -- amr-ray run tune_configs/smoke.yaml` as run `name` under this
+        cluster's `root/storage`, with `--set` overrides and `extra` arguments; from this
+        checkout with deploy/runtime_env.yaml, as deploy/README.md tells a user."""
+        entrypoint = ["amr-ray", "run", "tune_configs/smoke.yaml", "--storage",
+                      str(self.root / "storage"), "--name", name, *sets(overrides), *extra]  # fmt: skip
+        return self.submit(
+            submission_id, entrypoint, working_dir=str(ROOT), runtime_env=str(RUNTIME_ENV)
+        )
 
     def job_status(self, submission_id: str) -> str:
         out = self.ray(

@@ -1,7 +1,8 @@
 """Fixtures shared by several test files. Plain helpers they share are importable from
-tests/_service.py (running `amr-ray`, waiting on a run, reading a store) and
-tests/_ray_cluster.py (a throwaway multi-node cluster); fixtures live here so that no test
-file imports another (a test module imported by another is loaded twice, under two names)."""
+tests/_service.py (running `amr-ray`, holding a trial, SIGKILL and waiting on a run, reading
+a store), tests/_ray_cluster.py (a throwaway multi-node cluster, `ray job submit`) and
+tests/_s3.py (a moto S3 server); fixtures live here so that no test file imports another (a
+test module imported by another is loaded twice, under two names)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pandas as pd
 import pytest
 
 from tests._ray_cluster import LocalCluster, cluster_root, running
-from tests._service import SMOKE, TINY, check_complete, ray_tmpdir, run_amr, sets
+from tests._service import TINY, check_complete, ray_tmpdir, run_amr, smoke_run
 
 
 @pytest.fixture(scope="module")
@@ -19,8 +20,7 @@ def tiny_clean(tmp_path_factory: pytest.TempPathFactory) -> pd.DataFrame:
     """An uninterrupted tiny run: the reference the failure runs are compared with."""
     storage = tmp_path_factory.mktemp("clean")
     with ray_tmpdir() as tmp:
-        p = run_amr("run", str(SMOKE), "--local", "--storage", str(storage), "--name", "clean",
-                    *sets(TINY), tmp=tmp)  # fmt: skip
+        p = run_amr(*smoke_run(storage, "clean", TINY), tmp=tmp)
     assert p.returncode == 0, p.stdout + p.stderr
     trials, _ = check_complete(storage / "clean" / "results", 2, 3, 1)
     return trials.set_index("trial_id")

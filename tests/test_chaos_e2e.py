@@ -25,16 +25,17 @@ import psutil
 import pytest
 
 from tests._service import (
-    SMOKE,
     TINY,
     check_complete,
     count_files,
+    faults,
+    hold_rule,
     ray_tmpdir,
     reap_session,
     run_amr,
-    sets,
+    smoke_run,
     start_amr,
-    wait_for,
+    wait_held,
 )
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
@@ -48,8 +49,7 @@ def _key(g: int, arm: str, j: int) -> str:
 
 
 def _rule(g: int, arm: str, j: int, episode: int, release: Path) -> str:
-    return (f"{{generation: {g}, member: {j}, arm: {arm}, at_episode: {episode},"
-            f" hold_until: '{release}'}}")  # fmt: skip
+    return hold_rule(release, f"generation: {g}, member: {j}, arm: {arm}", episode)
 
 
 def _kill_tree(driver) -> None:
@@ -95,8 +95,7 @@ def test_chaos_kills_at_seeded_points_then_resume_equals_the_clean_run(tmp_path,
     print(plan)
 
     name = "chaos"
-    args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", name,
-            *sets(TINY)]  # fmt: skip
+    args = smoke_run(tmp_path, name, TINY)
     exp = tmp_path / name
     results = exp / "results"
     logs = []
@@ -108,17 +107,15 @@ def test_chaos_kills_at_seeded_points_then_resume_equals_the_clean_run(tmp_path,
     with ray_tmpdir() as tmp:
         # -- round 1: a worker killed mid-trial, then the whole tree with B held -----------------
         ra, rb = tmp_path / "release-a", tmp_path / "release-b"
-        faults = f"faults=[{_rule(*a, ea, ra)}, {_rule(*b, eb, rb)}]"
-        driver = start_amr(*args, "--set", faults, tmp=tmp, log=log(1))
+        rules = faults(_rule(*a, ea, ra), _rule(*b, eb, rb))
+        driver = start_amr(*args, "--set", rules, tmp=tmp, log=log(1))
         try:
-            reached_a = Path(f"{ra}.reached")
-            wait_for(reached_a.exists, driver, logs[-1], f"{_key(*a)} held")
-            worker = int(reached_a.read_text())
+            wait_held(ra, driver, logs[-1], f"{_key(*a)} held")
+            worker = int(Path(f"{ra}.reached").read_text())
             assert _descends_from(worker, driver.pid), "the held trial is not our worker"
             psutil.Process(worker).kill()
             ra.write_text("go")  # the retry passes the hold
-            reached_b = Path(f"{rb}.reached")
-            wait_for(reached_b.exists, driver, logs[-1], f"{_key(*b)} held")
+            wait_held(rb, driver, logs[-1], f"{_key(*b)} held")
         finally:
             _kill_tree(driver)
         assert not (results / "trials" / "generation=0" / f"{_key(*b)}.parquet").exists()
@@ -138,7 +135,7 @@ def test_chaos_kills_at_seeded_points_then_resume_equals_the_clean_run(tmp_path,
             for k in hold:
                 del os.environ[k]
         try:
-            wait_for(Path(f"{rw}.reached").exists, driver, logs[-1], "B's trial file mid-write")
+            wait_held(rw, driver, logs[-1], "B's trial file mid-write")
             assert int(Path(f"{rw}.reached").read_text()) == driver.pid  # the driver writes it
         finally:
             _kill_tree(driver)
@@ -149,10 +146,10 @@ def test_chaos_kills_at_seeded_points_then_resume_equals_the_clean_run(tmp_path,
 
         # -- round 3: the whole tree killed with C (generation 1) held --------------------------
         rc = tmp_path / "release-c"
-        driver = start_amr(*args, "--resume", "--set", f"faults=[{_rule(*c, ec, rc)}]", tmp=tmp,
+        driver = start_amr(*args, "--resume", "--set", faults(_rule(*c, ec, rc)), tmp=tmp,
                            log=log(3))  # fmt: skip
         try:
-            wait_for(Path(f"{rc}.reached").exists, driver, logs[-1], f"{_key(*c)} held")
+            wait_held(rc, driver, logs[-1], f"{_key(*c)} held")
         finally:
             _kill_tree(driver)
         written = count_files(results, "trials")

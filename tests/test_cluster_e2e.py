@@ -21,12 +21,11 @@ from pathlib import Path
 
 import pytest
 
-from tests._ray_cluster import RUNTIME_ENV, LocalCluster
-from tests._service import arrow_table, sets, small_experiment, visible_files
+from tests._ray_cluster import LocalCluster
+from tests._service import arrow_table, faults, hold_rule, small_experiment, visible_files
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[1]
 
 # 2 generations x (2 AMR + 1 baseline) x 10 episodes: small enough for 2 cores.
 G, P, B, E = 2, 2, 1, 10
@@ -39,26 +38,6 @@ SPREAD = [*SMALL, "ray.reuse_actors=false"]
 # The stop/resume run (default actor reuse) is longer, so that the stop lands mid-experiment.
 G2, E2 = 3, 100
 LONGER = [*SMALL, f"ga.generations={G2}", f"agent.episodes={E2}", "ray.checkpoint_s=0.5"]
-
-
-def _submit(cluster: LocalCluster, sid: str, name: str, overrides: list[str], *extra: str) -> None:
-    storage = cluster.root / "storage"
-    cluster.submit(
-        sid,
-        [
-            "amr-ray",
-            "run",
-            "tune_configs/smoke.yaml",
-            "--storage",
-            str(storage),
-            "--name",
-            name,
-            *sets(overrides),
-            *extra,
-        ],
-        working_dir=str(ROOT),
-        runtime_env=str(RUNTIME_ENV),
-    )
 
 
 def _wait(cluster: LocalCluster, sid: str, want: str, timeout: float) -> None:
@@ -120,7 +99,7 @@ def test_job_submit_stop_resume_on_two_nodes(cluster: LocalCluster) -> None:
     storage = cluster.root / "storage"
 
     # 1. a whole experiment as a job
-    _submit(cluster, "amr-e2e-a", "e2e-a", SPREAD)
+    cluster.submit_run("amr-e2e-a", "e2e-a", SPREAD)
     _wait(cluster, "amr-e2e-a", "SUCCEEDED", timeout=600)
     logs = cluster.job_logs("amr-e2e-a")
     assert "Ray cluster at" in logs, "the driver must join the cluster, not start its own Ray"
@@ -132,8 +111,8 @@ def test_job_submit_stop_resume_on_two_nodes(cluster: LocalCluster) -> None:
     # a deterministic hold: g001-amr-00 waits at episode 5 until `release` exists, so the
     # stop lands mid-experiment whatever the machine's speed
     release = cluster.root / "release"
-    hold = f"faults=[{{generation: 1, member: 0, at_episode: 5, hold_until: '{release}'}}]"
-    _submit(cluster, "amr-e2e-b1", "e2e-b", [*LONGER, hold])
+    hold = faults(hold_rule(release, "generation: 1, member: 0", at_episode=5))
+    cluster.submit_run("amr-e2e-b1", "e2e-b", [*LONGER, hold])
     _wait_for_file(cluster, "amr-e2e-b1", Path(f"{release}.reached"), timeout=600)
     cluster.stop_job("amr-e2e-b1")
     _wait(cluster, "amr-e2e-b1", "STOPPED", timeout=240)
@@ -149,7 +128,7 @@ def test_job_submit_stop_resume_on_two_nodes(cluster: LocalCluster) -> None:
     )
 
     release.write_text("go")
-    _submit(cluster, "amr-e2e-b2", "e2e-b", [*LONGER, hold], "--resume")
+    cluster.submit_run("amr-e2e-b2", "e2e-b", [*LONGER, hold], "--resume")
     _wait(cluster, "amr-e2e-b2", "SUCCEEDED", timeout=600)
     assert "resuming 'e2e-b'" in cluster.job_logs("amr-e2e-b2")
     _check_complete(results, G2, E2, nodes, spread=False)

@@ -12,17 +12,15 @@ the worker node's first trial compiles (and the test fails).
 from __future__ import annotations
 
 from collections.abc import Iterator
-from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
 
-from tests._ray_cluster import RUNTIME_ENV, LocalCluster, cluster_root, running
-from tests._service import sets, small_experiment
+from tests._ray_cluster import LocalCluster, cluster_root, running
+from tests._service import small_experiment
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[1]
 # one generation of 2 AMR + 1 baseline trials, learning from episode 5 of 8; a fresh actor
 # per trial so that trials land on both nodes (tests/test_cluster_e2e.py says why)
 RUN = [*small_experiment(1, 2, 1, 8), "ray.reuse_actors=false"]
@@ -64,13 +62,7 @@ def test_worker_node_first_trial_loads_what_the_warm_up_compiled(cluster: LocalC
     assert not list(cache.rglob("*.nbi")), "the worker node's cache must start empty"
 
     storage = cluster.root / "storage"
-    cluster.submit(
-        "amr-warm-up",
-        ["amr-ray", "run", "tune_configs/smoke.yaml", "--storage", str(storage),
-         "--name", "wu", *sets(RUN)],
-        working_dir=str(ROOT),
-        runtime_env=str(RUNTIME_ENV),
-    )  # fmt: skip
+    cluster.submit_run("amr-warm-up", "wu", RUN)
     status = cluster.wait_job("amr-warm-up", ("SUCCEEDED",), timeout=600)
     logs = cluster.job_logs("amr-warm-up")
     assert status == "SUCCEEDED", f"job: {status}\n{logs[-6000:]}"

@@ -17,11 +17,11 @@ import yaml
 from tests._service import (
     count_files,
     ray_tmpdir,
-    reap_session,
     run_amr,
+    sigkill,
     start_amr,
     table,
-    wait_for,
+    wait_held,
 )
 
 pytestmark = pytest.mark.e2e
@@ -144,15 +144,12 @@ def test_sigkill_in_the_heldout_stage_then_resume_records_every_arm_once(tmp_pat
     log = tmp_path / "first.log"
     with ray_tmpdir() as tmp:
         driver = start_amr(*args, tmp=tmp, log=log)
-        reached = Path(f"{release}.reached")
-        wait_for(lambda: reached.exists() and count_files(s2, "trials") == EVAL_TRIALS - 1,
-                  driver, log, "s2's held-out amr member 1 held, the rest written",
+        wait_held(release, driver, log, "s2's held-out amr member 1 held, the rest written",
+                  written=lambda: count_files(s2, "trials") == EVAL_TRIALS - 1,
                   timeout_s=600)  # fmt: skip
         assert count_files(tmp_path / "hs-s1-eval" / "results", "trials") == EVAL_TRIALS
         before = _digests(tmp_path)
-        driver.kill()  # SIGKILL the driver alone, as a crash would
-        driver.wait(timeout=30)
-        reap_session(driver.pid)
+        sigkill(driver)
         # the hold is a test's fault rule: free to drop on resume, like `faults`
         p = run_amr(*args, "--resume", "--set", "heldout.faults=[]", tmp=tmp)
     assert p.returncode == 0, p.stdout + p.stderr

@@ -11,14 +11,13 @@ import pytest
 
 from amr_ray.results import integrity
 from amr_ray.views import report
-from tests._service import SMOKE, TINY, check_complete, ray_tmpdir, run_amr, sets, table
+from tests._service import TINY, check_complete, ray_tmpdir, run_amr, smoke_run, table
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 
 def test_resume_reruns_incomplete_trials_to_an_uninterrupted_store(tmp_path, tiny_clean):
-    args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "holes",
-            *sets(TINY)]  # fmt: skip
+    args = smoke_run(tmp_path, "holes", TINY)
     results = tmp_path / "holes" / "results"
     with ray_tmpdir() as tmp:
         p = run_amr(*args, tmp=tmp)

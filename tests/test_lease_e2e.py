@@ -16,13 +16,15 @@ import pytest
 
 from amr_ray.results.lease import LEASE, Holder
 from tests._service import (
-    SMOKE,
     TINY,
     check_complete,
+    faults,
+    hold_rule,
     ray_tmpdir,
     reap_session,
     run_amr,
-    sets,
+    sigkill,
+    smoke_run,
     start_amr,
     until,
 )
@@ -30,14 +32,9 @@ from tests._service import (
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 
-def _hold(release: Path) -> str:
-    return (f"faults=[{{generation: 0, member: 0, at_episode: 2,"
-            f" hold_until: '{release}'}}]")  # fmt: skip
-
-
 def _args(storage: Path, name: str, release: Path) -> list[str]:
-    return ["run", str(SMOKE), "--local", "--storage", str(storage), "--name", name,
-            *sets(TINY), "--set", _hold(release)]  # fmt: skip
+    hold = faults(hold_rule(release, "generation: 0, member: 0", at_episode=2))
+    return smoke_run(storage, name, [*TINY, hold])
 
 
 def _same_as_clean(results: Path, clean) -> None:
@@ -101,9 +98,7 @@ def test_sigkilled_holder_is_taken_over_by_resume(tmp_path, tiny_clean, monkeypa
             assert holder is not None and holder.pid == driver.pid
             assert holder.stale_after_s == 4.0
         finally:
-            driver.kill()  # SIGKILL: the lease stays behind, its heartbeat stops
-            driver.wait(timeout=30)
-            reap_session(driver.pid)
+            sigkill(driver)  # the lease stays behind, its heartbeat stops
         dead = Holder.from_bytes((exp / LEASE).read_bytes())
         assert dead is not None and dead.driver_id == holder.driver_id
         until(lambda: dead.stale(), "the dead driver's lease is stale")

@@ -17,12 +17,11 @@ from pathlib import Path
 import psutil
 import pytest
 
-from tests._ray_cluster import RUNTIME_ENV, LocalCluster, cluster_root
-from tests._service import arrow_table, sets, small_experiment
+from tests._ray_cluster import LocalCluster, cluster_root
+from tests._service import arrow_table, small_experiment
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[1]
 G, P, B, E = 2, 2, 1, 6
 HOLD_AT = 2
 
@@ -78,13 +77,7 @@ def test_worker_node_lost_mid_run_trials_retry_on_the_head(tmp_path_factory) -> 
         )
         storage = root / "storage"
         overrides = [*small_experiment(G, P, B, E), "ray.checkpoint_s=0", f"faults=[{rules}]"]
-        cluster.submit(
-            "amr-nodeloss",
-            ["amr-ray", "run", "tune_configs/smoke.yaml", "--storage", str(storage),
-             "--name", "nodeloss", *sets(overrides)],
-            working_dir=str(ROOT),
-            runtime_env=str(RUNTIME_ENV),
-        )  # fmt: skip
+        cluster.submit_run("amr-nodeloss", "nodeloss", overrides)
 
         # both CPUs busy with a held trial: one on the head, one on the worker node
         deadline = time.monotonic() + 600

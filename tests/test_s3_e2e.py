@@ -25,12 +25,12 @@ from typing import Any
 
 import pytest
 
-from tests._service import free_port, sets, small_experiment
+from tests._s3 import client as _client
+from tests._s3 import moto_server
+from tests._service import ROOT, SMOKE, faults, hold_rule, sets, small_experiment
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[1]
-SMOKE = ROOT / "tune_configs" / "smoke.yaml"
 BUCKET = "amr-bucket"
 PREFIX = "exp"
 NAME = "s3smoke"
@@ -69,41 +69,9 @@ def _patch_moto_complete_multipart() -> None:
 def s3() -> Iterator[dict[str, str]]:
     """A moto S3 server on 127.0.0.1 with one bucket; yields the environment to reach it."""
     pytest.importorskip("moto.server")
-    import boto3
-    from moto.server import ThreadedMotoServer
-
     _patch_moto_complete_multipart()
-    port = free_port()
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
-    server.start()
-    env = {
-        "AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}",
-        "AWS_ACCESS_KEY_ID": "testing",
-        "AWS_SECRET_ACCESS_KEY": "testing",
-        "AWS_DEFAULT_REGION": "us-east-1",
-        "AWS_EC2_METADATA_DISABLED": "true",
-    }
-    try:
-        boto3.client("s3", endpoint_url=env["AWS_ENDPOINT_URL"], **_creds(env)).create_bucket(
-            Bucket=BUCKET
-        )
+    with moto_server(BUCKET) as env:
         yield env
-    finally:
-        server.stop()
-
-
-def _creds(env: dict[str, str]) -> dict[str, str]:
-    return {
-        "aws_access_key_id": env["AWS_ACCESS_KEY_ID"],
-        "aws_secret_access_key": env["AWS_SECRET_ACCESS_KEY"],
-        "region_name": env["AWS_DEFAULT_REGION"],
-    }
-
-
-def _client(env: dict[str, str]) -> Any:
-    import boto3
-
-    return boto3.client("s3", endpoint_url=env["AWS_ENDPOINT_URL"], **_creds(env))
 
 
 def _keys(client: Any, prefix: str) -> list[str]:
@@ -154,7 +122,7 @@ def test_run_on_s3_every_trial_once_never_half_written(s3: dict[str, str]) -> No
         *sets(SMALL),
         # hold g000-amr-00 at episode 2: its checkpoint must then be on S3 (deterministic)
         "--set",
-        f"faults=[{{generation: 0, member: 0, at_episode: 2, hold_until: '{ray_tmp}/go'}}]",
+        faults(hold_rule(Path(f"{ray_tmp}/go"), "generation: 0, member: 0", at_episode=2)),
     ]
     checked: set[str] = set()
     seen_temp: set[str] = set()
@@ -263,7 +231,7 @@ def test_two_drivers_on_one_s3_name_one_runs(s3: dict[str, str]) -> None:
     release = Path(tmps[0]) / "go"  # one release file for both: only the winner ever holds
     cmd = [sys.executable, "-m", "amr_ray", "run", str(SMOKE), "--local", "--storage", storage,
            "--name", name, *sets(SMALL), "--set",
-           f"faults=[{{generation: 0, member: 0, at_episode: 2, hold_until: '{release}'}}]"]  # fmt: skip
+           faults(hold_rule(release, "generation: 0, member: 0", at_episode=2))]  # fmt: skip
     logs = [Path(t) / "run.log" for t in tmps]
     procs = []
     try:

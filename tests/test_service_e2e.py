@@ -19,14 +19,18 @@ from tests._service import (
     TINY,
     check_complete,
     count_files,
+    faults,
+    hold_rule,
     ray_tmpdir,
     reap_session,
     rendezvous,
     run_amr,
     sets,
+    sigkill,
+    smoke_run,
     start_amr,
     table,
-    wait_for,
+    wait_held,
 )
 
 pytestmark = pytest.mark.e2e
@@ -44,10 +48,9 @@ def test_smoke_experiment(tmp_path):
             tmp_path / f"meet-g{g}", f"generation: {g}, member: 0", f"generation: {g}, member: 1"
         )
     ]
-    faults = f"faults=[{', '.join(meet)}]"
     with ray_tmpdir() as tmp:
-        p = run_amr("run", str(SMOKE), "--local", "--storage", str(tmp_path), *sets([faults]),
-                    tmp=tmp)  # fmt: skip
+        p = run_amr("run", str(SMOKE), "--local", "--storage", str(tmp_path),
+                    *sets([faults(*meet)]), tmp=tmp)  # fmt: skip
     wall = time.monotonic() - t0
     assert p.returncode == 0, p.stdout + p.stderr
     # a person can follow it: generation lines, AMR vs baseline, no Tune tables
@@ -80,34 +83,25 @@ def test_smoke_experiment(tmp_path):
     print(f"smoke wall time {wall:.1f}s")
 
 
-def _hold_rule(release: Path, generation: int = 1, member: int = 1, episode: int = 3) -> str:
-    """A fault rule that holds one trial at an episode until `release` exists."""
-    return (f"faults=[{{generation: {generation}, member: {member}, at_episode: {episode},"
-            f" hold_until: '{release}'}}]")  # fmt: skip
-
-
 def _held_run(tmp_path: Path, tmp: str, name: str) -> tuple[list[str], Path, Path, object]:
     """Start the tiny run with g001-amr-01 held at episode 3; return once it is held and
     every other trial that can finish before it has been written (4 of generation 0, and
     g001-amr-00, g001-amr-02, g001-baseline-00)."""
     release = tmp_path / "release"
-    args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", name,
-            *sets(TINY)]  # fmt: skip
+    args = smoke_run(tmp_path, name, TINY)
     results = tmp_path / name / "results"
     log = tmp_path / "first.log"
-    driver = start_amr(*args, "--set", _hold_rule(release), tmp=tmp, log=log)
-    reached = Path(f"{release}.reached")
-    wait_for(lambda: reached.exists() and count_files(results, "trials") == 7, driver, log,
-              "g001-amr-01 held, 7 trials written")  # fmt: skip
+    hold = faults(hold_rule(release, "generation: 1, member: 1", at_episode=3))
+    driver = start_amr(*args, "--set", hold, tmp=tmp, log=log)
+    wait_held(release, driver, log, "g001-amr-01 held, 7 trials written",
+              written=lambda: count_files(results, "trials") == 7)  # fmt: skip
     return args, results, release, driver
 
 
 def test_driver_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path, tiny_clean):
     with ray_tmpdir() as tmp:
         args, results, release, driver = _held_run(tmp_path, tmp, "killed")
-        driver.kill()  # SIGKILL the driver alone, as a crash would
-        driver.wait(timeout=30)
-        reap_session(driver.pid)
+        sigkill(driver)
         # and Tune's state wedged as by a kill mid-write: every state file emptied
         exp = tmp_path / "killed"
         wiped = [p for p in exp.iterdir() if p.is_file() and not p.name.startswith(".")]
@@ -153,8 +147,7 @@ def test_sigterm_stops_cleanly_and_resume_finishes(tmp_path, tiny_clean):
 
 
 def test_deleted_trial_file_is_detected_and_run_again(tmp_path, tiny_clean):
-    args = ["run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "holey",
-            *sets(TINY)]  # fmt: skip
+    args = smoke_run(tmp_path, "holey", TINY)
     results = tmp_path / "holey" / "results"
     with ray_tmpdir() as tmp:
         p = run_amr(*args, tmp=tmp)
@@ -185,14 +178,13 @@ def test_deleted_trial_file_is_detected_and_run_again(tmp_path, tiny_clean):
 
 
 def test_crashing_trials_are_retried_or_recorded_as_errors(tmp_path, tiny_clean):
-    faults = (
+    rules = (
         "faults=[{generation: 0, member: 1, at_episode: 3, times: 1},"
         " {generation: 0, member: 2, at_episode: 1, times: 99}]"
     )
     with ray_tmpdir() as tmp:
-        p = run_amr("run", str(SMOKE), "--local", "--storage", str(tmp_path), "--name", "faulty",
-                    *sets(TINY), "--set", "ray.max_failures=2",
-                    "--set", faults, tmp=tmp)  # fmt: skip
+        p = run_amr(*smoke_run(tmp_path, "faulty", [*TINY, "ray.max_failures=2", rules]),
+                    tmp=tmp)  # fmt: skip
     assert p.returncode == 0, p.stdout + p.stderr
     trials, _ = check_complete(tmp_path / "faulty" / "results", 2, 3, 1)
     t = trials.set_index("trial_id")

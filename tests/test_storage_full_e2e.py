@@ -22,15 +22,16 @@ import pytest
 from amr_ray.results import integrity
 from tests._disk import fill, tmpfs
 from tests._service import (
-    SMOKE,
     TINY,
     amr_cmd,
     amr_env,
     check_complete,
+    faults,
+    hold_rule,
     ray_tmpdir,
     reap_session,
     run_amr,
-    sets,
+    smoke_run,
     until,
 )
 
@@ -41,10 +42,9 @@ EXIT_STORAGE_FULL = 74  # README, "run"
 
 def test_a_full_disk_stops_in_one_line_and_resume_completes(tmp_path, tiny_clean):
     release = tmp_path / "release"
-    hold = f"faults=[{{generation: 0, member: 0, at_episode: 2, hold_until: '{release}'}}]"
+    hold = faults(hold_rule(release, "generation: 0, member: 0", at_episode=2))
     with tmpfs("64m") as disk, ray_tmpdir() as tmp:
-        args = ["run", str(SMOKE), "--local", "--storage", str(disk), "--name", "full",
-                *sets([*TINY, "ray.checkpoint_s=3600", hold])]  # fmt: skip
+        args = smoke_run(disk, "full", [*TINY, "ray.checkpoint_s=3600", hold])
         out, err = tmp_path / "out.log", tmp_path / "err.log"
         with out.open("wb") as o, err.open("wb") as e:
             driver = subprocess.Popen(amr_cmd(*args), env=amr_env(tmp), stdout=o, stderr=e,

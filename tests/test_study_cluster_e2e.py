@@ -4,18 +4,15 @@ exactly once per population, and the trials ran on both nodes."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from tests._ray_cluster import RUNTIME_ENV, LocalCluster
-from tests._service import sets, small_experiment
+from tests._ray_cluster import LocalCluster
+from tests._service import small_experiment
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[1]
 G, P, B, E = 2, 2, 1, 10
 POPS = {"ra": ("Reacher-v5", 1), "rb": ("Reacher-v5", 2)}
 STUDY = [
@@ -33,9 +30,7 @@ def test_study_job_uses_both_nodes(cluster: LocalCluster) -> None:
     nodes = cluster.node_ids()
     assert len(nodes) == 2
     storage = cluster.root / "storage"
-    cmd = ["amr-ray", "run", "tune_configs/smoke.yaml", "--storage", str(storage),
-           "--name", "study", *sets(STUDY)]  # fmt: skip
-    cluster.submit("amr-study-1", cmd, working_dir=str(ROOT), runtime_env=str(RUNTIME_ENV))
+    cluster.submit_run("amr-study-1", "study", STUDY)
     status = cluster.wait_job("amr-study-1", ("SUCCEEDED",), 900)
     logs = cluster.job_logs("amr-study-1")
     assert status == "SUCCEEDED", logs[-6000:]
