@@ -162,3 +162,70 @@ def test_a_population_view_of_a_study_reads_its_sizes_from_the_plan():
         view.close()
     finally:
         res.close()
+
+
+# -- an evaluate run's plan (issue 17): its sizes are its spec's, not a GA section's --------
+EVAL_STORES = [
+    p for p in STORES if "evaluate" in json.loads((p / RUN_MANIFEST).read_text())["config"]
+]
+
+
+def test_docs_data_holds_evaluate_stores():
+    assert len(EVAL_STORES) >= 5
+
+
+@pytest.mark.parametrize("results", EVAL_STORES, ids=[p.parent.name for p in EVAL_STORES])
+def test_an_old_evaluate_store_counts_from_its_spec_what_it_recorded(results):
+    """Stores written while the GA section was sized to the plan (generations 1, population
+    trials - N, baseline N): the counts from the spec are the recorded ones."""
+    from amr_ray.analysis.evaluation import EvaluationSpec
+
+    m = json.loads((results / RUN_MANIFEST).read_text())
+    plan = RunPlan.from_manifest(m)
+    spec = EvaluationSpec.from_dict(m["config"]["evaluate"]["spec"])
+    n = len(spec.seeds)
+    recorded_ga = m["config"]["ga"]
+    pop = plan.populations[0]
+    assert (pop.generations, pop.population, pop.baseline_per_generation) == (
+        1, spec.trials - n, n
+    )  # fmt: skip
+    assert (pop.generations, pop.population, pop.baseline_per_generation) == (
+        recorded_ga["generations"], recorded_ga["population"],
+        recorded_ga["baseline_per_generation"],
+    )  # fmt: skip
+    assert pop.trials_per_generation == pop.trials == spec.trials
+    top = ("generations", "population", "baseline_per_generation", "trials_per_generation")
+    assert [m[k] for k in top] == [
+        plan.generations, plan.population_size, plan.baseline_per_generation,
+        plan.trials_per_generation,
+    ]  # fmt: skip
+    # the measure the searcher chooses on: the recorded (rewritten) ga.fitness, raw where
+    # it says 'augmented' (one store, recorded before the rewrite and the shift sweep: its
+    # plan has no sweep, so the measure chose nothing)
+    recorded_fitness = recorded_ga.get("fitness", "score")
+    assert plan.measure == recorded_fitness or (recorded_fitness, spec.shifts) == ("augmented", ())
+    assert plan.measure != "augmented"
+    # the manifest a new version would write from its record is the same but for the ga
+    again = RunPlan.new(m["run_id"], m["config"], created_at=m["created_at"])
+    assert again.manifest == m
+
+
+def test_a_new_evaluate_plan_keeps_the_source_ga_and_sizes_from_the_spec():
+    from amr_ray.analysis.evaluation import EvaluationSpec
+
+    old = json.loads((EVAL_STORES[0] / RUN_MANIFEST).read_text())
+    spec = EvaluationSpec.from_dict(old["config"]["evaluate"]["spec"])
+    source_ga = {**old["config"]["ga"], "generations": 7, "population": 9, "fitness": "augmented"}
+    experiment = {**old["config"], "ga": source_ga}
+    plan = RunPlan.new("r2", experiment)
+    assert plan.config["ga"] == source_ga  # recorded as given
+    n = len(spec.seeds)
+    assert (plan.generations, plan.population_size, plan.baseline_per_generation) == (
+        1, spec.trials - n, n
+    )  # fmt: skip
+    assert plan.trials_per_generation == spec.trials == plan.total_trials
+    assert plan.manifest["trials_per_generation"] == spec.trials
+    assert plan.measure == "score"  # an evaluate run of an augmented GA chooses on raw scores
+    ga_run = {k: v for k, v in experiment.items() if k != "evaluate"}
+    assert RunPlan.new("r3", ga_run).measure == "augmented"
+    assert RunPlan.new("r3", ga_run).generations == 7

@@ -172,10 +172,14 @@ class EvaluationSpec:
     @property
     def trials(self) -> int:
         """Trials of the plan: K*N amr + N baseline + N random + K*N shift, and with a sweep
-        V*M sweep + N bestshift, and K*N per logged control and per frozen input."""
-        k, n = len(self.genomes), len(self.seeds)
-        sweep = len(self.shifts) * len(self.selection_seeds) + (n if self.shifts else 0)
-        return (2 + len(self.controls) + len(self.freeze)) * k * n + 2 * n + sweep
+        V*M sweep + N bestshift, and K*N per logged control and per frozen input (the count
+        the run's plan owns: `results.plan.evaluation_trials`)."""
+        from amr_ray.results.plan import evaluation_trials
+
+        return evaluation_trials(
+            len(self.genomes), len(self.seeds), len(self.shifts), len(self.selection_seeds),
+            len(self.controls), len(self.freeze),
+        )  # fmt: skip
 
 
 # -- choosing ----------------------------------------------------------------------------

@@ -36,6 +36,35 @@ if TYPE_CHECKING:
 EVALUATE_KEY = "evaluate"  # run.json: config.evaluate = {source, spec} of an evaluate run
 
 
+def evaluation_trials(
+    genomes: int, seeds: int, shifts: int, selection_seeds: int, controls: int, freeze: int
+) -> int:
+    """The trials of an evaluation plan (`analysis.evaluation.EvaluationSpec.trials`): K*N
+    amr + N baseline + N random + K*N shift, with a sweep V*M sweep + N bestshift, and K*N
+    per logged control and per frozen input (K genomes, N seeds, V shifts, M selection
+    seeds)."""
+    sweep = shifts * selection_seeds + (seeds if shifts else 0)
+    return (2 + controls + freeze) * genomes * seeds + 2 * seeds + sweep
+
+
+def _spec_sizes(spec: Mapping[str, Any]) -> tuple[int, int] | None:
+    """(trials, seeds) of a recorded evaluation spec (config.evaluate.spec); None where it
+    lacks the lists that count them."""
+
+    def n(key: str, required: bool = False) -> int | None:
+        v = spec.get(key)
+        if v is None and not required:
+            return 0
+        return len(v) if isinstance(v, list | tuple) else None
+
+    counts = [n("genomes", True), n("seeds", True), n("shifts"), n("selection_seeds")]
+    counts += [n("controls"), n("freeze")]
+    if any(c is None for c in counts):
+        return None
+    k, seeds, shifts, sel, controls, freeze = (int(c) for c in counts)  # type: ignore[arg-type]
+    return evaluation_trials(k, seeds, shifts, sel, controls, freeze), seeds
+
+
 class ManifestError(ValueError):
     """run.json is there but is not a manifest; `reason` says why in a few words."""
 
@@ -89,26 +118,60 @@ class PopulationPlan:
     def seed(self) -> int | None:
         return _int(self.config.get("seed"))
 
+    @property
+    def evaluation_spec(self) -> Mapping[str, Any] | None:
+        """An evaluate run's recorded plan (config.evaluate.spec); None for a GA run."""
+        ev = self.config.get(EVALUATE_KEY)
+        spec = ev.get("spec") if isinstance(ev, Mapping) else None
+        return spec if isinstance(spec, Mapping) else None
+
+    @cached_property
+    def _evaluation_sizes(self) -> tuple[int, int] | None:
+        """(trials, seeds) of an evaluate run's spec; None for a GA run (or a spec that does
+        not count)."""
+        spec = self.evaluation_spec
+        return _spec_sizes(spec) if spec is not None else None
+
     def _ga(self, key: str) -> int | None:
         return _int((self.config.get("ga") or {}).get(key))
 
     @property
     def generations(self) -> int | None:
+        """G: the GA's ga.generations; an evaluate run's plan is one generation."""
+        if self._evaluation_sizes is not None:
+            return 1
         return self._ga("generations")
 
     @property
     def population(self) -> int | None:
-        """AMR members per generation (ga.population)."""
+        """AMR members per generation (ga.population); of an evaluate run, its trials but
+        the baselines (every arm but the baseline, one per seed)."""
+        if self._evaluation_sizes is not None:
+            trials, seeds = self._evaluation_sizes
+            return trials - seeds
         return self._ga("population")
 
     @property
     def baseline_per_generation(self) -> int | None:
+        """ga.baseline_per_generation; of an evaluate run, one baseline per seed."""
+        if self._evaluation_sizes is not None:
+            return self._evaluation_sizes[1]
         return self._ga("baseline_per_generation")
 
     @property
     def trials_per_generation(self) -> int | None:
         pop, base = self.population, self.baseline_per_generation
         return pop + base if pop is not None and base is not None else None
+
+    @property
+    def measure(self) -> str:
+        """What the plan's searcher selects or chooses on (`ga.fitness`, a FITNESS_FIELDS
+        name). An evaluate run's is raw where the GA's was `augmented`: an arm's augmented
+        score holds its own shift, so the shift sweep would choose the largest shift."""
+        fitness = str(self.setting("ga", "fitness", "score"))
+        if self.evaluation_spec is not None and fitness == "augmented":
+            return "score"
+        return fitness
 
     @property
     def trials(self) -> int | None:
@@ -135,8 +198,16 @@ class RunPlan:
         cls, run_id: str, experiment: Mapping[str, Any], created_at: str | None = None
     ) -> RunPlan:
         """The plan of a run starting now, from its experiment dict (`config.to_dict` of the
-        validated config; an evaluate run's also carries `evaluate`, its plan)."""
-        ga = experiment.get("ga") or {}
+        validated config; an evaluate run's also carries `evaluate`, its plan, from which
+        its sizes come: one generation of the spec's trials, its GA section left alone)."""
+        ga: Mapping[str, Any] = experiment.get("ga") or {}
+        evaluation = PopulationPlan(str(experiment.get("name") or ""), experiment)
+        if evaluation._evaluation_sizes is not None:
+            ga = {
+                "generations": evaluation.generations,
+                "population": evaluation.population,
+                "baseline_per_generation": evaluation.baseline_per_generation,
+            }
         if created_at is None:
             created_at = datetime.now(UTC).isoformat(timespec="seconds")
         return cls(
@@ -228,22 +299,47 @@ class RunPlan:
         env = self.manifest.get("env_id")
         return str(env) if env is not None else None
 
+    def _size(self, key: str) -> int | None:
+        """A size at the top of run.json; an evaluate run's from its spec (stores written
+        before the spec owned them recorded the same numbers: tests/test_run_plan.py)."""
+        if self.evaluation is not None and not self.is_study:
+            pop = self.populations[0]
+            if pop._evaluation_sizes is not None:
+                return {
+                    "generations": pop.generations,
+                    "trials_per_generation": pop.trials_per_generation,
+                    "population": pop.population,
+                    "baseline_per_generation": pop.baseline_per_generation,
+                }[key]
+        return _int(self.manifest.get(key))
+
     @property
     def generations(self) -> int | None:
-        """The run's planned G as recorded at the top of run.json (a study: the run's ga)."""
-        return _int(self.manifest.get("generations"))
+        """The run's planned G as recorded at the top of run.json (a study: the run's ga;
+        an evaluate run: 1, its spec's one generation)."""
+        return self._size("generations")
 
     @property
     def trials_per_generation(self) -> int | None:
-        return _int(self.manifest.get("trials_per_generation"))
+        return self._size("trials_per_generation")
 
     @property
     def population_size(self) -> int | None:
-        return _int(self.manifest.get("population"))
+        return self._size("population")
 
     @property
     def baseline_per_generation(self) -> int | None:
-        return _int(self.manifest.get("baseline_per_generation"))
+        return self._size("baseline_per_generation")
+
+    @property
+    def measure(self) -> str:
+        """What the run's searcher selects on (`PopulationPlan.measure`; a study has one)."""
+        return self.populations[0].measure
+
+    @property
+    def total_trials(self) -> int:
+        """Every trial the run plans, over its populations."""
+        return sum(int(p.trials or 0) for p in self.populations)
 
     @cached_property
     def recorded(self) -> dict[str, Any]:
