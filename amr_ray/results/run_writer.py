@@ -8,7 +8,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from amr_ray.results.member_id import split_population
 from amr_ray.results.schema import STATUS, generation_marker
@@ -20,17 +20,26 @@ from amr_ray.results.writer import (
     _now,
     _trials_per_generation,
     episode_record,
+    plan_populations,
     read_trial_statuses,
     study_populations,
     write_generation_marker,
     write_manifest,
+    write_plan,
     write_status,
     write_trial,
 )
 
+if TYPE_CHECKING:
+    from amr_ray.results.plan import RunPlan
+
 
 class ResultsWriter:
-    """Writes one run's store: manifest, trials once each, markers, throttled status."""
+    """Writes one run's store: manifest, trials once each, markers, throttled status.
+
+    `plan`: the run's `RunPlan` as the driver built it at the start (written as run.json
+    once; its sizes count the trials of a generation). Without one (tests with plain dicts)
+    the plan is the one `experiment` makes."""
 
     def __init__(
         self,
@@ -40,12 +49,18 @@ class ResultsWriter:
         experiment: Mapping[str, Any],
         status_interval_s: float = 2.0,
         clock: Callable[[], float] = time.monotonic,
+        plan: RunPlan | None = None,
     ) -> None:
         self.store = _as_store(results)
         self.run_id = run_id
         self.experiment = dict(experiment)
-        self.trials_per_generation = _trials_per_generation(experiment)
-        self.generations = int((experiment.get("ga") or {}).get("generations", 0))
+        self.plan = plan
+        if plan is not None:
+            self.trials_per_generation = int(plan.trials_per_generation or 0)
+            self.generations = int(plan.generations or 0)
+        else:
+            self.trials_per_generation = _trials_per_generation(experiment)
+            self.generations = int((experiment.get("ga") or {}).get("generations", 0))
         self.status_interval_s = status_interval_s
         self._clock = clock
         self._last_status = -math.inf
@@ -55,7 +70,9 @@ class ResultsWriter:
         self._running: dict[str, int] = {}  # key -> generation
         self._ended = False  # the driver's experiment loop has ended (done or interrupted)
         # a study: population -> (generations, trials per generation); {} for a single one
-        self.populations = study_populations(experiment)
+        self.populations = (
+            plan_populations(plan) if plan is not None else study_populations(experiment)
+        )
         self._complete_pop: set[tuple[str, int]] = set()
         self._listed_markers: set[str] | None = None  # during setup: the scan's markers
 
@@ -63,7 +80,10 @@ class ResultsWriter:
         """Manifest (kept on resume) and what an earlier driver already wrote."""
         from amr_ray.results.integrity import take
 
-        write_manifest(self.store, self.run_id, self.experiment)
+        if self.plan is not None:
+            write_plan(self.store, self.plan)
+        else:
+            write_manifest(self.store, self.run_id, self.experiment)
         # the driver's resume scan when it left one (the files are not read again), and the
         # generation markers it listed (not asked for one by one)
         scan = take(self.store.uri, "writer")

@@ -377,9 +377,13 @@ def _json_bytes(obj: Mapping[str, Any]) -> bytes:
 def write_manifest(results: Store | str, run_id: str, experiment: Mapping[str, Any]) -> bool:
     """run.json, written once (a resumed run keeps the first manifest): the `RunPlan` of
     `experiment` (results/plan.py owns the manifest)."""
-    store = _as_store(results)
     created, _ = _now()
-    plan = RunPlan.new(run_id, experiment, created_at=created)
+    return write_plan(results, RunPlan.new(run_id, experiment, created_at=created))
+
+
+def write_plan(results: Store | str, plan: RunPlan) -> bool:
+    """The run's plan as its run.json, written once (False: the store has one, kept)."""
+    store = _as_store(results)
     return bool(_retry(lambda: plan.write(store)))
 
 
@@ -390,7 +394,12 @@ def study_populations(experiment: Mapping[str, Any]) -> dict[str, tuple[int, int
     from amr_ray.config import from_dict, to_dict
 
     # validated (a bad override raises here, before any trial), then read as the plan does
-    plan = RunPlan.new("", to_dict(from_dict(dict(experiment))))
+    return plan_populations(RunPlan.new("", to_dict(from_dict(dict(experiment)))))
+
+
+def plan_populations(plan: RunPlan) -> dict[str, tuple[int, int]]:
+    """A study plan's populations: name -> (generations, trials per generation); {} for a
+    plain run's."""
     return {
         p.name: (int(p.generations or 0), int(p.trials_per_generation or 0))
         for p in plan.study_populations

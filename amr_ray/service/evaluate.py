@@ -186,6 +186,19 @@ class Evaluation:
     def record(self) -> dict[str, Any]:
         return {"source": dict(self.source), "spec": self.spec.to_dict()}
 
+    def run_plan(self, run_id: str = "") -> RunPlan:
+        """The evaluate run's plan: the recorded one when resuming, else the one a new run
+        writes (its sizes and measure come from the spec: `PopulationPlan`)."""
+        if self.plan is not None:
+            return self.plan
+        return RunPlan.from_config(self.cfg, run_id, self.record())
+
+    @property
+    def measure(self) -> str:
+        """What the searcher chooses on (the shift sweep's best shift): the plan's measure,
+        raw where the source's ga.fitness was `augmented` (`PopulationPlan.measure`)."""
+        return self.run_plan().measure
+
 
 def _storage_root(results: str) -> str:
     """The storage an evaluation of the results dir `results` goes to by default: `<storage>`
@@ -608,15 +621,21 @@ def _skipped_line(source: Mapping[str, Any]) -> list[str]:
 
 def _write_manifest(ev: Evaluation) -> str:
     """run.json of a new evaluate run (with the plan); the recorded run id on resume."""
+    return str(_start_plan(ev).run_id)
+
+
+def _start_plan(ev: Evaluation) -> RunPlan:
+    """The plan the run's layers are handed: a new run's, written to run.json now (once),
+    or the recorded one on resume."""
     import uuid
 
-    from amr_ray.results.writer import write_manifest
+    from amr_ray.results.writer import write_plan
 
     if ev.plan is not None:
-        return str(ev.plan.run_id)
-    run_id = uuid.uuid4().hex[:12]
-    write_manifest(results_uri(ev.cfg.storage, ev.cfg.name), run_id, ev.manifest_config)
-    return run_id
+        return ev.plan
+    plan = ev.run_plan(uuid.uuid4().hex[:12])
+    write_plan(results_uri(ev.cfg.storage, ev.cfg.name), plan)
+    return plan
 
 
 def run(args: argparse.Namespace) -> int:
@@ -660,12 +679,12 @@ def _run_leased(args: argparse.Namespace, t0: float) -> int:
     except (ConfigError, ValueError) as e:  # ValueError: a damaged trial file
         return svc.refuse(e)
 
-    def searcher(run_id: str) -> Any:
+    def searcher(run: RunPlan) -> Any:
         from amr_ray.analysis.evaluation import EvaluationPlan
         from amr_ray.evolution.searcher import PlanSearcher
 
         plan = EvaluationPlan(ev.spec)
-        return PlanSearcher(plan, run_id, recorded=recorded, measure=str(ev.cfg.ga.fitness))
+        return PlanSearcher(plan, str(run.run_id), recorded=recorded, measure=run.measure)
 
     def announce(where: str) -> list[str]:
         stored = f"; {len(recorded)} already in the store" if ev.manifest else ""
@@ -676,7 +695,7 @@ def _run_leased(args: argparse.Namespace, t0: float) -> int:
         local=args.local,
         t0=t0,
         recorded=recorded,
-        write_manifest=lambda: _write_manifest(ev),
+        write_manifest=lambda: _start_plan(ev),
         searcher=searcher,
         announce=announce,
     )

@@ -229,14 +229,19 @@ def check_store(cfg: ExperimentConfig, resume: bool) -> RunPlan | None:
     return plan
 
 
-def recorded_fitness(cfg: ExperimentConfig, scan: Any = None) -> dict[str, float]:
+def recorded_fitness(
+    cfg: ExperimentConfig, scan: Any = None, measure: str | None = None
+) -> dict[str, float]:
     """The GA fitness of every trial in the store, by member key (-inf for failed ones).
-    `scan`: the resume's `integrity.StoreScan` (its rows, not the files read again)."""
+    `scan`: the resume's `integrity.StoreScan` (its rows, not the files read again);
+    `measure`: the plan's (`RunPlan.measure`), default the config's ga.fitness."""
     from amr_ray.evolution.genetics import as_fitness
     from amr_ray.evolution.searcher import MEASURE_FIELDS
     from amr_ray.results.writer import read_trial_values
 
-    field = MEASURE_FIELDS.get(str(getattr(cfg.ga, "fitness", "score")), "fitness")
+    if measure is None:
+        measure = str(getattr(cfg.ga, "fitness", "score"))
+    field = MEASURE_FIELDS.get(measure, "fitness")
     rows = read_trial_values(results_path(cfg), field, scan)
     return {
         k: as_fitness(r["value"]) if r["status"] == "ok" else float("-inf") for k, r in rows.items()
@@ -253,27 +258,33 @@ def _drop_stale_checkpoints(cfg: ExperimentConfig, done: Mapping[str, float]) ->
             ckpts.delete(key)
 
 
-def _write_manifest(cfg: ExperimentConfig, plan: RunPlan | None) -> str:
+def _write_manifest(cfg: ExperimentConfig, plan: RunPlan | None) -> RunPlan:
     """run.json for a new run (its plan, from the validated config); on a resume with more
-    generations, the plan grown to the new size. Run id."""
+    generations, the plan grown to the new size. The plan the run's layers are handed."""
     from amr_ray.results.store import Store
-    from amr_ray.results.writer import write_manifest
+    from amr_ray.results.writer import write_plan
 
     if plan is None:
-        run_id = uuid.uuid4().hex[:12]
-        write_manifest(results_path(cfg), run_id, to_dict(cfg))
-        return run_id
+        new = RunPlan.from_config(cfg, uuid.uuid4().hex[:12])
+        write_plan(results_path(cfg), new)
+        return new
     if plan.manifest.get("generations") != cfg.ga.generations:
-        plan.grown(cfg).overwrite(Store.open(results_path(cfg)))
-    return str(plan.run_id)
+        plan = plan.grown(cfg)
+        plan.overwrite(Store.open(results_path(cfg)))
+    return plan
 
 
 def build_tuner(
-    cfg: ExperimentConfig, run_id: str, recorded: Mapping[str, float], searcher: Any = None
+    cfg: ExperimentConfig,
+    run: RunPlan | str,
+    recorded: Mapping[str, float],
+    searcher: Any = None,
 ) -> tuple[Any, Any]:
     """A fresh Tuner whose searcher continues from the store's `recorded` fitness, and its
     ResultsCallback (whose `full` says whether a full disk stopped the run).
 
+    `run`: the run's plan (`RunPlan`, built once at its start: its sizes count the trials for
+    the writer, the console and Tune), or a run id (the plan is then `cfg`'s).
     `searcher`: another plan's PlanSearcher (`amr-ray evaluate`); default the GA's."""
     from ray import tune
 
@@ -282,6 +293,10 @@ def build_tuner(
     from amr_ray.service.results_callback import ResultsCallback, StorageStop
     from amr_ray.service.trial import amr_trial
 
+    plan = run if isinstance(run, RunPlan) else RunPlan.from_config(cfg, run)
+    run_id = str(plan.run_id)
+    # the trials run in Ray workers: they get the experiment dict (one object-store copy),
+    # not the plan, and each takes its population's config from it (service/trial.py)
     experiment = to_dict(cfg)
     trainable = tune.with_resources(
         tune.with_parameters(amr_trial, experiment=experiment), {"cpu": cfg.ray.cpus_per_trial}
@@ -293,12 +308,15 @@ def build_tuner(
         run_id=run_id,
         experiment=experiment,
         checkpoints=checkpoints_uri(cfg.storage, cfg.name),
+        plan=plan,
     )
     callbacks = [
         results,
-        _progress(cfg)
+        _progress(cfg, plan)
         or ConsoleProgress(
-            cfg.ga.generations, cfg.trials_per_generation, results=results_path(cfg)
+            int(plan.generations or 0),
+            int(plan.trials_per_generation or 0),
+            results=results_path(cfg),
         ),
     ]
     tuner = tune.Tuner(
@@ -306,7 +324,7 @@ def build_tuner(
         tune_config=tune.TuneConfig(
             search_alg=searcher,
             num_samples=-1,  # the searcher says when the GA is over (Searcher.FINISHED)
-            max_concurrent_trials=cfg.study_trials_per_generation,  # all of a study's
+            max_concurrent_trials=_trials_at_once(plan),  # all of a study's
             reuse_actors=cfg.ray.reuse_actors,
             trial_name_creator=trial_name,
             trial_dirname_creator=trial_name,
@@ -321,6 +339,11 @@ def build_tuner(
         ),
     )
     return tuner, results
+
+
+def _trials_at_once(plan: RunPlan) -> int:
+    """A generation's trials, of every population of a study (Tune's max_concurrent)."""
+    return sum(int(p.trials_per_generation or 0) for p in plan.populations)
 
 
 class _Stop:
@@ -422,7 +445,7 @@ def stored_state(cfg: ExperimentConfig, plan: RunPlan | None) -> dict[str, float
     # the hand-over, the writer's and the console's counts (read once: issue 17)
     scan = integrity.StoreScan.read(path)
     integrity.resume_hook(path, scan)  # damaged/foreign trial files: named, moved aside
-    recorded = recorded_fitness(cfg, scan)
+    recorded = recorded_fitness(cfg, scan, plan.measure)  # what the run's searcher replays
     integrity.hand_over(scan)
     return recorded
 
@@ -439,8 +462,10 @@ def launch(
 ) -> int:
     """Start Ray, run the plan on Tune to its end (or a stop) and print the summary.
 
-    `write_manifest()` gives the run id; `searcher(run_id)` the plan's searcher (default the
-    GA's); `announce(where)` the console lines to print before the first trial."""
+    `write_manifest()` writes run.json once (a new run) and gives the run's plan, handed to
+    the layers that count its trials (writer, console, Tune, the last line); `searcher(plan)`
+    the plan's searcher (default the GA's); `announce(where)` the console lines to print
+    before the first trial."""
     for k, v in _TUNE_ENV.items():
         os.environ.setdefault(k, v)
     # With the auto loggers off, Tune's ResultGrid finds no result.json per trial and says
@@ -458,13 +483,14 @@ def launch(
     where = _init_ray(cfg, local)
     stop.install()  # after ray.init, which installs its own handlers
     full: OSError | None = None
+    run: RunPlan | None = None
     try:
         preflight.exit_if_cluster_refuses(cfg)
         warming = warm_up.start_nodes(precisions)  # the cluster's other nodes, meanwhile
-        run_id = write_manifest()
+        run = write_manifest()
         _drop_stale_checkpoints(cfg, recorded)
-        plan = searcher(run_id) if searcher is not None else None
-        tuner, results = build_tuner(cfg, run_id, recorded, searcher=plan)
+        plan = searcher(run) if searcher is not None else None
+        tuner, results = build_tuner(cfg, run, recorded, searcher=plan)
         for line in announce(where):
             print(line, flush=True)
         for line in warm_up.report(warming):  # before any trial starts on those nodes
@@ -489,9 +515,9 @@ def launch(
         # --resume needs the run's manifest: without one (its write failed) the run never began
         began = Store.open(results_path(cfg)).exists(RUN_MANIFEST)
         print(storage_full_line(cfg, full, started=began), file=sys.stderr, flush=True)
-        _finish(cfg, time.monotonic() - t0, stopped_line=False)
+        _finish(cfg, time.monotonic() - t0, stopped_line=False, plan=run)
         return EXIT_STORAGE_FULL
-    code = _finish(cfg, time.monotonic() - t0)
+    code = _finish(cfg, time.monotonic() - t0, plan=run)
     return 143 if stop.terminated and code else code
 
 
@@ -505,15 +531,14 @@ def take_lease(cfg: ExperimentConfig, *, resume: bool) -> Any:
 
 
 # -- studies ---------------------------------------------------------------------------------
-def _progress(cfg: ExperimentConfig) -> Any:
-    """A study's console (per population), or None for a single population."""
-    if not cfg.is_study:
+def _progress(cfg: ExperimentConfig, plan: RunPlan) -> Any:
+    """A study's console (per population, sized by the plan), or None for a single one."""
+    if not plan.is_study:
         return None
+    from amr_ray.results.writer import plan_populations
     from amr_ray.service.study_progress import StudyProgress
 
-    pops = cfg.population_configs()
-    sizes = {n: (c.ga.generations, c.trials_per_generation) for n, c in pops.items()}
-    return StudyProgress(sizes, results=results_path(cfg))
+    return StudyProgress(plan_populations(plan), results=results_path(cfg))
 
 
 def _study_lines(cfg: ExperimentConfig, resumed: bool, where: str, stored: int) -> list[str]:
@@ -533,10 +558,18 @@ def _study_lines(cfg: ExperimentConfig, resumed: bool, where: str, stored: int) 
     return lines
 
 
-def _finish_study(cfg: ExperimentConfig, wall_s: float, stopped_line: bool = True) -> int:
+def _finish_study(
+    cfg: ExperimentConfig, wall_s: float, stopped_line: bool = True, plan: RunPlan | None = None
+) -> int:
     from amr_ray.results.query import Results
+    from amr_ray.results.writer import plan_populations
 
-    pops = cfg.population_configs()
+    # population -> its planned generations: the plan's, else the config's
+    pops = (
+        {n: g for n, (g, _) in plan_populations(plan).items()}
+        if plan is not None
+        else {n: c.ga.generations for n, c in cfg.population_configs().items()}
+    )
     res = Results.open(results_path(cfg))
     try:
         trials = res.trials()
@@ -549,7 +582,7 @@ def _finish_study(cfg: ExperimentConfig, wall_s: float, stopped_line: bool = Tru
                 view.close()
     finally:
         res.close()
-    finished = sum(1 for n, c in pops.items() if done.get(n, 0) >= c.ga.generations)
+    finished = sum(1 for n, g in pops.items() if done.get(n, 0) >= g)
     ok = int((trials.status == "ok").sum()) if len(trials) else 0
     learner = float(trials["learner_s"].sum()) if len(trials) else 0.0
     print(
@@ -569,13 +602,21 @@ def _finish_study(cfg: ExperimentConfig, wall_s: float, stopped_line: bool = Tru
     return 0
 
 
-def _finish(cfg: ExperimentConfig, wall_s: float, *, stopped_line: bool = True) -> int:
+def _finish(
+    cfg: ExperimentConfig,
+    wall_s: float,
+    *,
+    stopped_line: bool = True,
+    plan: RunPlan | None = None,
+) -> int:
     """The console's last line (stdout) and the exit code; `stopped_line`: say on stderr how
-    to continue a run stopped before its end (a full disk says it in its own line)."""
+    to continue a run stopped before its end (a full disk says it in its own line). `plan`:
+    the run's (its planned generations; None: the config's, a run that never began)."""
     from amr_ray.results.query import Results
 
     if cfg.is_study:
-        return _finish_study(cfg, wall_s, stopped_line)
+        return _finish_study(cfg, wall_s, stopped_line, plan)
+    planned = int(plan.generations or 0) if plan is not None else cfg.ga.generations
 
     res = Results.open(results_path(cfg))
     try:
@@ -586,12 +627,12 @@ def _finish(cfg: ExperimentConfig, wall_s: float, *, stopped_line: bool = True) 
     done = prog["generations_complete"]
     learner = float(trials["learner_s"].sum()) if len(trials) else 0.0
     print(
-        f"amr-ray: {done}/{cfg.ga.generations} generations complete: {prog['ok']} trials ok, "
+        f"amr-ray: {done}/{planned} generations complete: {prog['ok']} trials ok, "
         f"{prog['failed']} failed, in {wall_s:.0f}s ({learner:.0f}s of it learning); "
         f"results at {results_path(cfg)}",
         flush=True,
     )
-    if done < cfg.ga.generations:
+    if done < planned:
         if stopped_line:
             print(
                 "amr-ray: stopped before the end; run the same command with --resume to continue",

@@ -23,7 +23,7 @@ import os
 import re
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ray.tune import Callback
 from ray.tune.stopper import Stopper
@@ -32,6 +32,9 @@ from amr_ray.results.run_writer import ResultsWriter
 from amr_ray.results.store import is_full
 from amr_ray.service.checkpoints import Checkpoints
 from amr_ray.service.trial import PAYLOAD_FIELDS, TUNE_KEEPS
+
+if TYPE_CHECKING:
+    from amr_ray.results.plan import RunPlan
 
 log = logging.getLogger(__name__)
 
@@ -72,9 +75,12 @@ def _member_of(trial: Any) -> Mapping[str, Any] | None:
 
 
 class ResultsCallback(Callback):
-    """`ResultsCallback(results_uri, run_id=..., experiment=to_dict(cfg), checkpoints=uri)`.
+    """`ResultsCallback(results_uri, run_id=..., experiment=to_dict(cfg), checkpoints=uri,
+    plan=the run's RunPlan)`.
 
     The store is opened in `setup`, so the callback pickles without a filesystem handle.
+    `plan` (the driver's, built once when the run starts) is handed to the writer, and gives
+    a study's populations' experiments; without it they are made from `experiment`.
     """
 
     def __init__(
@@ -85,10 +91,12 @@ class ResultsCallback(Callback):
         experiment: Mapping[str, Any],
         checkpoints: str | None = None,
         status_interval_s: float = 2.0,
+        plan: RunPlan | None = None,
     ) -> None:
         self.results = results
         self.run_id = run_id
         self.experiment = dict(experiment)
+        self.plan = plan
         self.checkpoints = checkpoints
         self.status_interval_s = status_interval_s
         self._writer: ResultsWriter | None = None
@@ -146,6 +154,7 @@ class ResultsCallback(Callback):
                 run_id=self.run_id,
                 experiment=self.experiment,
                 status_interval_s=self.status_interval_s,
+                plan=self.plan,
             )
             self._writer.setup()
             if self.checkpoints:
@@ -161,10 +170,18 @@ class ResultsCallback(Callback):
     def _population_experiments(self) -> dict[Any, dict[str, Any]]:
         pops = self.__dict__.get("_pops")
         if pops is None:
-            pops = {}
-            if self.experiment.get("populations"):
-                from amr_ray.config import from_dict, to_dict
+            from amr_ray.config import ConfigError, from_dict, to_dict
 
+            pops = {}
+            if self.plan is not None and self.plan.is_study:
+                # the run's plan: each population's effective config (a record that no longer
+                # validates, of an older schema: from the config the driver runs, as before)
+                try:
+                    names = [p.name for p in self.plan.study_populations]
+                    pops = {name: to_dict(self.plan.population_config(name)) for name in names}
+                except ConfigError:
+                    pops = {}
+            if not pops and self.experiment.get("populations"):
                 cfgs = from_dict(dict(self.experiment)).population_configs()
                 pops = {name: to_dict(c) for name, c in cfgs.items()}
             self.__dict__["_pops"] = pops
