@@ -35,9 +35,12 @@ def test_new_evaluation_config_and_plan(source: Path, tmp_path: Path) -> None:
     assert cfg.name == "reacher-test-eval" and cfg.storage == str(tmp_path)
     assert cfg.seed == 1 and cfg.env == "Reacher-v5"  # the source's seed + 1
     assert spec.generation == 2 and len(spec.genomes) == 2 and len(spec.seeds) == 3
-    # the GA section sized to the plan: 2*2*3 amr+shift and 3 random = 15, plus 3 baselines
-    assert (cfg.ga.generations, cfg.ga.population, cfg.ga.baseline_per_generation) == (1, 15, 3)
-    assert cfg.trials_per_generation == spec.trials == 18
+    # the run's plan sized by the spec: 2*2*3 amr+shift and 3 random = 15, plus 3 baselines
+    # (issue 17: from config.evaluate, not a GA section rewritten to count them)
+    pop = ev.run_plan().populations[0]
+    assert (pop.generations, pop.population, pop.baseline_per_generation) == (1, 15, 3)
+    assert pop.trials_per_generation == spec.trials == 18
+    assert cfg.ga.generations == 3 and cfg.ga.population == 4  # the source's GA section
     assert cfg.agent.episodes == 5  # the source's agent settings
     assert ev.source["name"] == "reacher-test" and ev.source["run_id"] == spec.source_run_id
     # the manifest's config carries the plan; the trials' experiment does not
@@ -117,7 +120,8 @@ def test_shift_sweep_from_the_command_line_or_the_config(source: Path, tmp_path:
     assert spec.shifts == (-3.0, -2.0, -0.5, 0.5) and len(spec.selection_seeds) == 2
     assert not set(spec.selection_seeds) & set(spec.seeds)
     assert ev.cfg.controls.shifts == [-3.0, -2.0, -0.5, 0.5]  # recorded in the run's config
-    assert ev.cfg.trials_per_generation == spec.trials == 2 * 3 * 3 + 2 * 3 + 4 * 2 + 3
+    trials = ev.run_plan().trials_per_generation
+    assert trials == spec.trials == 2 * 3 * 3 + 2 * 3 + 4 * 2 + 3
     listed = evaluate.resolve(
         _args(str(source), "--seeds", "3", "--set", "controls.shifts=[-1, 1]")
     )
@@ -189,7 +193,8 @@ def test_logged_controls_are_fitted_to_the_source_trials(source: Path, tmp_path:
 
 def test_an_augmented_source_is_evaluated_on_raw_fitness(source: Path) -> None:
     ev = evaluate.resolve(_args(str(source), "--set", "ga.fitness=augmented", "--shifts", "1,2"))
-    assert ev.cfg.ga.fitness == "score"  # the sweep must not choose on r' (it holds the shift)
+    assert ev.measure == "score"  # the sweep must not choose on r' (it holds the shift)
+    assert ev.cfg.ga.fitness == "augmented"  # the recorded GA section is the source's
 
 
 def test_freeze_arms_from_the_command_line(source: Path, tmp_path: Path) -> None:

@@ -24,10 +24,14 @@ source run's (same agent and AMR settings) with: name `<source name>-eval` and s
 parent of the results dir it reads by default (`<storage>` of `<storage>/<dir>/results`, so
 `amr-ray report <storage>` shows both; of a copied store, beside the copy, never the path
 recorded in its run.json), seed `--seed`
-(default the source's seed + 1: fresh evaluation env seeds too), env `--env`, and the GA
-section sized to the plan (one generation). `--set` changes anything else (agent.*, ray.*).
+(default the source's seed + 1: fresh evaluation env seeds too) and env `--env`; its GA
+section is the source's, left alone (issue 17: the evaluation is a plan of its own kind, not
+a GA sized to look like one). `--set` changes anything else (agent.*, ray.*).
 The plan itself (genomes, seeds, controls) is recorded in the run's manifest
 (`run.json`: config.evaluate), from which `--resume` rebuilds it: the store is the truth.
+The run's sizes (one generation of the spec's trials, one baseline per seed) and the
+measure its searcher chooses on are the `RunPlan`'s, read from that record
+(results/plan.py), by every layer that counts trials.
 
 A source store with damaged or missing files (the integrity checks of `amr-ray report`,
 results/integrity.py) is refused in one line naming them: its top genomes cannot be known
@@ -337,24 +341,6 @@ def _source_episodes(results: str, population: str | None, trial_ids: list[str])
         res.close()
 
 
-def _sized(data: dict[str, Any], spec: Any) -> dict[str, Any]:
-    """The GA section of an evaluate run: one generation of exactly the plan's trials."""
-    n = len(spec.seeds)
-    ga = dict(data.get("ga") or {})
-    ga.update(
-        generations=1,
-        population=spec.trials - n,
-        baseline_per_generation=n,
-        parents=2,
-        elites=0,
-    )
-    # the plan's fitness (what the shift sweep chooses on) is raw: an arm's augmented score
-    # holds its own shift, so 'augmented' would choose the largest shift
-    if ga.get("fitness") == "augmented":
-        ga["fitness"] = "score"
-    return {**data, "ga": ga}
-
-
 def _absolute(storage: str) -> str:
     return storage if "://" in storage else os.path.abspath(storage)
 
@@ -421,7 +407,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             )
     except PlanError as e:
         raise ConfigError(f"config error: {e}") from None
-    cfg = from_dict(_sized(to_dict(cfg), spec))
+    # the GA section stays the source's: the run's sizes and measure are its plan's (RunPlan)
     cfg = cfg.model_copy(update={"storage": _absolute(cfg.storage)})
     source = {"name": info.name, "run_id": info.run_id, "results": info.uri, "env_id": src.env}
     if population is not None:

@@ -136,7 +136,8 @@ def statistics_sections(
     if compare.is_heldout(trials, manifest):
         evaluate = res.info.evaluation or {}
         comps = compare.heldout_comparisons(trials, seed=seed, n_resamples=n_resamples)
-        fitness = (res.info.config.get("ga") or {}).get("fitness") or "score"
+        # what the run's searcher chose the best shift on: the plan's measure
+        fitness = res.info.plan.measure if res.info.plan is not None else "score"
         out["heldout"] = {
             "source": evaluate.get("source") or {},
             "spec": evaluate.get("spec") or {},

@@ -15,7 +15,10 @@ def selected_on(res: Results) -> dict[str, Any] | None:
     from amr_ray.analysis.selection import selected_score_curve
 
     exp = effective_config(res)
-    if exp is None or exp.ga.fitness != "augmented":
+    plan = res.info.plan
+    pop = plan.population(res.info.population_name) if plan is not None else None
+    # the plan's measure: an evaluate run of an augmented GA chose on raw scores
+    if exp is None or pop is None or pop.measure != "augmented":
         return None
     curve = selected_score_curve(res.trials())
     return {"fitness": "augmented", "per_generation": curve.to_dict("records")}
