@@ -319,3 +319,51 @@ def test_a_default_name_too_long_is_refused_naming_the_option(
     assert sorted(p.name for p in tmp_path.iterdir()) == [long]  # nothing written
     ev = evaluate.resolve(_args(str(source), "--top", "1", "--seeds", "2", "--name", "short"))
     assert ev.cfg.name == "short"
+
+
+DATA = Path(__file__).resolve().parents[1] / "docs" / "data"
+
+
+@pytest.mark.parametrize(
+    "name", ["accounting-reacher-eval", "halfcheetah-replicates-amr-amr-s1-eval"]
+)
+def test_an_evaluate_store_of_an_earlier_version_resumes_with_its_recorded_plan(
+    tmp_path: Path, name: str
+) -> None:
+    """A store written when the ga section was rewritten to the plan's sizes (issue 17):
+    --resume takes its recorded plan, whose counts are the spec's, and finds every trial."""
+    import shutil
+
+    from amr_ray.service import experiment as svc
+
+    shutil.copytree(DATA / name, tmp_path / name)
+    manifest = json.loads((tmp_path / name / "results" / "run.json").read_text())
+    ev = evaluate.resolve(
+        _args(str(tmp_path / name / "results"), "--resume", "--name", name,
+              "--storage", str(tmp_path))
+    )  # fmt: skip
+    plan = ev.run_plan()
+    assert plan is ev.plan and plan.manifest == manifest  # the recorded one, as it is
+    assert ev.cfg.ga.generations == manifest["config"]["ga"]["generations"] == 1
+    assert plan.trials_per_generation == ev.spec.trials == manifest["trials_per_generation"]
+    assert evaluate._write_manifest(ev) == manifest["run_id"]
+    recorded = svc.stored_state(ev.cfg, ev.plan)
+    assert len(recorded) == ev.spec.trials  # every trial of the plan is in the store
+    from amr_ray.analysis.evaluation import EvaluationPlan
+    from amr_ray.evolution.searcher import PlanSearcher
+
+    searcher = PlanSearcher(EvaluationPlan(ev.spec), "x", recorded=recorded, measure=ev.measure)
+    assert searcher.plan.finished  # nothing left to run
+
+
+def test_a_new_evaluate_store_records_the_source_ga_and_resumes_on_the_plans_measure(
+    source: Path, tmp_path: Path
+) -> None:
+    ev = evaluate.resolve(_args(str(source), "--set", "ga.fitness=augmented", "--shifts", "1,2"))
+    evaluate._write_manifest(ev)
+    manifest = json.loads((tmp_path / "reacher-test-eval" / "results" / "run.json").read_text())
+    src = json.loads((source / "run.json").read_text())["config"]["ga"]
+    assert manifest["config"]["ga"] == {**src, "fitness": "augmented"}  # the source's, --set
+    assert (manifest["generations"], manifest["trials_per_generation"]) == (1, ev.spec.trials)
+    again = evaluate.resolve(_args(str(source), "--resume"))
+    assert again.measure == "score" and again.run_plan().trials_per_generation == ev.spec.trials
