@@ -241,11 +241,11 @@ def steps(cfg: ExperimentConfig) -> list[tuple[str, Callable[[dict], Any]]]:
         experiment._drop_stale_checkpoints(cfg, st["recorded"])
 
     def resume_writer(st: dict) -> None:
-        plan = st["manifest"]  # check_store's RunPlan
-        ResultsWriter(results, run_id=plan.run_id, experiment=plan.recorded).setup()
+        plan = st["manifest"]  # check_store's RunPlan, handed to the writer as the driver does
+        ResultsWriter(results, run_id=plan.run_id, experiment=plan.recorded, plan=plan).setup()
 
     def resume_progress(st: dict) -> None:
-        experiment._progress(cfg).setup()
+        experiment._progress(cfg, st["manifest"]).setup()
 
     def open_results(st: dict) -> None:
         Results.open(results).close()

@@ -1,5 +1,5 @@
 """A moto S3 server on loopback, the S3 API of the tests that need one (tests/test_s3_e2e.py,
-tests/test_lease.py): nothing leaves the machine."""
+tests/test_lease.py, tests/test_store_s3_reads.py): nothing leaves the machine."""
 
 from __future__ import annotations
 
@@ -25,6 +25,18 @@ def client(env: dict[str, str]) -> Any:
     )
 
 
+def server_env(port: int) -> dict[str, str]:
+    """The environment that reaches an S3 server on 127.0.0.1:`port` (AWS_ENDPOINT_URL, which
+    pyarrow and boto3 both honour) with test credentials, never the instance metadata."""
+    return {
+        "AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}",
+        "AWS_ACCESS_KEY_ID": "testing",
+        "AWS_SECRET_ACCESS_KEY": "testing",
+        "AWS_DEFAULT_REGION": "us-east-1",
+        "AWS_EC2_METADATA_DISABLED": "true",
+    }
+
+
 @contextmanager
 def moto_server(bucket: str) -> Iterator[dict[str, str]]:
     """A moto S3 server on 127.0.0.1 (a free port) with one bucket; yields the environment
@@ -36,13 +48,7 @@ def moto_server(bucket: str) -> Iterator[dict[str, str]]:
     port = free_port()
     server = ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
     server.start()
-    env = {
-        "AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}",
-        "AWS_ACCESS_KEY_ID": "testing",
-        "AWS_SECRET_ACCESS_KEY": "testing",
-        "AWS_DEFAULT_REGION": "us-east-1",
-        "AWS_EC2_METADATA_DISABLED": "true",
-    }
+    env = server_env(port)
     try:
         client(env).create_bucket(Bucket=bucket)
         yield env

@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import socket
 import threading
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -20,6 +19,8 @@ import pytest
 from amr_ray.results import integrity
 from amr_ray.results.schema import TRIALS
 from amr_ray.results.store import Store, s3_client_kwargs
+from tests._s3 import server_env
+from tests._service import free_port
 
 BUCKET = "reads"
 
@@ -69,21 +70,13 @@ def s3() -> Iterator[tuple[str, _Counting]]:
     )
     from werkzeug.serving import make_server
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     logging.getLogger("werkzeug").setLevel(logging.ERROR)
     counting = _Counting(DomainDispatcherApplication(create_backend_app))
     server = make_server("127.0.0.1", port, counting, True, request_handler=MotoRequestHandler)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
-    env = {
-        "AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}",
-        "AWS_ACCESS_KEY_ID": "testing",
-        "AWS_SECRET_ACCESS_KEY": "testing",
-        "AWS_DEFAULT_REGION": "us-east-1",
-        "AWS_EC2_METADATA_DISABLED": "true",
-    }
+    env = server_env(port)
     try:
         with _env(env):
             boto3.client("s3").create_bucket(Bucket=BUCKET)
@@ -154,7 +147,9 @@ def test_scan_reads_each_file_once(s3: tuple[str, _Counting]) -> None:
 
 
 def test_client_options_follow_the_uri() -> None:
-    kw = s3_client_kwargs("s3://AK:S%2FK@bucket/p?endpoint_override=host:9000&scheme=http&region=eu")
+    kw = s3_client_kwargs(
+        "s3://AK:S%2FK@bucket/p?endpoint_override=host:9000&scheme=http&region=eu"
+    )
     assert kw == {
         "endpoint_url": "http://host:9000",
         "region_name": "eu",
