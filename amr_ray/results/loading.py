@@ -56,7 +56,9 @@ class FileCache:
                 got, new_bad = read_checked(store, table, new, schema, run_id)
                 bad.update(new_bad)
                 new = [f for f in new if f not in new_bad]
-                chunks = [*chunks, (frozenset(new), got)]
+                # one chunk, not one per file: every filter and query over a table of
+                # 10,800 one-row chunks (a paper study's trials/) pays per chunk
+                chunks = [*chunks, (frozenset(new), got.combine_chunks())]
             if len(chunks) > self._MAX_CHUNKS:
                 chunks = [(have | frozenset(new), _concat([t for _, t in chunks], schema))]
             self._chunks[key] = chunks

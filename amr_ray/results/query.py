@@ -162,45 +162,82 @@ _LAZY = {
 }
 
 
+@dataclass(frozen=True)
+class _Snapshot:
+    """What a `Results` reads of a store before its rows: the run (run.json, read once),
+    status.json, and one listing per table. A study's population views share their
+    parent's (`Results.for_population`), so a summary of 12 populations lists the store
+    once, not 13 times, and sees one state of it."""
+
+    info: RunInfo
+    run_id: str | None
+    damaged: dict[str, str]  # run.json's verdict, where it is damaged
+    listed: dict[str, list[str]]
+    status: dict[str, Any]
+    marker_files: list[str]
+
+    @classmethod
+    def read(cls, store: Store, uri: str) -> _Snapshot:
+        info = _run_info(store) if store.exists() else RunInfo(uri, uri)
+        damaged: dict[str, str] = {}
+        # run.json was read once, for the plan; only when it gave none (missing or damaged)
+        # is it looked at again, for the integrity check's verdict
+        if info.plan is not None:
+            run_id, bad_manifest = info.plan.run_id, None
+        else:
+            run_id, bad_manifest = _integrity_run_id(store)
+        if bad_manifest is not None:
+            damaged[bad_manifest.path] = bad_manifest.reason
+        return cls(
+            info=info,
+            run_id=run_id,
+            damaged=damaged,
+            listed={t: store.list_files(t) for t in (TRIALS, *integrity.COMPANIONS)},
+            status=_read_json(store, STATUS) or {},
+            marker_files=store.list_files(GENERATIONS, ".json"),
+        )
+
+
 class Results:
     """One results directory loaded into DuckDB (Arrow tables `trials`, `episodes` and
     `evaluations`; an `agents` row is read on demand, file by file)."""
 
     def __init__(
-        self, uri: str, cache: FileCache | None = None, population: str | None = None
+        self,
+        uri: str,
+        cache: FileCache | None = None,
+        population: str | None = None,
+        *,
+        _snapshot: _Snapshot | None = None,
     ) -> None:
         """`population`: only that population of a study (see `for_population`).
 
         Only trials/ is read here. Episode and evaluation rows are read on the first query
         that needs them (`_q`), and every table's files are checked when `damaged` is first
         asked for: a study's summary and progress (the dashboard's first paint) need
-        neither (issue 17)."""
+        neither (issue 17). `_snapshot`: the store as another view of it read it
+        (`for_population`), instead of reading run.json, status.json and the listings again."""
         self._cache = cache if cache is not None else FileCache()
         cache = self._cache
         self.store = Store.open(uri)
-        self.info = _run_info(self.store) if self.store.exists() else RunInfo(uri, uri)
+        snap = _snapshot if _snapshot is not None else _Snapshot.read(self.store, uri)
+        self._snapshot = snap
+        self.info = snap.info
         # files skipped as damaged, foreign or stray, with why (`damaged`, `damaged_lines()`)
-        self._damaged: dict[str, str] = {}
-        # run.json was read once, for the plan; only when it gave none (missing or damaged)
-        # is it looked at again, for the integrity check's verdict
-        if self.info.plan is not None:
-            run_id, bad_manifest = self.info.plan.run_id, None
-        else:
-            run_id, bad_manifest = _integrity_run_id(self.store)
-        if bad_manifest is not None:
-            self._damaged[bad_manifest.path] = bad_manifest.reason
-        self._run_id = run_id
+        self._damaged: dict[str, str] = dict(snap.damaged)
+        self._run_id = snap.run_id
         # one listing per table, shared by the loads and the completeness check
-        self._listed = {t: self.store.list_files(t) for t in (TRIALS, *integrity.COMPANIONS)}
+        self._listed = snap.listed
         trials = cache.load(
-            self.store, TRIALS, TRIALS_SCHEMA, run_id, self._damaged, files=self._listed[TRIALS]
-        )
+            self.store, TRIALS, TRIALS_SCHEMA, snap.run_id, self._damaged,
+            files=self._listed[TRIALS],
+        )  # fmt: skip
         self._trials = _with_population(trials, self.info.name)
         self._population = population
         self._loaded: set[str] = set()  # the lazy tables read so far
         self._checked = False  # every table's files checked (`damaged`)
-        self._status = _read_json(self.store, STATUS) or {}
-        marker_files = self.store.list_files(GENERATIONS, ".json")
+        self._status = snap.status
+        marker_files = snap.marker_files
         self._markers = sorted(
             g
             for g in (generation_of(p) for p in marker_files if population_of_marker(p) is None)
@@ -300,7 +337,7 @@ class Results:
     def for_population(self, name: str) -> Results:
         """This store seen as one population of a study (files already read are reused):
         every method then answers for that population alone."""
-        return Results(self.store.uri, self._cache, population=name)
+        return Results(self.store.uri, self._cache, population=name, _snapshot=self._snapshot)
 
     def _restrict(self, name: str, marker_files: Sequence[str]) -> None:
 
