@@ -310,3 +310,18 @@ def test_text_and_markdown_of_a_section_carry_the_same_figures(
         assert [_figures(text[i]) for i in rows] == [_figures(md[i]) for i in rows]
         text = report.fitness_section(r, "text")
         assert report.fitness_section(r, "markdown") == [f"- {x}" for x in text]
+
+
+def test_the_json_report_of_a_store_is_the_same_each_time() -> None:
+    """The same store gives the same figures to the last digit: DuckDB's parallel
+    aggregates added partial sums in no fixed order (a std's last digits changed from one
+    read to the next of docs/data/accounting-reacher: 4 reads, 4 different reports)."""
+    results = str(
+        Path(__file__).resolve().parents[1] / "docs" / "data" / "accounting-reacher" / "results"
+    )
+    outs = set()
+    for _ in range(3):
+        buf = io.StringIO()
+        assert report.run_report(results, None, "json", stdout=buf) == 0
+        outs.add(buf.getvalue())
+    assert len(outs) == 1

@@ -246,7 +246,10 @@ class Results:
         if population is not None:
             self._restrict(population, marker_files)
         self._lock = threading.RLock()
-        self._con = duckdb.connect()
+        # one thread: DuckDB's parallel aggregates add partial sums in no fixed order, so a
+        # mean or std could differ in its last digit between two reads of one store; the
+        # report and the dashboard are to print the same figures for the same store
+        self._con = duckdb.connect(config={"threads": 1})
         self._con.register("trials_raw", self._trials)
         # A trial appears once; should a key ever repeat, the first file read wins.
         self._con.execute(
