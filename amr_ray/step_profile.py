@@ -41,6 +41,7 @@ class StepProfile:
         self.nested_calls = 0
         self._running = 0  # timed calls in progress
         agent = run.agent
+        agent.fused = False  # the four calls one by one (DDPGAgent.observe), so each is timed
         targets = {
             "simulator": (run.env, "step"),
             "act": (agent, "act"),

@@ -367,3 +367,22 @@ def test_float32_tanh_is_within_one_ulp():
     apply(special, out)
     assert np.isnan(out[0]) and out[1] == 1.0 and out[2] == -1.0
     assert out[3] == 0.0 and np.signbit(out[3])
+
+
+def test_one_row_passes_are_the_batch_passes_bit_for_bit(nets, dtype):
+    """act / explore / td_error run one-row passes along the units (`_actor_forward1`,
+    `_critic_q1`); each output adds the same terms in the same order as the batch passes, so
+    they agree exactly, not to a tolerance."""
+    actor, critic, s, a, _ = nets
+    low, high = bounds(dtype)
+    batch = kernels.actor_forward(actor, s, HA, low, high)[3]
+    q = kernels.critic_forward(critic, np.concatenate([s, a], 1), HC)[2][:, 0]
+    for i in range(B):
+        np.testing.assert_array_equal(kernels.act(actor, s[i], HA, low, high), batch[i])
+        zero = np.zeros(ACT)
+        np.testing.assert_array_equal(kernels.explore(actor, s[i], zero, HA, low, high), batch[i])
+        # td_error with gamma 0 and r 0 is -Q(s, a): the one-row critic
+        got = kernels.td_error(
+            actor, critic, critic, s[i], a[i], 0.0, s[i], 0.0, HA, HC, low, high, 0.0
+        )
+        assert -got == float(q[i])

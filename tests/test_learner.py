@@ -246,3 +246,51 @@ def test_float32_and_float64_learners_start_from_the_same_draws():
     assert a.actor.dtype == np.float32 and a.replay.rewards.dtype == np.float32
     np.testing.assert_array_equal(a.actor, b.actor.astype(np.float32))
     assert a.rng.random() == b.rng.random()
+
+
+# --- DDPGAgent.observe: one compiled call or four, the same numbers ---------------------------
+def _state_bytes(run: AgentRun) -> list[bytes]:
+    agent = run.agent
+    arrays = [getattr(agent, n) for n in agent._param_names()] + list(agent.adam.values())
+    rb = agent.replay
+    arrays += [x[: rb.size] for x in (rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.terminated)]
+    return [x.tobytes() for x in arrays]
+
+
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+@pytest.mark.parametrize(
+    "arm",
+    ["amr", "baseline", "shift", "control", "exponential_update"],
+)
+def test_the_fused_step_learns_what_the_four_calls_learn_bit_for_bit(precision, arm):
+    """step.observe (one compiled call per env step) against the four calls it replaces
+    (augment, the replay write, learn, act): every parameter, Adam moment, replay row, record
+    and the generator's state after learning episodes are identical, in both precisions and
+    in each arm whose arithmetic differs (baseline A = 0, a reward shift, a reward control,
+    the per-update noise schedule)."""
+    from amr_ray.learner.controls import RewardControl
+
+    cfg = FAST.model_copy(update={"precision": precision, "episodes": 3})
+    if arm == "exponential_update":
+        cfg = cfg.model_copy(update={"noise_schedule": "exponential_update"})
+    g = None if arm == "baseline" else np.random.default_rng(4).uniform(-1, 1, GENOME_SIZE)
+    kw = {
+        "reward_shift": 0.7 if arm == "shift" else 0.0,
+        "control": RewardControl(0.3, (0.1, -0.2, 0.4)) if arm == "control" else None,
+    }
+    runs = [AgentRun("Pendulum-v1", cfg, AMRConfig(), g, 9, **kw) for _ in range(2)]
+    assert runs[0].agent.fused
+    runs[1].agent.fused = False
+    records = [[repr({**r.to_dict(), "wall_s": 0}) for r in run] for run in runs]  # NaN == NaN
+    assert runs[0].agent.updates > 0
+    assert records[0] == records[1]
+    assert _state_bytes(runs[0]) == _state_bytes(runs[1])
+    assert runs[0].agent.rng.bit_generator.state == runs[1].agent.rng.bit_generator.state
+
+
+def test_td3_and_frozen_features_take_the_four_calls():
+    td3 = AgentRun(
+        "Pendulum-v1", FAST.model_copy(update={"algorithm": "td3"}), AMRConfig(), None, 1
+    )
+    frozen = AgentRun("Pendulum-v1", FAST, AMRConfig(freeze=[2]), [0.1] * GENOME_SIZE, 1)
+    assert not td3.agent.fused and not frozen.agent.fused

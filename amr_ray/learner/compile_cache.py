@@ -20,8 +20,9 @@ from pathlib import Path
 
 from amr_ray.config import PRECISIONS  # agent.precision's values: one set of signatures each
 
-SOURCES = ("jit.py", "kernels.py", "amr.py")  # every module of this package with compiled code
-KERNELS = 5  # entry points a trial compiles (precompile.TRIAL_KERNELS): one index file each
+# every module of this package with compiled code
+SOURCES = ("jit.py", "kernels.py", "amr.py", "step.py")
+KERNELS = 6  # entry points a trial compiles (precompile.TRIAL_KERNELS): one index file each
 
 
 @functools.cache

@@ -26,6 +26,10 @@ Read this top to bottom against Algorithm 1 (and SPEC §1-§2):
             noise-free evaluation of mu on the run's evaluation seeds       (evaluate.py)
     fitness = sum over episodes of the raw return (never r')
 
+Everything after env.step (remember, learn, the next act) is `DDPGAgent.observe`: one call
+into compiled code (step.py) for DDPG, the same arithmetic as the methods named above, which
+it runs one by one for TD3, amr.freeze and `bench --profile`.
+
 The arithmetic lives in `kernels.py` (compiled, in agent.precision: float32 by default,
 float64 bit for bit as before that field existed); this module holds the algorithm's flow and
 all of its state, which `state_dict`/`load_state_dict` capture exactly, so a trial restored
@@ -44,7 +48,7 @@ import gymnasium as gym
 import numpy as np
 
 from amr_ray.config import AgentConfig, AMRConfig
-from amr_ray.learner import kernels
+from amr_ray.learner import kernels, step
 from amr_ray.learner.amr import GENOME_SIZE, check_genome, transition_augmentation
 from amr_ray.learner.controls import FeatureFreeze, RewardControl
 from amr_ray.learner.evaluate import (
@@ -61,6 +65,10 @@ from amr_ray.learner.replay import ReplayBuffer
 
 # Version of AgentRun.state_dict (a trial checkpoint). 1: unversioned (before evaluations).
 CHECKPOINT_VERSION = 2
+
+# step.observe's "none": no genome (the baseline); no draws: no update, or no next action
+_NO_GENOME = np.empty(0)
+_NO_DRAWS = np.empty(0)
 
 
 def init_mlp(
@@ -126,10 +134,18 @@ class DDPGAgent:
             for net in self.nets
             for moment in ("m", "v")
         }
+        # (load_state_dict writes into these arrays: the tuple stays theirs)
+        self._ddpg_moments = tuple(
+            self.adam[k] for k in ("m_actor", "v_actor", "m_critic", "v_critic")
+        )
         self.updates = 0
         self.actor_updates = 0  # TD3's delayed policy updates (DDPG: = updates)
         self.first_update_wall: float | None = None  # time.time() when the first update ended
         self.replay = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim, self.dtype)
+        # observe() in one compiled call (step.py); TD3 and amr.freeze take the four calls
+        self.fused = cfg.algorithm == "ddpg" and self.frozen is None
+        self.learning_starts = cfg.learning_starts_n  # (a property: computed once here)
+        self.genome_or_none = _NO_GENOME if self.genome is None else self.genome
 
     def act(self, s: np.ndarray, sigma: float) -> np.ndarray:
         noise = sigma * self.rng.standard_normal(self.low.shape[0])
@@ -173,7 +189,56 @@ class DDPGAgent:
 
     @property
     def ready(self) -> bool:
-        return len(self.replay) >= self.cfg.learning_starts_n
+        return self.replay.size >= self.learning_starts
+
+    def sigma(self) -> float:
+        """The exploration noise of the next step (noise.py): of the episode, or after the
+        updates so far (exponential_update)."""
+        return noise_sigma(self.cfg, self.control_episode, self.updates)
+
+    def observe(
+        self, s: np.ndarray, a: np.ndarray, r: float, s2: np.ndarray, terminated: bool, last: bool
+    ) -> tuple[np.ndarray | None, float, float, float | None, float | None]:
+        """Everything after env.step: remember the transition (r' = r + beta * A + shift),
+        learn once replay is warm, and act on s2 unless this was the episode's `last` step.
+        Returns (the next action or None, A, r', critic_loss, actor_loss), a loss None when
+        that network was not updated.
+
+        One compiled call (step.py) where `fused`, i.e. DDPG without amr.freeze; otherwise, or
+        with `fused` switched off (bench --profile times the parts), the four calls one by
+        one. Both give the same numbers bit for bit (tests/test_learner.py)."""
+        if not self.fused:
+            aug = self.remember(s, a, r, s2, terminated)
+            losses: tuple[float | None, float | None] = (None, None)
+            if self.ready:
+                losses = self.learn()
+            nxt = None if last else self.act(s2, self.sigma())
+            return nxt, aug, self.stored_reward(r, aug), *losses
+        cfg, rb = self.cfg, self.replay
+        r_c = r if self.control is None else self.control.reward(r, self.control_episode)
+        row = rb.reserve()
+        u = _NO_DRAWS
+        if self.ready:  # the minibatch is drawn from replay with this transition in it
+            u = self.rng.random(cfg.batch_size)  # rows floor(u * size): sample_indices
+            self.updates += 1
+            self.actor_updates += 1
+        sigma, z = (
+            (0.0, _NO_DRAWS) if last else (self.sigma(), self.rng.standard_normal(self.act_dim))
+        )
+        aug, stored, closs, aloss, nxt = step.observe(
+            self.genome_or_none, self.beta, self.reward_shift,
+            self.actor, self.critic, self.actor_target, self.critic_target,
+            *self._ddpg_moments, self.updates,
+            rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.terminated, row,
+            s, a, r, r_c, s2, float(terminated), u, rb.size, sigma, z,
+            cfg.actor_hidden, cfg.critic_hidden, self.low, self.high,
+            cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr,
+        )  # fmt: skip
+        if u is _NO_DRAWS:
+            return (None if last else nxt), aug, stored, None, None
+        if self.first_update_wall is None:
+            self.first_update_wall = time.time()
+        return (None if last else nxt), aug, stored, closs, aloss
 
     def learn(self) -> tuple[float, float | None]:
         """One update on a uniform minibatch. Returns (critic_loss, actor_loss); the actor
@@ -352,35 +417,33 @@ class AgentRun:
         t0 = time.perf_counter()
         cfg, agent, env, e = self.cfg, self.agent, self.env, self.episode
         agent.control_episode = e
-        per_update = cfg.noise_schedule == "exponential_update"
-        sigma = first_sigma = noise_sigma(cfg, e, agent.updates)
+        first_sigma = agent.sigma()
         scale = cfg.reward_scale
         obs, _ = env.reset(seed=episode_seed(self.seed, e))
         dtype = agent.dtype  # the learner's precision: every row it stores and computes on
         s = np.asarray(obs, dtype=dtype).ravel()
         ret = aug_ret = abs_aug = closs = aloss = 0.0
         steps = updates = actor_updates = 0
+        a = agent.act(s, first_sigma)
         while True:
-            if per_update:
-                sigma = noise_sigma(cfg, e, agent.updates)
-            a = agent.act(s, sigma)
             obs, r, terminated, truncated, _ = env.step(a)
             r = float(r)
             r_s = r * scale  # what the agent sees (exact at 1.0); the score stays r
             s2 = np.asarray(obs, dtype=dtype).ravel()
-            aug = agent.remember(s, a, r_s, s2, terminated)
+            last = terminated or truncated
+            # remember (r' = r_s + beta * A), learn once warm, and the next action
+            a, aug, stored, c, ac = agent.observe(s, a, r_s, s2, terminated, last)
             ret += r
-            aug_ret += agent.stored_reward(r_s, aug)
+            aug_ret += stored
             abs_aug += abs(aug)
             steps += 1
-            if agent.ready:
-                c, ac = agent.learn()
+            if c is not None:
                 closs += c
                 updates += 1
-                if ac is not None:
-                    aloss += ac
-                    actor_updates += 1
-            if terminated or truncated:
+            if ac is not None:
+                aloss += ac
+                actor_updates += 1
+            if last:
                 break
             s = s2
         nan = float("nan")

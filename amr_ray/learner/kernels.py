@@ -19,6 +19,13 @@ Every sum adds its terms in one fixed order (no fastmath, which would let LLVM r
 them), the same order as the row-at-a-time float64 kernels this layout replaced: at float64
 a run is the same bit for bit.
 
+A single observation (act, explore, the TD error of an observed transition) goes through
+one-row passes (`_actor_forward1`, `_critic_q1`) whose loops run along the units instead:
+a batch of one has nothing to vectorise along. The weight gradients' sums over the batch
+(`_dots_acc`) run eight outputs side by side, each still in batch order. So each change of
+loop order here kept every sum's order: the runs of this file's earlier versions are
+reproduced bit for bit in both precisions (benchmarks/README.md, "Learner kernels").
+
 Written to compile in a few seconds on a fresh worker (see `jit.py`): the matrix products
 are explicit loops (numba's `@` goes through BLAS wrappers whose shape checks and error
 messages took most of the ~25 s the array-expression version of this file needed), and the
@@ -138,6 +145,75 @@ def _xtd_acc(g, x_t, d):
             i += 1
 
 
+@helper
+def _xw_acc1(z, x, w):
+    """z += x @ W for one vector x (k,), z (nh,) and W (k, nh) flat: `_xw_acc` for a batch of
+    one. Its inner loop runs along the units (a row of W, contiguous), so it vectorises, where
+    `_xw_acc`'s batch loop would be one iteration long; each z[j] adds the same terms in the
+    same order as there, so a one-row pass gives the batch pass's numbers bit for bit."""
+    k = x.shape[0]
+    nh = z.shape[0]
+    p = 0
+    while p + 4 <= k:
+        x0, x1, x2, x3 = x[p], x[p + 1], x[p + 2], x[p + 3]
+        o0, o1, o2, o3 = p * nh, (p + 1) * nh, (p + 2) * nh, (p + 3) * nh
+        for j in range(nh):
+            z[j] += x0 * w[o0 + j] + x1 * w[o1 + j] + x2 * w[o2 + j] + x3 * w[o3 + j]
+        p += 4
+    if p + 2 <= k:
+        x0, x1 = x[p], x[p + 1]
+        o0, o1 = p * nh, (p + 1) * nh
+        for j in range(nh):
+            z[j] += x0 * w[o0 + j] + x1 * w[o1 + j]
+        p += 2
+    if p < k:
+        x0 = x[p]
+        o0 = p * nh
+        for j in range(nh):
+            z[j] += x0 * w[o0 + j]
+
+
+@helper
+def _dots_acc(g, a_t, b_t):
+    """G += a @ b.T for a_t (m, B), b_t (mb, B) and G (m, mb) flat: G[j, k] adds
+    a_t[j, i] * b_t[k, i] for i = 0, 1, ... in batch order, as the row-at-a-time kernels did.
+
+    Each G[j, k] is a chain of dependent adds, so eight of them run side by side (eight rows
+    of a_t against one of b_t): a lone chain waits an add's latency at every term."""
+    m, n = a_t.shape
+    mb = b_t.shape[0]
+    for k in range(mb):
+        bk = b_t[k]
+        j = 0
+        while j + 8 <= m:
+            r0, r1, r2, r3 = a_t[j], a_t[j + 1], a_t[j + 2], a_t[j + 3]
+            r4, r5, r6, r7 = a_t[j + 4], a_t[j + 5], a_t[j + 6], a_t[j + 7]
+            o = j * mb + k
+            s0, s1, s2, s3 = g[o], g[o + mb], g[o + 2 * mb], g[o + 3 * mb]
+            s4, s5, s6, s7 = g[o + 4 * mb], g[o + 5 * mb], g[o + 6 * mb], g[o + 7 * mb]
+            for i in range(n):
+                b = bk[i]
+                s0 += r0[i] * b
+                s1 += r1[i] * b
+                s2 += r2[i] * b
+                s3 += r3[i] * b
+                s4 += r4[i] * b
+                s5 += r5[i] * b
+                s6 += r6[i] * b
+                s7 += r7[i] * b
+            g[o], g[o + mb], g[o + 2 * mb], g[o + 3 * mb] = s0, s1, s2, s3
+            g[o + 4 * mb], g[o + 5 * mb], g[o + 6 * mb], g[o + 7 * mb] = s4, s5, s6, s7
+            j += 8
+        while j < m:
+            r0 = a_t[j]
+            o = j * mb + k
+            s0 = g[o]
+            for i in range(n):
+                s0 += r0[i] * bk[i]
+            g[o] = s0
+            j += 1
+
+
 # -- forward passes ----------------------------------------------------------------------------
 @helper
 def _actor_forward(theta, s_t, n_hidden, low, high):
@@ -176,6 +252,48 @@ def _actor_forward(theta, s_t, n_hidden, low, high):
 
 
 @helper
+def _actor_forward1(theta, s, n_hidden, low, high):
+    """mu(s) of one observation s (obs,): `_actor_forward` for a batch of one, along the units
+    (the same numbers bit for bit)."""
+    n_obs = s.shape[0]
+    n_act = low.shape[0]
+    w1, b1, w2, b2 = _unpack(theta, n_obs, n_hidden, n_act)
+    h = b1.copy()
+    _xw_acc1(h, s, w1)  # z1 = s W1 + b1
+    for j in range(n_hidden):
+        h[j] = _relu(h[j])
+    u = b2.copy()
+    for j in range(n_hidden):  # sum_j h[j] W2[j, k] from b2[k], in j order
+        hj = h[j]
+        o = j * n_act
+        for k in range(n_act):
+            u[k] += hj * w2[o + k]
+    one, half = like(1.0, theta), like(0.5, theta)
+    a = np.empty(n_act, theta.dtype)
+    for k in range(n_act):
+        u[k] = tanh(u[k])
+        a[k] = low[k] + (u[k] + one) * (half * (high[k] - low[k]))
+    return a
+
+
+@helper
+def _critic_q1(theta, s, a, n_hidden):
+    """Q(s, a) of one transition: `_critic_forward` for a batch of one, along the units (the
+    same number bit for bit)."""
+    n_obs = s.shape[0]
+    x = np.empty(n_obs + a.shape[0], theta.dtype)
+    x[:n_obs] = s
+    x[n_obs:] = a
+    w1, b1, w2, b2 = _unpack(theta, x.shape[0], n_hidden, np.int64(1))
+    z = b1.copy()
+    _xw_acc1(z, x, w1)  # z = x W1 + b1
+    q = b2[0]
+    for j in range(n_hidden):  # sum_j relu(z[j]) W2[j] from b2, in j order
+        q += _relu(z[j]) * w2[j]
+    return q
+
+
+@helper
 def _stack(s_t, a_t):
     """The critic's input x_t = [s, a] (obs + act, B) of s_t (obs, B) and a_t (act, B)."""
     n_obs = s_t.shape[0]
@@ -209,18 +327,10 @@ def _critic_forward(theta, x_t, n_hidden):
     return z_t, h_t, q
 
 
-@helper
-def _column(v):
-    """A vector as a batch of one, transposed: (len, 1), the same memory."""
-    return v.reshape((v.shape[0], 1))
-
-
 @inlined
 def _td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, high, gamma):
-    s2b = _column(s2)
-    a2 = _actor_forward(actor_t, s2b, ha, low, high)[3]
-    q2 = _critic_forward(critic_t, _stack(s2b, a2), hc)[2][0]
-    q = _critic_forward(critic, _stack(_column(s), _column(a)), hc)[2][0]
+    q2 = _critic_q1(critic_t, s2, _actor_forward1(actor_t, s2, ha, low, high), hc)
+    q = _critic_q1(critic, s, a, hc)
     return r + gamma * (1.0 - terminated) * q2 - q
 
 
@@ -234,18 +344,21 @@ def _critic_backward(critic, x_t, z_t, h_t, q, y, hc):
     w2 = _unpack(critic, n_in, hc, np.int64(1))[2]
     grad = np.zeros(critic.shape[0], critic.dtype)
     g_w1, g_b1, g_w2, g_b2 = _unpack(grad, n_in, hc, np.int64(1))
-    dz = np.empty((n, hc), critic.dtype)  # row-major: _xtd_acc's loop runs along the units
     zero = like(0.0, critic)
     scale = like(2.0 / n, critic)
     loss = zero
+    dq = np.empty(n, critic.dtype)
     for i in range(n):  # the sums over the batch, in batch order
         err = q[i] - y[i]
         loss += err * err
-        dq = err * scale
-        g_b2[0] += dq
+        dq[i] = err * scale
+        g_b2[0] += dq[i]
+    _dots_acc(g_w2, h_t, dq.reshape((1, n)))
+    dz = np.empty((n, hc), critic.dtype)  # row-major: _xtd_acc's loop runs along the units
+    for i in range(n):
+        dqi = dq[i]
         for j in range(hc):
-            g_w2[j] += h_t[j, i] * dq
-            dz[i, j] = dq * w2[j] if z_t[j, i] > zero else zero
+            dz[i, j] = dqi * w2[j] if z_t[j, i] > zero else zero
             g_b1[j] += dz[i, j]
     _xtd_acc(g_w1, x_t, dz)
     return grad, loss / like(n, critic)
@@ -297,16 +410,20 @@ def _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, q, ha, hc, low, hi
         zj = z1_t[j]
         for i in range(n):
             dj[i] = dj[i] if zj[i] > zero else zero
-    dz1 = np.empty((n, ha), dt)  # row-major, for _xtd_acc
+    # the sums over the batch, each in batch order
     q_sum = zero
-    for i in range(n):  # the sums over the batch, in batch order
+    for i in range(n):
         q_sum += q[i]
-        for k in range(n_act):
-            g_b2[k] += du_t[k, i]
+    for k in range(n_act):
+        acc = g_b2[k]
+        dk = du_t[k]
+        for i in range(n):
+            acc += dk[i]
+        g_b2[k] = acc
+    _dots_acc(g_w2, h_t, du_t)
+    dz1 = np.empty((n, ha), dt)  # row-major, for _xtd_acc
+    for i in range(n):
         for j in range(ha):
-            h = h_t[j, i]
-            for k in range(n_act):
-                g_w2[j * n_act + k] += h * du_t[k, i]
             dz1[i, j] = d_t[j, i]
             g_b1[j] += dz1[i, j]
     _xtd_acc(g_w1, s_t, dz1)
@@ -382,15 +499,18 @@ def critic_forward(theta, x, n_hidden):
 @entry
 def act(theta, obs, n_hidden, low, high):
     """The deterministic action mu(s) for one observation."""
-    a_t = _actor_forward(theta, _column(obs), n_hidden, low, high)[3]
-    return a_t.reshape(a_t.shape[0])
+    return _actor_forward1(theta, obs, n_hidden, low, high)
 
 
 @entry
 def explore(theta, obs, noise, n_hidden, low, high):
     """clip(mu(s) + noise, low, high) for one observation."""
-    a_t = _actor_forward(theta, _column(obs), n_hidden, low, high)[3]
-    a = a_t.reshape(a_t.shape[0])
+    return _explore(theta, obs, noise, n_hidden, low, high)
+
+
+@helper
+def _explore(theta, obs, noise, n_hidden, low, high):
+    a = _actor_forward1(theta, obs, n_hidden, low, high)
     for k in range(a.shape[0]):  # NaN stays NaN, as with np.minimum/np.maximum
         a[k] += noise[k]
         if a[k] < low[k]:
@@ -475,6 +595,22 @@ def replay_update(
     """One DDPG update (Algorithm 1) on the replay rows `idx`: critic, then actor, then both
     targets. `rewards` holds the (augmented) reward r', `rewards` and `terminated` are (N, 1).
     Returns (critic_loss, actor_loss)."""
+    return _replay_update(
+        actor, critic, actor_t, critic_t,
+        m_actor, v_actor, m_critic, v_critic, step,
+        obs, actions, rewards, next_obs, terminated, idx,
+        ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
+    )  # fmt: skip
+
+
+@helper
+def _replay_update(
+    actor, critic, actor_t, critic_t,
+    m_actor, v_actor, m_critic, v_critic, step,
+    obs, actions, rewards, next_obs, terminated, idx,
+    ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
+):  # fmt: skip
+    """`replay_update`, for compiled callers (step.py)."""
     s_t, a_t, s2_t = _gather(obs, actions, next_obs, idx)
     # y = r' + gamma (1 - terminated) Q'(s', mu'(s'))
     a2_t = _actor_forward(actor_t, s2_t, ha, low, high)[3]

@@ -25,7 +25,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from amr_ray.learner import amr, compile_cache, kernels
+from amr_ray.learner import amr, compile_cache, kernels, step
 from amr_ray.learner.jit import cache_dir
 
 TRIAL_KERNELS = (
@@ -34,6 +34,7 @@ TRIAL_KERNELS = (
     amr.transition_augmentation,
     kernels.replay_update,
     kernels.td3_update,  # agent.algorithm: td3
+    step.observe,  # DDPGAgent.observe: the four above in one call
 )
 
 
@@ -74,6 +75,11 @@ def _compile(dtype: np.dtype) -> None:
         actor.copy(), critic.copy(), critic.copy(), actor.copy(), critic.copy(), critic.copy(),
         *moments, *moments[2:], 1, 1, *rows, idx, np.zeros((4, n_act), dtype),
         ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3, True,
+    )  # fmt: skip
+    step.observe(
+        genome, 0.1, 0.0, actor.copy(), critic.copy(), actor.copy(), critic.copy(), *moments, 1,
+        *rows, 0, s, a, 0.0, 0.0, s, 0.0, np.zeros(4), n, 0.1, noise,
+        ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3,
     )  # fmt: skip
 
 

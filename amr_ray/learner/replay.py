@@ -38,10 +38,19 @@ class ReplayBuffer:
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def reserve(self) -> int:
+        """The row the next transition goes to, counted as written (`add` without the copy:
+        the caller writes it, step.observe)."""
+        i = self.pos
+        self.pos = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+        return i
+
     def sample_indices(self, rng: np.random.Generator, batch_size: int) -> np.ndarray:
         """Uniform with replacement over the filled rows: floor(u * size), u ~ U[0, 1).
 
-        (Generator.integers costs ~6x Generator.random for a batch of 32 here.)
+        (Generator.integers costs ~6x Generator.random for a batch of 32 here.) step.observe
+        applies the same rule to the same draws in compiled code.
         """
         return (rng.random(batch_size) * self.size).astype(np.int64)
 
