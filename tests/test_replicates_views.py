@@ -206,3 +206,19 @@ def test_replicates_of_one_protocol_in_two_runs_are_pooled(tmp_path):
     body = text.getvalue().split("== held out across GA replicates, pooled across runs")[1]
     assert "Reacher-v5, learning score, AMR - baseline: per replicate" in body
     assert "Pendulum-v1" not in body.split("==")[1]
+
+
+def test_the_forest_plot_takes_any_number_of_controls(tmp_path, monkeypatch):
+    """One colour per control, cycling: a fixed list of six colours raised a KeyError at a
+    seventh control (noticed at stop 23)."""
+    import amr_ray.views.replicates as views
+
+    controls = [f"control-{i}" for i in range(12)]
+    rows = [
+        {"protocol": "Reacher-v5", "measure": "score", "against": c, "level": "across",
+         "row": "IQM over 2", "diff": float(i), "ci_low": i - 1.0, "ci_high": i + 1.0}
+        for i, c in enumerate(controls)
+    ]  # fmt: skip
+    monkeypatch.setattr(views, "forest_rows", lambda rep: rows)
+    [figure] = views.write_forest({"name": "many-controls"}, str(tmp_path))
+    assert Path(figure).stat().st_size > 0

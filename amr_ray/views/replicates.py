@@ -389,13 +389,9 @@ def write_forest(rep: Mapping[str, Any], out_dir: str) -> list[str]:
     fig = Figure(figsize=(6.5 * len(panels), height), dpi=110, layout="constrained")
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     controls = list(dict.fromkeys(r["against"] for r in rows))
-    colors = dict(
-        zip(
-            controls,
-            ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"),
-            strict=False,
-        )
-    )
+    # tab10's colours in turn, cycling: any number of controls gets one each (repeating
+    # after ten, when the offsets still tell the rows apart)
+    colors = {c: f"C{j % 10}" for j, c in enumerate(controls)}
     for ax, panel in zip(axes, panels, strict=True):
         ys = {lab: i for i, lab in enumerate(labels[panel])}
         for j, c in enumerate(controls):
