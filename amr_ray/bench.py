@@ -15,6 +15,9 @@ eval_steps_per_s and eval_share (eval_s / run_s); steps_per_s counts learning ep
 --profile adds `profile`: the steady-state episodes' time per env step split into simulator,
 act, AMR features, replay write, update and other (amr_ray/step_profile.py says what each
 holds). Its timing costs each step ~1 us (five timed calls), which steps_per_s then includes.
+To time the parts it runs them as four calls (DDPGAgent.observe unfused: the same numbers);
+a run without --profile makes them one compiled call, so its steps_per_s is higher by what
+the four dispatches and their Python cost (6-8 us a Reacher step here, benchmarks/README.md).
 """
 
 from __future__ import annotations

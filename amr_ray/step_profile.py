@@ -15,6 +15,9 @@ Python finds before the class's methods):
 So the loop that is profiled is the trial's own (no copy of it to drift), a run without a
 profile is untouched (nothing to switch off), and the timed copies return what the calls
 return: a profiled run learns exactly what an unprofiled one does (tests/test_bench.py).
+A DDPG agent makes the four learner calls as one compiled call (DDPGAgent.observe); the
+profile switches that run to the four (`fused = False`), which compute the same numbers
+bit for bit (tests/test_learner.py) but pay four dispatches where the fused step pays one.
 `other` is what the parts leave of the episodes' wall time (`EpisodeRecord.wall_s`, timed by
 run_episode itself). The parts add up to that time only if none runs inside another (which
 would count it twice): `nested_calls` counts timed calls made while another was running.

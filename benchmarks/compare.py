@@ -11,8 +11,11 @@ so that each learner's share of it (``ours/raw``, ``plain/raw``) is printed per 
 rather than computed by hand from figures taken at other times (the share depends on the
 host and on its load, so it is only comparable within one run).
 
-Every measurement is a separate subprocess, run one after the other (never two at once),
-pinned to one core with ``taskset -c CPU`` when taskset exists, with OMP/MKL threads set to 1.
+Every measurement is a separate subprocess, run one after the other (never two at once), the
+sides round-robin (raw, ours, plain, then again ``--repeats`` times), and each ratio is the
+median over rounds of that round's ratio: the host's pace can drift between minutes, and a
+round's runs share theirs. Each subprocess is pinned to one core with ``taskset -c CPU``
+when taskset exists, with OMP/MKL threads set to 1.
 compare.py measures each child's wall time itself (``time.perf_counter`` around the process,
 so interpreter start and imports are included) and its peak RSS (``os.wait4`` rusage, i.e.
 the kernel's ru_maxrss of that child, the same way for both sides).
@@ -158,6 +161,22 @@ def ratio(a, b):
     return None
 
 
+def round_ratio(a: dict, b: dict):
+    """The median over rounds of a's steps/s over b's in the same round (`bench` runs the
+    sides round-robin): on a host whose pace drifts, a ratio of two medians can pair a fast
+    minute of one side with a slow minute of the other; a round's two runs share theirs."""
+    values = [
+        x["report"]["steps_per_s"] / y["report"]["steps_per_s"]
+        for x, y in zip(a.get("runs", []), b.get("runs", []), strict=False)
+        if "error" not in x
+        and "error" not in y
+        and isinstance(x["report"].get("steps_per_s"), int | float)
+        and isinstance(y["report"].get("steps_per_s"), int | float)
+        and y["report"]["steps_per_s"] > 0
+    ]
+    return round(statistics.median(values), 3) if values else None
+
+
 def fmt(v, spec: str = ".1f", suffix: str = "") -> str:
     return "n/a" if v is None else f"{v:{spec}}{suffix}"
 
@@ -204,25 +223,31 @@ def main(argv=None) -> int:
         "raw": None if args.skip_raw else shlex.split(args.raw_cmd or default_raw_cmd()),
     }
 
-    def bench(side: str, env_id: str, steps: int) -> dict:
-        prefix = sides[side]
-        if prefix is None:
-            return {"ok": False, "skipped": True, "runs": []}
+    def command(side: str, env_id: str, steps: int) -> list[str]:
         tail = ["--env", env_id, "--steps", str(steps), "--json"]
-        cmd = [*pin, *prefix, *(["bench"] if side == "ours" else []), *tail]
-        runs = []
+        return [*pin, *sides[side], *(["bench"] if side == "ours" else []), *tail]
+
+    def bench(which: tuple[str, ...], env_id: str, steps: int) -> dict[str, dict]:
+        """Each side of `which` `repeats` times, round-robin (raw, ours, plain, raw, ...): a
+        round's runs are minutes apart at most, so a change in the host's pace (this VM's
+        moves by 2x from minute to minute) falls on a round's sides alike, not on one side."""
+        runs: dict[str, list[dict]] = {side: [] for side in which if sides[side] is not None}
         for i in range(args.repeats):
-            if not args.json:
-                print(f"# {side:5s} {env_id} {steps} steps (run {i + 1})", file=sys.stderr)
-            runs.append(run_child(cmd, args.timeout, workdir))
-        return summarize(runs)
+            for side in runs:
+                if not args.json:
+                    print(f"# {side:5s} {env_id} {steps} steps (run {i + 1})", file=sys.stderr)
+                runs[side].append(run_child(command(side, env_id, steps), args.timeout, workdir))
+        return {
+            side: summarize(runs[side])
+            if side in runs
+            else {"ok": False, "skipped": True, "runs": []}
+            for side in which
+        }
 
     rows = []
     for env_id in envs:
-        raw = bench("raw", env_id, args.steps)
-        ours = bench("ours", env_id, args.steps)
-        plain = bench("plain", env_id, args.steps)
-        rate = {side: s.get("steps_per_s") for side, s in (("ours", ours), ("plain", plain))}
+        got = bench(("raw", "ours", "plain"), env_id, args.steps)
+        raw, ours, plain = got["raw"], got["ours"], got["plain"]
         rows.append(
             {
                 "env": env_id,
@@ -230,17 +255,18 @@ def main(argv=None) -> int:
                 "raw": raw,
                 "ours": ours,
                 "plain": plain,
-                "steps_per_s_ratio": ratio(rate["ours"], rate["plain"]),
+                # medians over the rounds of each round's ratio (round_ratio says why)
+                "steps_per_s_ratio": round_ratio(ours, plain),
                 # the learners' shares of the raw simulator's rate, measured in this run
-                "ours_share_of_raw": ratio(rate["ours"], raw.get("steps_per_s")),
-                "plain_share_of_raw": ratio(rate["plain"], raw.get("steps_per_s")),
+                "ours_share_of_raw": round_ratio(ours, raw),
+                "plain_share_of_raw": round_ratio(plain, raw),
             }
         )
 
     whole = None
     if not args.skip_whole_run:
-        ours = bench("ours", args.whole_run_env, args.whole_run_steps)
-        plain = bench("plain", args.whole_run_env, args.whole_run_steps)
+        got = bench(("ours", "plain"), args.whole_run_env, args.whole_run_steps)
+        ours, plain = got["ours"], got["plain"]
         whole = {
             "env": args.whole_run_env,
             "steps": args.whole_run_steps,
@@ -284,7 +310,7 @@ def print_table(result: dict) -> None:
     )
     print(
         f"one core: {result['pinning'] or 'not pinned (no taskset)'}, threads=1, "
-        f"median of {result['repeats']} run(s)"
+        f"median of {result['repeats']} run(s), round-robin; ratios: median of each round's"
     )
     print(head)
     print("-" * len(head))

@@ -34,3 +34,31 @@ def test_results_store_benchmark_measures_every_step_locally_and_on_s3() -> None
     # one GET per file (tests/test_store_s3_reads.py checks the same on a small store)
     (scan,) = [s for s in report["s3"] if s["step"].startswith("resume: stored_state")]
     assert scan["by_kind"].get("LIST") == 1 and set(scan["by_kind"]) <= {"LIST", "GET"}
+
+
+@pytest.mark.parametrize("extra", [[], ["--unfused"]], ids=["fused", "four-calls"])
+def test_learner_only_benchmark_times_the_learner_without_the_simulator(extra) -> None:
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "learner_only.py"), "--env", "Pendulum-v1",
+           "--episodes", "2", "--steps-per-episode", "20", "--json", *extra]  # fmt: skip
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-4000:]
+    out = json.loads(p.stdout)
+    assert out["fused"] is (not extra)
+    assert 0 < out["min_us_per_step"] <= out["median_us_per_step"]
+
+
+def test_learner_digest_is_the_same_for_the_same_run_and_differs_for_another() -> None:
+    """The digest two commits are compared by: deterministic for a case, and it sees a
+    change (another reward shift is another digest)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "learner_digest", ROOT / "benchmarks" / "learner_digest.py"
+    )
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    case = ("Reacher-v5", "float32", mod.GENOME, [], 0.0)
+    first = mod.digest(*case)
+    assert len(first) == 16 and first == mod.digest(*case)
+    assert mod.digest(*case[:4], 1.5) != first

@@ -66,3 +66,36 @@ def test_raw_simulator_reports_its_rate() -> None:
     # Reacher's episodes are 50 steps: 120 random steps end two of them
     assert (out["env"], out["steps"], out["episodes"]) == ("Reacher-v5", 120, 2)
     assert out["steps_per_s"] > 0 and out["warmup_s"] > 0
+
+
+def drifting_child(log: Path, side: str, rates: list[float]) -> str:
+    """A stand-in that appends `side` to `log` and reports rates[k] on its k-th run."""
+    code = "\n".join([
+        "import json, pathlib",
+        f"p = pathlib.Path({str(log)!r})",
+        "prev = p.read_text().split() if p.exists() else []",
+        f"p.write_text(' '.join([*prev, {side!r}]))",
+        f"rate = {rates!r}[prev.count({side!r})]",
+        "print(json.dumps({'env': 'E', 'steps': 1, 'steps_per_s': rate, 'warmup_s': 1.0}))",
+    ])  # fmt: skip
+    return shlex.join([sys.executable, "-c", code])
+
+
+def test_sides_run_round_robin_and_a_share_is_the_median_of_each_rounds(tmp_path, capsys):
+    """A host whose pace drifts: raw runs at 100, 400, 100 steps/s in rounds 1-3 and ours at
+    50, 200, 90. Each round's share is 0.5, 0.5, 0.9: median 0.5; the ratio of the two
+    medians (90 / 100) would say 0.9."""
+    log = tmp_path / "order"
+    code = compare.main(
+        ["--envs", "Reacher-v5", "--skip-whole-run", "--cpu", "", "--repeats", "3", "--json",
+         "--raw-cmd", drifting_child(log, "raw", [100.0, 400.0, 100.0]),
+         "--ours-cmd", drifting_child(log, "ours", [50.0, 200.0, 90.0]),
+         "--plain-cmd", drifting_child(log, "plain", [10.0, 40.0, 10.0])]
+    )  # fmt: skip
+    assert code == 0
+    assert log.read_text().split() == ["raw", "ours", "plain"] * 3
+    row = json.loads(capsys.readouterr().out)["rows"][0]
+    assert row["ours"]["steps_per_s"] == 90.0 and row["raw"]["steps_per_s"] == 100.0
+    assert row["ours_share_of_raw"] == 0.5
+    assert row["plain_share_of_raw"] == 0.1
+    assert row["steps_per_s_ratio"] == 5.0  # 50/10, 200/40, 90/10: 5, 5, 9

@@ -24,7 +24,8 @@ one-row passes (`_actor_forward1`, `_critic_q1`) whose loops run along the units
 a batch of one has nothing to vectorise along. The weight gradients' sums over the batch
 (`_dots_acc`) run eight outputs side by side, each still in batch order. So each change of
 loop order here kept every sum's order: the runs of this file's earlier versions are
-reproduced bit for bit in both precisions (benchmarks/README.md, "Learner kernels").
+reproduced bit for bit in both precisions (benchmarks/learner_digest.py; benchmarks/README.md,
+"One call per step").
 
 Written to compile in a few seconds on a fresh worker (see `jit.py`): the matrix products
 are explicit loops (numba's `@` goes through BLAS wrappers whose shape checks and error
