@@ -82,7 +82,8 @@ def test_worker_node_first_trial_loads_what_the_warm_up_compiled(cluster: LocalC
     lines = _kernel_lines(cluster, "w1", worker)
     assert len(lines) == len(on_worker), lines
     # each trial there (its first one included) compiled nothing and loaded every kernel of
-    # a learning step (an AMR trial's AMR features; a baseline never computes them)
+    # a learning step: an episode's first action (explore), then one call per step for the
+    # rest (step.observe: the AMR features, the replay write, the update, the next action)
     for line in lines:
         assert "learner kernels compiled none; loaded explore" in line, line
-        assert "replay_update" in line, line
+        assert "observe" in line, line

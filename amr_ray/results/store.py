@@ -116,11 +116,12 @@ def s3_client(uri: str) -> Any:
     # boto3 reads these when a client is made: a change (a test's moto server, rotated keys)
     # must make a new client, not reuse one made with the old values
     env = tuple((v, os.environ.get(v)) for v in _CLIENT_ENV)
-    key = (*sorted(s3_client_kwargs(uri).items()), *env)
+    kw = s3_client_kwargs(uri)
+    key = (*sorted(kw.items()), *env)
     with _clients_lock:
         client = _clients.get(key)
         if client is None:
-            client = _clients[key] = boto3.client("s3", **s3_client_kwargs(uri))
+            client = _clients[key] = boto3.client("s3", **kw)
         return client
 
 
@@ -184,7 +185,7 @@ class Store:
     def read_table(self, rel: str, columns: list[str] | None = None) -> pa.Table:
         """The Parquet file `rel` as a table (its `columns`, or all): on S3 the whole file in
         one request (`read_object`), elsewhere read in place."""
-        if self.is_local or not self.uri.startswith("s3://"):
+        if not self.uri.startswith("s3://"):  # local, or a filesystem pyarrow reads in place
             return pq.read_table(self.path(rel), filesystem=self.fs, columns=columns)
         return pq.read_table(pa.BufferReader(self.read_object(rel)), columns=columns)
 
