@@ -76,16 +76,19 @@ def test_time_limit_above_the_cap_is_refused():
 
 
 def _sigmas_used(run: AgentRun) -> list[tuple[int, float]]:
-    """Run to the end, recording (updates before the step, sigma) of every act()."""
-    seen: list[tuple[int, float]] = []
+    """Run to the end, recording (updates before the step, sigma) of every step's action:
+    DDPGAgent.sigma is asked once per step (at an episode's start for its first action,
+    then after each step for the next), in the fused step as in the four calls
+    (tests/test_room.py runs both)."""
     agent = run.agent
-    act = agent.act
+    sigma = agent.sigma
+    seen: list[tuple[int, float]] = []
 
-    def spy(s, sigma):
-        seen.append((agent.updates, sigma))
-        return act(s, sigma)
+    def spy() -> float:
+        seen.append((agent.updates, sigma()))
+        return seen[-1][1]
 
-    agent.act = spy
+    agent.sigma = spy
     list(run)
     return seen
 

@@ -61,12 +61,22 @@ def test_step_sigmas_replay_the_learners_exponential_schedule():
         episodes=3, max_episode_steps=100, learning_starts=120, eval_every=0,
         noise_schedule="exponential_update", noise_decay=0.97,
     )  # fmt: skip
-    run = AgentRun("Pendulum-v1", cfg, AMRConfig(), None, seed=0)
-    used: list[float] = []
-    act = run.agent.act
-    run.agent.act = lambda s, sigma: (used.append(sigma), act(s, sigma))[1]
-    list(run)
-    assert np.array_equal(np.asarray(used), step_sigmas(cfg, [100, 100, 100]))
+    # the sigma of every step's action: DDPGAgent.sigma, asked once per step (at an
+    # episode's start for its first action, then after each step for the next), whether the
+    # step is one compiled call or the four
+    for fused in (True, False):
+        run = AgentRun("Pendulum-v1", cfg, AMRConfig(), None, seed=0)
+        run.agent.fused = fused
+        used: list[float] = []
+        sigma = run.agent.sigma
+
+        def spy(sigma=sigma, used=used) -> float:
+            used.append(sigma())
+            return used[-1]
+
+        run.agent.sigma = spy
+        list(run)
+        assert np.array_equal(np.asarray(used), step_sigmas(cfg, [100, 100, 100])), fused
 
 
 def test_room_check_warns_when_the_ceiling_is_below_the_papers_effect():
