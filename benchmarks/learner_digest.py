@@ -1,7 +1,7 @@
 """A digest of what the learner computes, to compare two commits' arithmetic bit for bit.
 
     python benchmarks/learner_digest.py > new.json
-    (cd /path/to/other/checkout && python /path/to/benchmarks/learner_digest.py) > old.json
+    PYTHONPATH=/path/to/other/checkout python benchmarks/learner_digest.py > old.json
     diff old.json new.json          # no output: the same numbers, bit for bit
 
 Runs short real trials (3 episodes of at most 120 steps, learning from step 40, an
@@ -10,9 +10,11 @@ arms whose arithmetic differs (baseline, a reward shift, a reward control, the p
 noise schedule, TD3, amr.freeze). Each line is a sha256 (first 16 hex digits) over the final
 parameters, Adam moments, replay rows, episode and evaluation records (wall times zeroed)
 and the random generator's state. The code under test is whichever `amr_ray` Python
-imports: run it with the other checkout as the working directory (or on PYTHONPATH) to
-digest that one. A change that is meant to be only faster (loop order, fused calls) must
-leave every line as it was.
+imports, and the script prints its path on stderr: with this project installed editable
+(scripts/setup.sh), that is the installed checkout whatever the working directory, so digest
+another checkout by putting it first on PYTHONPATH, as above (this script can digest a
+commit older than itself). A change that is meant to be only faster (loop order, fused
+calls) must leave every line as it was.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import sys
+from pathlib import Path
 
 from amr_ray.config import load_config
 from amr_ray.learner.controls import RewardControl
@@ -81,6 +84,9 @@ def digest(env, precision, genome, settings, shift) -> str:
 
 
 def main() -> int:
+    import amr_ray
+
+    print(f"learner_digest: digesting {Path(amr_ray.__file__).parent}", file=sys.stderr)
     out = {
         f"{env}|{precision}|{'amr' if genome else 'base'}|{' '.join(settings)}|{shift}": digest(
             env, precision, genome, settings, shift

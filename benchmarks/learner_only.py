@@ -10,9 +10,10 @@ write, the update, the loop's Python). Prints the median and minimum over `--epi
 episodes of `--steps-per-episode` steps each (their `EpisodeRecord.wall_s`), after two
 warm-up episodes. The share of the raw simulator's rate this leaves is raw / (raw + this).
 
-To compare two commits, run it with each checkout as the working directory (or on
-PYTHONPATH), alternating, on one core (`taskset -c 1`): the host's pace drifts between
-minutes, so pairs taken close together say more than two series taken apart.
+To compare two commits, run it with each checkout first on PYTHONPATH (with this project
+installed editable, the working directory alone does not choose the checkout: the JSON's
+`amr_ray` says which was timed), alternating, on one core (`taskset -c 1`): the host's pace
+drifts between minutes, so pairs taken close together say more than two series taken apart.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import argparse
 import json
 import statistics
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -76,7 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     run.run_episode()
     run.run_episode()  # learning starts at its first step
     us = [1e6 * rec.wall_s / rec.steps for rec in (run.run_episode() for _ in range(args.episodes))]
+    import amr_ray
+
     out = {
+        "amr_ray": str(Path(amr_ray.__file__).parent),
         "env": args.env,
         "fused": getattr(run.agent, "fused", False),
         "median_us_per_step": round(statistics.median(us), 2),

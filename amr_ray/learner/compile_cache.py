@@ -21,7 +21,7 @@ from pathlib import Path
 from amr_ray.config import PRECISIONS  # agent.precision's values: one set of signatures each
 
 # every module of this package with compiled code
-SOURCES = ("jit.py", "kernels.py", "amr.py", "step.py")
+SOURCES = ("jit.py", "kernels.py", "amr.py", "draws.py", "step.py")
 KERNELS = 6  # entry points a trial compiles (precompile.TRIAL_KERNELS): one index file each
 
 

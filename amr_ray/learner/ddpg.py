@@ -51,6 +51,7 @@ from amr_ray.config import AgentConfig, AMRConfig
 from amr_ray.learner import kernels, step
 from amr_ray.learner.amr import GENOME_SIZE, check_genome, transition_augmentation
 from amr_ray.learner.controls import FeatureFreeze, RewardControl
+from amr_ray.learner.draws import LiveState
 from amr_ray.learner.evaluate import (
     SEED_SPLIT,
     EvalRecord,
@@ -66,9 +67,8 @@ from amr_ray.learner.replay import ReplayBuffer
 # Version of AgentRun.state_dict (a trial checkpoint). 1: unversioned (before evaluations).
 CHECKPOINT_VERSION = 2
 
-# step.observe's "none": no genome (the baseline); no draws: no update, or no next action
+# step.observe's "no genome": the baseline
 _NO_GENOME = np.empty(0)
-_NO_DRAWS = np.empty(0)
 
 
 def init_mlp(
@@ -142,10 +142,22 @@ class DDPGAgent:
         self.actor_updates = 0  # TD3's delayed policy updates (DDPG: = updates)
         self.first_update_wall: float | None = None  # time.time() when the first update ended
         self.replay = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim, self.dtype)
-        # observe() in one compiled call (step.py); TD3 and amr.freeze take the four calls
-        self.fused = cfg.algorithm == "ddpg" and self.frozen is None
+        # observe() in one compiled call (step.py), drawing from rng's own state (draws.py);
+        # TD3, amr.freeze and a generator other than NumPy's PCG64 take the four calls
+        self.live_rng = LiveState.of(rng)
+        self.fused = cfg.algorithm == "ddpg" and self.frozen is None and self.live_rng is not None
         self.learning_starts = cfg.learning_starts_n  # (a property: computed once here)
-        self.genome_or_none = _NO_GENOME if self.genome is None else self.genome
+        genome_or_none = _NO_GENOME if self.genome is None else self.genome
+        rb = self.replay
+        # step.observe's arguments that stay the same for the agent's life (arrays written in
+        # place, by load_state_dict too), passed as one tuple: ~25 attribute reads less a step
+        self._step_fixed = (
+            genome_or_none, self.beta, self.reward_shift,
+            self.actor, self.critic, self.actor_target, self.critic_target, *self._ddpg_moments,
+            rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.terminated,
+            cfg.actor_hidden, cfg.critic_hidden, self.low, self.high,
+            cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr,
+        )  # fmt: skip
 
     def act(self, s: np.ndarray, sigma: float) -> np.ndarray:
         noise = sigma * self.rng.standard_normal(self.low.shape[0])
@@ -217,24 +229,19 @@ class DDPGAgent:
         cfg, rb = self.cfg, self.replay
         r_c = r if self.control is None else self.control.reward(r, self.control_episode)
         row = rb.reserve()
-        u = _NO_DRAWS
+        n_u = 0
         if self.ready:  # the minibatch is drawn from replay with this transition in it
-            u = self.rng.random(cfg.batch_size)  # rows floor(u * size): sample_indices
+            n_u = cfg.batch_size  # rows floor(u * size) of uniforms u: sample_indices
             self.updates += 1
             self.actor_updates += 1
-        sigma, z = (
-            (0.0, _NO_DRAWS) if last else (self.sigma(), self.rng.standard_normal(self.act_dim))
-        )
+        sigma, n_z = (0.0, 0) if last else (self.sigma(), self.act_dim)  # noise sigma * z
+        # the generator's words are not in _step_fixed: a copied agent would copy them there
+        # as a plain array, while its live_rng views the copied generator (draws.LiveState)
         aug, stored, closs, aloss, nxt = step.observe(
-            self.genome_or_none, self.beta, self.reward_shift,
-            self.actor, self.critic, self.actor_target, self.critic_target,
-            *self._ddpg_moments, self.updates,
-            rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.terminated, row,
-            s, a, r, r_c, s2, float(terminated), u, rb.size, sigma, z,
-            cfg.actor_hidden, cfg.critic_hidden, self.low, self.high,
-            cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr,
+            *self._step_fixed, self.live_rng.words, self.updates, row,
+            s, a, r, r_c, s2, float(terminated), n_u, rb.size, sigma, n_z,
         )  # fmt: skip
-        if u is _NO_DRAWS:
+        if not n_u:
             return (None if last else nxt), aug, stored, None, None
         if self.first_update_wall is None:
             self.first_update_wall = time.time()

@@ -76,10 +76,11 @@ def _compile(dtype: np.dtype) -> None:
         *moments, *moments[2:], 1, 1, *rows, idx, np.zeros((4, n_act), dtype),
         ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3, True,
     )  # fmt: skip
+    rng_state = np.zeros(4, np.uint64)  # draws.LiveState's words
     step.observe(
-        genome, 0.1, 0.0, actor.copy(), critic.copy(), actor.copy(), critic.copy(), *moments, 1,
-        *rows, 0, s, a, 0.0, 0.0, s, 0.0, np.zeros(4), n, 0.1, noise,
-        ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3,
+        genome, 0.1, 0.0, actor.copy(), critic.copy(), actor.copy(), critic.copy(), *moments,
+        *rows, ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3,
+        rng_state, 1, 0, s, a, 0.0, 0.0, s, 0.0, 4, n, 0.1, n_act,
     )  # fmt: skip
 
 
