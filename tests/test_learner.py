@@ -288,6 +288,31 @@ def test_the_fused_step_learns_what_the_four_calls_learn_bit_for_bit(precision, 
     assert runs[0].agent.rng.bit_generator.state == runs[1].agent.rng.bit_generator.state
 
 
+def test_the_fused_step_draws_the_next_rows_only_within_an_episode():
+    """step.observe draws the next step's minibatch rows a step early (to prefetch them):
+    never across an episode's end, so an agent between episodes holds no drawn rows and its
+    state is whole; mid-episode, a checkpoint or a switch to the four calls refuses."""
+    run = AgentRun("Pendulum-v1", FAST, AMRConfig(), [0.1] * GENOME_SIZE, 2)
+    agent = run.agent
+    for _ in range(2):  # 100 steps: learning from the 64th
+        run.run_episode()
+        assert not agent._rows_drawn
+        agent.state_dict()  # between episodes: fine
+    assert agent.updates > 0
+    s = np.zeros(agent.obs_dim, agent.dtype)
+    a = agent.act(s, 0.1)
+    agent.observe(s, a, 0.0, s, False, last=False)
+    assert agent._rows_drawn
+    with pytest.raises(RuntimeError, match="between episodes"):
+        agent.state_dict()
+    agent.fused = False
+    with pytest.raises(RuntimeError, match="within an episode"):
+        agent.observe(s, a, 0.0, s, False, last=False)
+    agent.fused = True
+    agent.observe(s, a, 0.0, s, False, last=True)  # the episode's end: nothing drawn ahead
+    assert not agent._rows_drawn
+
+
 def test_td3_and_frozen_features_take_the_four_calls():
     td3 = AgentRun(
         "Pendulum-v1", FAST.model_copy(update={"algorithm": "td3"}), AMRConfig(), None, 1

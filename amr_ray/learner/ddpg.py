@@ -149,12 +149,15 @@ class DDPGAgent:
         self.learning_starts = cfg.learning_starts_n  # (a property: computed once here)
         genome_or_none = _NO_GENOME if self.genome is None else self.genome
         rb = self.replay
+        # the minibatch's rows, drawn a step ahead by the fused step (step.observe says why)
+        self._rows = np.empty(cfg.batch_size, np.int64)
+        self._rows_drawn = False  # True between a step that drew the next step's rows and it
         # step.observe's arguments that stay the same for the agent's life (arrays written in
         # place, by load_state_dict too), passed as one tuple: ~25 attribute reads less a step
         self._step_fixed = (
             genome_or_none, self.beta, self.reward_shift,
             self.actor, self.critic, self.actor_target, self.critic_target, *self._ddpg_moments,
-            rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.terminated,
+            rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.terminated, self._rows,
             cfg.actor_hidden, cfg.critic_hidden, self.low, self.high,
             cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr,
         )  # fmt: skip
@@ -220,28 +223,35 @@ class DDPGAgent:
         with `fused` switched off (bench --profile times the parts), the four calls one by
         one. Both give the same numbers bit for bit (tests/test_learner.py)."""
         if not self.fused:
+            if self._rows_drawn:  # the fused step drew this step's rows: they would be lost
+                raise RuntimeError("DDPGAgent.fused was switched off within an episode")
             aug = self.remember(s, a, r, s2, terminated)
             losses: tuple[float | None, float | None] = (None, None)
             if self.ready:
                 losses = self.learn()
             nxt = None if last else self.act(s2, self.sigma())
             return nxt, aug, self.stored_reward(r, aug), *losses
-        cfg, rb = self.cfg, self.replay
+        rb = self.replay
         r_c = r if self.control is None else self.control.reward(r, self.control_episode)
         row = rb.reserve()
-        n_u = 0
-        if self.ready:  # the minibatch is drawn from replay with this transition in it
-            n_u = cfg.batch_size  # rows floor(u * size) of uniforms u: sample_indices
+        # an update on the rows floor(u * size), with this transition in replay
+        updates = rb.size >= self.learning_starts
+        if updates:
             self.updates += 1
             self.actor_updates += 1
         sigma, n_z = (0.0, 0) if last else (self.sigma(), self.act_dim)  # noise sigma * z
+        # the next step's rows, drawn now if it is in this episode and will update
+        size_next = 0 if last else min(rb.size + 1, rb.capacity)
+        if size_next < self.learning_starts:
+            size_next = 0
+        drawn, self._rows_drawn = self._rows_drawn, size_next > 0
         # the generator's words are not in _step_fixed: a copied agent would copy them there
         # as a plain array, while its live_rng views the copied generator (draws.LiveState)
         aug, stored, closs, aloss, nxt = step.observe(
             *self._step_fixed, self.live_rng.words, self.updates, row,
-            s, a, r, r_c, s2, float(terminated), n_u, rb.size, sigma, n_z,
+            s, a, r, r_c, s2, float(terminated), updates, drawn, rb.size, sigma, n_z, size_next,
         )  # fmt: skip
-        if not n_u:
+        if not updates:
             return (None if last else nxt), aug, stored, None, None
         if self.first_update_wall is None:
             self.first_update_wall = time.time()
@@ -296,6 +306,8 @@ class DDPGAgent:
         return tuple(n for net in self.nets for n in (net, f"{net}_target"))
 
     def state_dict(self) -> dict[str, Any]:
+        if self._rows_drawn:  # its uniforms are drawn and not yet used: not in any state
+            raise RuntimeError("an agent's state is taken between episodes")
         return {
             **{name: getattr(self, name).copy() for name in self._param_names()},
             "adam": {k: v.copy() for k, v in self.adam.items()},
@@ -315,6 +327,7 @@ class DDPGAgent:
         self.actor_updates = int(state.get("actor_updates", self.updates))
         self.replay.load_state_dict(state["replay"])
         self.rng.bit_generator.state = state["rng"]
+        self._rows_drawn = False
         if self.frozen is not None:
             self.frozen.load_state_dict(state["frozen"])
 

@@ -23,12 +23,12 @@ import numba as nb
 import numpy as np
 from numba.core import caching
 from numba.core import config as nb_config
-from numba.extending import overload
+from numba.extending import intrinsic, overload
 
 from amr_ray.learner import compile_cache
 from amr_ray.learner.compile_cache import cache_dir, source_digest
 
-__all__ = ["cache_dir", "entry", "helper", "inlined", "like", "source_digest", "tanh"]
+__all__ = ["cache_dir", "entry", "helper", "inlined", "like", "prefetch", "source_digest", "tanh"]
 
 # No fastmath: it lets LLVM reassociate sums, and every sum here has one fixed order, so a
 # float64 run stays bit for bit what it was (and float32 and float64 run the same code).
@@ -159,3 +159,39 @@ def _tanh(x):
 
         return tanh32
     return lambda x: np.tanh(x)
+
+
+@intrinsic
+def prefetch(typingctx, arr, i, j):
+    """Ask the CPU to bring arr[i, j]'s cache line in (LLVM's prefetch: read, keep in all
+    levels), for a 2-D C-contiguous array, without waiting for it. A hint: no value changes.
+    Why: a minibatch is 32 rows at random in a 10,000-row replay memory, mostly not in cache;
+    loaded when the update needs them, their misses measured a third of a Reacher update here
+    (benchmarks/README.md), while known a step ahead they can arrive during env.step."""
+    from llvmlite import ir
+    from numba import types
+    from numba.core import cgutils
+
+    if not (isinstance(arr, types.Array) and arr.ndim == 2 and arr.layout == "C"):
+        return None
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        index = [
+            context.cast(builder, v, ty, types.intp)
+            for v, ty in zip(args[1:], signature.args[1:], strict=True)
+        ]
+        ptr = cgutils.get_item_pointer2(
+            context, builder, data=ary.data, shape=cgutils.unpack_tuple(builder, ary.shape),
+            strides=cgutils.unpack_tuple(builder, ary.strides), layout=aryty.layout,
+            inds=index, wraparound=False,
+        )  # fmt: skip
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0")
+        # (address, 0 = read, 3 = keep in every cache level, 1 = data)
+        builder.call(fn, [builder.bitcast(ptr, i8p), *(ir.Constant(i32, c) for c in (0, 3, 1))])
+        return context.get_dummy_value()
+
+    return types.void(arr, i, j), codegen

@@ -79,8 +79,8 @@ def _compile(dtype: np.dtype) -> None:
     rng_state = np.zeros(4, np.uint64)  # draws.LiveState's words
     step.observe(
         genome, 0.1, 0.0, actor.copy(), critic.copy(), actor.copy(), critic.copy(), *moments,
-        *rows, ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3,
-        rng_state, 1, 0, s, a, 0.0, 0.0, s, 0.0, 4, n, 0.1, n_act,
+        *rows, idx, ha, hc, low, high, 0.99, 0.001, 1e-4, 1e-3,
+        rng_state, 1, 0, s, a, 0.0, 0.0, s, 0.0, True, False, n, 0.1, n_act, n,
     )  # fmt: skip
 
 

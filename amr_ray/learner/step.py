@@ -9,7 +9,10 @@ call, doing the same arithmetic in the same order with the same compiled helpers
 (`kernels.py`, `amr.py`), so a run learns bit for bit what the four calls learn
 (tests/test_learner.py runs both). The random draws are made here too, from the agent's
 own generator (draws.py: its PCG64 state advanced in place, NumPy's algorithms), in the order
-the four calls make them: the minibatch's uniforms, then the next action's normals.
+the four calls make them: the minibatch's uniforms, then the next action's normals. The
+uniforms of the next step's minibatch are drawn at the end of this one (the next draws in
+the stream either way) and its replay rows prefetched, so that they arrive in cache while
+the simulator runs instead of stalling the update.
 """
 
 from __future__ import annotations
@@ -18,8 +21,24 @@ import numpy as np
 
 from amr_ray.learner.amr import _augmentation, _features
 from amr_ray.learner.draws import next_double, standard_normal
-from amr_ray.learner.jit import entry
+from amr_ray.learner.jit import entry, helper, prefetch
 from amr_ray.learner.kernels import _explore, _replay_update, _td_error
+
+
+@helper
+def _draw_rows(idx, rng_state, size):
+    """ReplayBuffer.sample_indices in place: idx[i] = floor(u_i * size), u ~ U[0, 1)."""
+    for i in range(idx.shape[0]):
+        idx[i] = np.int64(next_double(rng_state) * size)
+
+
+@helper
+def _prefetch_rows(x, idx):
+    """Ask for every cache line of the rows `idx` of x (jit.prefetch: a hint, no values)."""
+    line = max(1, 64 // x.itemsize)  # elements per 64-byte cache line
+    for i in range(idx.shape[0]):
+        for j in range(0, x.shape[1], line):
+            prefetch(x, idx[i], j)
 
 
 @entry
@@ -27,22 +46,30 @@ def observe(
     genome, beta, shift,
     actor, critic, actor_t, critic_t,
     m_actor, v_actor, m_critic, v_critic,
-    obs, actions, rewards, next_obs, terminated,
+    obs, actions, rewards, next_obs, terminated, idx,
     ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
-    rng_state, step, row, s, a, r, r_control, s2, done, n_u, size, sigma, n_z,
+    rng_state, step, row, s, a, r, r_control, s2, done,
+    updates, drawn, size, sigma, n_z, size_next,
 ):  # fmt: skip
     """The step after env.step for the transition (s, a, r, s2, done):
 
         A   = A_genome(|delta|, r, H(s), H(s')), delta with the current networks
               (0 when `genome` is empty: the baseline)                 DDPGAgent.augment
         r'  = r_control + beta * A + shift  -> replay row `row`         DDPGAgent.remember
-        one update on the replay rows floor(u * size) of n_u uniforms u DDPGAgent.learn
-              (none when n_u is 0; `size` counts this transition)
+        one update (if `updates`) on the replay rows idx = floor(u * size) DDPGAgent.learn
+              of len(idx) uniforms u (`size` counts this transition)
         a'  = clip(mu(s2) + sigma * z, low, high) of n_z normals z      DDPGAgent.act
               (none when n_z is 0: the episode ended)
+        the next step's rows idx = floor(u * size_next), if size_next > 0, and a prefetch
+              of those rows (what DDPGAgent.learn draws first at the next step)
 
     u and z come from the generator whose PCG64 state `rng_state` views (draws.LiveState),
-    u first, as Generator.random(n_u) and then .standard_normal(n_z) would draw them.
+    in the order the four calls draw them: a step's u (drawn at the step before, at the end,
+    when `drawn`), its z, the next step's u. Drawing the next rows a step early moves no
+    draw in the stream; it lets their cache lines arrive while the simulator runs, where
+    loading them in the update measured ~6 of a Reacher update's ~21 us (benchmarks/README.md).
+    The caller passes size_next > 0 only when the next step is in this episode (n_z > 0)
+    and will update, i.e. its replay size, min(size + 1, capacity), is warm.
 
     `r` is the reward as the agent sees it (the AMR's feature), `r_control` the same after a
     reward control (= r without one). The arguments before `rng_state` are the agent's for its
@@ -60,10 +87,9 @@ def observe(
     next_obs[row] = s2
     terminated[row, 0] = done
     critic_loss = actor_loss = np.nan
-    if n_u:
-        idx = np.empty(n_u, np.int64)
-        for i in range(n_u):  # ReplayBuffer.sample_indices: floor(u * size)
-            idx[i] = np.int64(next_double(rng_state) * size)
+    if updates:
+        if not drawn:
+            _draw_rows(idx, rng_state, size)
         critic_loss, actor_loss = _replay_update(
             actor, critic, actor_t, critic_t,
             m_actor, v_actor, m_critic, v_critic, step,
@@ -77,4 +103,8 @@ def observe(
         next_a = _explore(actor, s2, noise, ha, low, high)
     else:
         next_a = np.empty(0, actor.dtype)
+    if size_next:
+        _draw_rows(idx, rng_state, size_next)
+        for x in (obs, actions, rewards, next_obs, terminated):
+            _prefetch_rows(x, idx)
     return aug, stored, critic_loss, actor_loss, next_a
