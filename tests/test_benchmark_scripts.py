@@ -47,6 +47,19 @@ def test_learner_only_benchmark_times_the_learner_without_the_simulator(extra) -
     assert 0 < out["min_us_per_step"] <= out["median_us_per_step"]
 
 
+def test_in_loop_benchmark_splits_a_learning_step_into_the_simulator_and_the_rest() -> None:
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "in_loop.py"), "--env", "Pendulum-v1",
+           "--steps", "300", "--rounds", "2", "--json"]  # fmt: skip
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-4000:]
+    out = json.loads(p.stdout)
+    assert out["fused"] is True and len(out["per_round"]) == 2
+    for r in out["per_round"]:
+        assert 0 < r["sim_us"] < r["step_us"] and 0 < r["raw_sim_us"] <= r["raw_us"]
+        assert r["rest_us"] == pytest.approx(r["step_us"] - r["sim_us"])
+        assert r["share"] == pytest.approx(r["raw_us"] / r["step_us"])
+
+
 def test_learner_digest_is_the_same_for_the_same_run_and_differs_for_another() -> None:
     """The digest two commits are compared by: deterministic for a case, and it sees a
     change (another reward shift is another digest)."""
