@@ -140,3 +140,31 @@ def test_heldout_comparisons_pair_within_each_evaluate_run(two_heldout: list[str
     comps = compare.heldout_comparisons(trials, n_resamples=200)
     (c,) = compare.by_labels(comps, measure="score", arm="amr", against="baseline", genome_rank=0)
     assert c.n == 2 * n and c.mean_diff == pytest.approx(float(np.mean(want)))
+
+
+@pytest.mark.parametrize(
+    ("run", "affine"),
+    [("halfcheetah-replicates-affine-affine-s1-eval", True),
+     ("halfcheetah-replicates-amr-amr-s1-eval", False)],
+)  # fmt: skip
+def test_an_affine_genomes_affine_control_is_left_out(run: str, affine: bool) -> None:
+    """An affine search's held-out genome is its own affine fit: the affine arm ran the same
+    trials (identical scores), so AMR - affine (0 by construction) and affine - baseline
+    (AMR - baseline again) are left out; an AMR genome's affine control stays."""
+    from pathlib import Path
+
+    store = Path(__file__).resolve().parents[1] / "docs" / "data" / run / "results"
+    trials = Results.open(str(store)).trials()
+    genomes = compare.genome_ids(trials)
+    assert genomes and all(compare.is_affine_genome(trials, g) is affine for g in genomes)
+    if affine:  # what makes the rows redundant: the same scores, seed by seed
+        amr = trials[trials.arm == "amr"].set_index(["source_trial_id", "seed"]).fitness
+        fit = trials[trials.arm == "affine"].set_index(["source_trial_id", "seed"]).fitness
+        assert len(amr) and (amr.sort_index() == fit.sort_index()).all()
+    for arm, against in (("amr", "affine"), ("affine", "baseline")):
+        assert compare.heldout_pairs(trials, "score", arm, against, genomes[0]).empty is affine
+    assert not compare.heldout_pairs(trials, "score", "amr", "baseline", genomes[0]).empty
+    contrasts = {(c.labels["arm"], c.labels["against"]) for c in
+                 compare.heldout_comparisons(trials, n_resamples=99)}  # fmt: skip
+    assert (("amr", "affine") in contrasts) is not affine
+    assert ("amr", "baseline") in contrasts

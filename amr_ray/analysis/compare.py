@@ -23,7 +23,8 @@ return, `eval_auc` = the mean over all evaluation points (area under the evaluat
   the genome), AMR - realised offset and realised offset - baseline (its per-episode offset
   replayed), AMR - <input> frozen (what that AMR input's variation carries), and once for
   the run random - baseline and best shift - baseline.
-  A contrast with no rows (a control the run did not have) is left out.
+  A contrast with no rows (a control the run did not have, or an affine genome's affine
+  control, which is the genome itself: `heldout_pairs`) is left out.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import pandas as pd
 
 from amr_ray.analysis.evaluation import FREEZE_ARMS
 from amr_ray.analysis.stats import MIN_N, PairedComparison, paired_comparison, with_holm
-from amr_ray.evolution.genetics import FITNESS_FIELDS
+from amr_ray.evolution.genetics import FITNESS_FIELDS, GENOME_SIZES
 from amr_ray.learner.features import FEATURE_LABELS
 
 # ga.fitness name -> trials/ column. Comparisons are on raw returns only, whatever the GA
@@ -230,15 +231,30 @@ def genome_ids(trials: pd.DataFrame) -> list[str]:
     return list(dict.fromkeys(a.sort_values("member").source_trial_id.astype(str)))
 
 
+def is_affine_genome(trials: pd.DataFrame, genome: str | None) -> bool:
+    """Whether the source genome `genome` of a held-out run is an affine one (amr.kind
+    affine: 2 genes (c, k), not the AMR network's), read off its AMR rows."""
+    if genome is None or "genome" not in trials.columns:
+        return False
+    rows = trials[(trials.arm == "amr") & (trials.source_trial_id.astype(str) == genome)]
+    return bool(len(rows)) and len(rows.genome.iloc[0]) == GENOME_SIZES["affine"]
+
+
 def heldout_pairs(
     trials: pd.DataFrame, measure: str, arm: str, against: str, genome: str | None
 ) -> pd.DataFrame:
     """(seed, x, y, episodes): `arm` vs `against` on the same seed of the same population
     (`pair_trials` with HELDOUT_KEY); an arm whose rows name a source genome (amr, shift,
-    affine, realised, freeze_*: source_trial_id) only that genome's rows; `per_episode`."""
+    affine, realised, freeze_*: source_trial_id) only that genome's rows; `per_episode`.
+
+    None (no rows) for the affine control of an affine genome: its affine fit is the genome
+    itself, run on the same seeds, i.e. the same trials (identical scores in docs/data), so
+    AMR - affine would be 0 by construction and affine - baseline AMR - baseline again."""
     col = MEASURE_COLUMNS[measure]
     cols = ["seed", "x", "y", "episodes"]
     if col not in trials.columns:
+        return pd.DataFrame(columns=cols)
+    if "affine" in (arm, against) and is_affine_genome(trials, genome):
         return pd.DataFrame(columns=cols)
     p = pair_trials(trials, arm, against, key=HELDOUT_KEY, column=col, genome=genome)
     p = p.rename(columns={f"{col}_x": "x", f"{col}_y": "y"})
