@@ -53,6 +53,39 @@ def _full(e: OSError, final: str) -> StorageFull:
     return StorageFull(e.errno, e.strerror or os.strerror(e.errno or 0), final)
 
 
+# An object store says the same with an error name and no errno, which pyarrow's OSError
+# carries in its text ("... AWS Error UNKNOWN (HTTP status 507) during PutObject operation:
+# Unable to parse ExceptionName: XMinioStorageFull Message: ..."): MinIO's storage full and
+# any 507 Insufficient Storage are a full device, Ceph RGW's QuotaExceeded (403) a quota.
+OBJECT_STORE_FULL = (
+    ("XMinioStorageFull", errno.ENOSPC),
+    ("HTTP status 507", errno.ENOSPC),
+    ("QuotaExceeded", errno.EDQUOT),
+)
+
+
+def _object_store_full(e: OSError, final: str) -> StorageFull | None:
+    text = str(e)
+    for marker, code in OBJECT_STORE_FULL:
+        if marker in text:
+            return StorageFull(code, f"{os.strerror(code)} ({marker})", final)
+    return None
+
+
+def _object_write(fs: pafs.FileSystem, final: str, data: bytes) -> None:
+    """Write `final` on an object store (one PutObject: the key appears only when whole),
+    a full store or an exhausted quota raised as StorageFull, as a full local disk is."""
+    try:
+        fs.create_dir(final.rpartition("/")[0], recursive=True)
+        with fs.open_output_stream(final) as out:
+            out.write(data)
+    except OSError as e:
+        full = _object_store_full(e, final)
+        if full is None:
+            raise
+        raise full from None
+
+
 def _has_scheme(uri: str) -> bool:
     head, sep, _ = uri.partition("://")
     return bool(sep) and head.isalnum() and len(head) > 1
@@ -229,10 +262,7 @@ class Store:
         final = self.path(rel)
         if self.is_local:
             return _local_write_once(final, data)
-        parent = final.rpartition("/")[0]
-        self.fs.create_dir(parent, recursive=True)
-        with self.fs.open_output_stream(final) as out:
-            out.write(data)
+        _object_write(self.fs, final, data)
         return True
 
     def overwrite(self, rel: str, data: bytes) -> None:
@@ -251,9 +281,7 @@ class Store:
                     os.unlink(tmp)
                 raise _full(e, final) if is_full(e) else e from None
             return
-        self.fs.create_dir(final.rpartition("/")[0], recursive=True)
-        with self.fs.open_output_stream(final) as out:
-            out.write(data)
+        _object_write(self.fs, final, data)
 
     def rewrite_in_place(self, rel: str, data: bytes) -> bool:
         """Rewrite the existing local file `rel` over its own bytes (no temp file, so no new
