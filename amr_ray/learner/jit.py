@@ -165,9 +165,10 @@ def _tanh(x):
 def prefetch(typingctx, arr, i, j):
     """Ask the CPU to bring arr[i, j]'s cache line in (LLVM's prefetch: read, keep in all
     levels), for a 2-D C-contiguous array, without waiting for it. A hint: no value changes.
-    Why: a minibatch is 32 rows at random in a 10,000-row replay memory, mostly not in cache;
-    loaded when the update needs them, their misses measured a third of a Reacher update here
-    (benchmarks/README.md), while known a step ahead they can arrive during env.step."""
+    Why: a minibatch is 32 rows at random in a 10,000-row replay memory, mostly not in cache.
+    In a compiled loop of updates their misses cost a Reacher update here ~6 of ~21 us; known
+    a step ahead (step.observe), they can arrive during env.step. In the learning loop that
+    measured ~3% of a step (benchmarks/README.md)."""
     from llvmlite import ir
     from numba import types
     from numba.core import cgutils

@@ -66,8 +66,9 @@ def observe(
     u and z come from the generator whose PCG64 state `rng_state` views (draws.LiveState),
     in the order the four calls draw them: a step's u (drawn at the step before, at the end,
     when `drawn`), its z, the next step's u. Drawing the next rows a step early moves no
-    draw in the stream; it lets their cache lines arrive while the simulator runs, where
-    loading them in the update measured ~6 of a Reacher update's ~21 us (benchmarks/README.md).
+    draw in the stream; it lets their cache lines arrive while the simulator runs. (In a
+    compiled loop of updates, random rows cost ~6 of a Reacher update's ~21 us; in the
+    learning loop the prefetch measured ~3% of a step: benchmarks/README.md.)
     The caller passes size_next > 0 only when the next step is in this episode (n_z > 0)
     and will update, i.e. its replay size, min(size + 1, capacity), is warm.
 
