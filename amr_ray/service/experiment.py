@@ -310,13 +310,20 @@ def build_tuner(
         checkpoints=checkpoints_uri(cfg.storage, cfg.name),
         plan=plan,
     )
+
+    # the console runs after the results callback, and reads from it whether the storage
+    # filled up: a trial it could not write is not shown as done
+    def halted() -> bool:
+        return results.full is not None
+
     callbacks = [
         results,
-        _progress(cfg, plan)
+        _progress(cfg, plan, halted)
         or ConsoleProgress(
             int(plan.generations or 0),
             int(plan.trials_per_generation or 0),
             results=results_path(cfg),
+            halted=halted,
         ),
     ]
     tuner = tune.Tuner(
@@ -531,14 +538,14 @@ def take_lease(cfg: ExperimentConfig, *, resume: bool) -> Any:
 
 
 # -- studies ---------------------------------------------------------------------------------
-def _progress(cfg: ExperimentConfig, plan: RunPlan) -> Any:
+def _progress(cfg: ExperimentConfig, plan: RunPlan, halted: Callable[[], bool]) -> Any:
     """A study's console (per population, sized by the plan), or None for a single one."""
     if not plan.is_study:
         return None
     from amr_ray.results.writer import plan_populations
     from amr_ray.service.study_progress import StudyProgress
 
-    return StudyProgress(plan_populations(plan), results=results_path(cfg))
+    return StudyProgress(plan_populations(plan), results=results_path(cfg), halted=halted)
 
 
 def _study_lines(cfg: ExperimentConfig, resumed: bool, where: str, stored: int) -> list[str]:

@@ -7,6 +7,7 @@ import math
 import sys
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from typing import Any, TextIO
 
 from ray.tune import Callback
@@ -62,6 +63,13 @@ def _mean(xs: list[float]) -> float:
     return sum(xs) / len(xs) if xs else math.nan
 
 
+def unstored_line(key: Any) -> str:
+    """A trial that ended after the results storage filled up: the results callback (before
+    the console in Tune's callback list) could not write it, so it is not counted done; the
+    run is stopping (service/experiment.py prints why) and a resume runs it again."""
+    return f"{key}: not stored, the results storage is full (--resume runs it again)"
+
+
 class ConsoleProgress(Callback):
     """Counts trials by generation and arm from Tune's trial events."""
 
@@ -71,11 +79,13 @@ class ConsoleProgress(Callback):
         per_generation: int,
         out: TextIO | None = None,
         results: str | None = None,
+        halted: Callable[[], bool] | None = None,
     ) -> None:
         self.generations = generations
         self.per_generation = per_generation
         self.results = results  # on --resume, counts start from what is already written
         self._out = out
+        self.halted = halted  # True once the results storage is full: see unstored_line
         self._reset()
 
     def _reset(self) -> None:
@@ -93,6 +103,7 @@ class ConsoleProgress(Callback):
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self.results = state.get("results")
+        self.halted = None
         self._out = None
         self._reset()
 
@@ -122,6 +133,9 @@ class ConsoleProgress(Callback):
         # (on_trial_start is not called for trials that reuse an actor: count from the list)
         self.running = sum(1 for t in trials if t.status == "RUNNING" and t is not trial)
         m = self._member(trial)
+        if self.halted is not None and self.halted():
+            self._print(unstored_line(m.get("key", trial.trial_id)))
+            return
         g, arm = int(m.get("generation", -1)), m.get("arm", "?")
         if fitness is None:
             self.failed[g] += 1

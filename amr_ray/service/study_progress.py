@@ -7,12 +7,12 @@ import math
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, TextIO
 
 from ray.tune import Callback
 
-from amr_ray.service.progress import _fmt_s, stored_trials, summary_line
+from amr_ray.service.progress import _fmt_s, stored_trials, summary_line, unstored_line
 
 
 class StudyProgress(Callback):
@@ -25,10 +25,12 @@ class StudyProgress(Callback):
         populations: Mapping[str, tuple[int, int]],
         out: TextIO | None = None,
         results: str | None = None,
+        halted: Callable[[], bool] | None = None,
     ) -> None:
         self.populations = dict(populations)
         self.results = results  # on --resume, counts start from what is already written
         self._out = out
+        self.halted = halted  # True once the results storage is full (progress.unstored_line)
         self._reset()
 
     def _reset(self) -> None:
@@ -47,6 +49,7 @@ class StudyProgress(Callback):
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._out = None
+        self.halted = None
         self._reset()
 
     @property
@@ -79,6 +82,9 @@ class StudyProgress(Callback):
     def _finish(self, trials: list, trial: Any, fitness: float | None, status: str) -> None:
         m = (trial.config or {}).get("member", {})
         key = str(m.get("key", trial.trial_id))
+        if self.halted is not None and self.halted():
+            self._print(unstored_line(key))
+            return
         if key in self.counted:
             return  # written before (this driver or an earlier one): the store has it once
         self.counted.add(key)
