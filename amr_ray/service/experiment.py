@@ -538,7 +538,9 @@ def take_lease(cfg: ExperimentConfig, *, resume: bool) -> Any:
 
 
 # -- studies ---------------------------------------------------------------------------------
-def _progress(cfg: ExperimentConfig, plan: RunPlan, halted: Callable[[], bool]) -> Any:
+def _progress(
+    cfg: ExperimentConfig, plan: RunPlan, halted: Callable[[], bool] | None = None
+) -> Any:
     """A study's console (per population, sized by the plan), or None for a single one."""
     if not plan.is_study:
         return None
