@@ -235,7 +235,7 @@ class DDPGAgent:
         r_c = r if self.control is None else self.control.reward(r, self.control_episode)
         row = rb.reserve()
         # an update on the rows floor(u * size), with this transition in replay
-        updates = rb.size >= self.learning_starts
+        updates = self.ready
         if updates:
             self.updates += 1
             self.actor_updates += 1
