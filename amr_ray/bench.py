@@ -48,6 +48,25 @@ def process_start_time() -> float:
         return time.time()
 
 
+def step_actions(env: Any, actions: Any, seed: int, step: Any = None) -> tuple[float, int]:
+    """(wall seconds, episodes ended) of stepping `env` through `actions` (drawn beforehand),
+    resetting it with the trial's episode seeds whenever an episode ends: the raw simulator's
+    loop, the limit the learner is measured against (benchmarks/raw_simulator.py,
+    benchmarks/in_loop.py). `step` replaces env.step (a timed wrapper of it)."""
+    from amr_ray.learner.ddpg import episode_seed
+
+    step = step or env.step
+    episodes = 0
+    env.reset(seed=episode_seed(seed, episodes))
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = step(a)
+        if terminated or truncated:
+            episodes += 1
+            env.reset(seed=episode_seed(seed, episodes))
+    return time.perf_counter() - t0, episodes
+
+
 def bench(
     env_id: str,
     steps: int,

@@ -34,8 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
+from amr_ray.bench import step_actions
 from amr_ray.config import load_config
-from amr_ray.learner.ddpg import AgentRun, episode_seed, make_env
+from amr_ray.learner.ddpg import AgentRun, make_env
 from amr_ray.threads import single_thread
 
 
@@ -56,15 +57,7 @@ class _Timed:
 def _raw_round(env, actions: np.ndarray, seed: int) -> tuple[float, float]:
     """(wall us per step with resets, env.step us per step) of stepping `actions`."""
     step = _Timed(env.step)
-    episodes = 0
-    env.reset(seed=episode_seed(seed, episodes))
-    t0 = time.perf_counter()
-    for a in actions:
-        _, _, terminated, truncated, _ = step(a)
-        if terminated or truncated:
-            episodes += 1
-            env.reset(seed=episode_seed(seed, episodes))
-    wall = time.perf_counter() - t0
+    wall, _ = step_actions(env, actions, seed, step)
     return 1e6 * wall / len(actions), 1e6 * step.seconds / step.calls
 
 

@@ -20,9 +20,9 @@ import time
 
 import numpy as np
 
-from amr_ray.bench import process_start_time
+from amr_ray.bench import process_start_time, step_actions
 from amr_ray.config import AgentConfig
-from amr_ray.learner.ddpg import episode_seed, make_env
+from amr_ray.learner.ddpg import make_env
 from amr_ray.threads import single_thread
 
 
@@ -33,16 +33,8 @@ def raw_rate(env_id: str, steps: int, seed: int = 0) -> dict[str, float | int | 
     space = env.action_space
     rng = np.random.default_rng(seed)
     actions = rng.uniform(space.low, space.high, size=(steps, *space.shape)).astype(space.dtype)
-    episodes = 0
-    env.reset(seed=episode_seed(seed, episodes))
     first_step_at = time.time()
-    t0 = time.perf_counter()
-    for a in actions:
-        _, _, terminated, truncated, _ = env.step(a)
-        if terminated or truncated:
-            episodes += 1
-            env.reset(seed=episode_seed(seed, episodes))
-    wall = time.perf_counter() - t0
+    wall, episodes = step_actions(env, actions, seed)
     env.close()
     return {
         "env": env_id,
