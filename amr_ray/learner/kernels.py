@@ -355,12 +355,25 @@ def _critic_backward(critic, x_t, z_t, h_t, q, y, hc):
         dq[i] = err * scale
         g_b2[0] += dq[i]
     _dots_acc(g_w2, h_t, dq.reshape((1, n)))
+    # dz along the batch, as the forward pass holds z: a loop along the units read z_t
+    # strided and branched on each unit's sign, a branch that random replay rows make
+    # unpredictable (~6 us of a Reacher update, against the same rows every time); along the
+    # batch the mask is a vector select.
+    dz_t = np.empty((hc, n), critic.dtype)
+    for j in range(hc):
+        w = w2[j]
+        zj, dj = z_t[j], dz_t[j]
+        for i in range(n):
+            g = dq[i] * w  # read before the select: a load under a condition stays a branch
+            dj[i] = g if zj[i] > zero else zero
+        acc = g_b1[j]
+        for i in range(n):  # in batch order
+            acc += dj[i]
+        g_b1[j] = acc
     dz = np.empty((n, hc), critic.dtype)  # row-major: _xtd_acc's loop runs along the units
     for i in range(n):
-        dqi = dq[i]
         for j in range(hc):
-            dz[i, j] = dqi * w2[j] if z_t[j, i] > zero else zero
-            g_b1[j] += dz[i, j]
+            dz[i, j] = dz_t[j, i]
     _xtd_acc(g_w1, x_t, dz)
     return grad, loss / like(n, critic)
 
@@ -410,7 +423,11 @@ def _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, q, ha, hc, low, hi
                 dj[i] += dk[i] * w
         zj = z1_t[j]
         for i in range(n):
-            dj[i] = dj[i] if zj[i] > zero else zero
+            # dj[i] read before the select: LLVM keeps a load under a condition as a branch
+            # (it cannot prove the load safe to hoist), which random replay rows mispredict;
+            # a select of two values vectorises
+            d = dj[i]
+            dj[i] = d if zj[i] > zero else zero
     # the sums over the batch, each in batch order
     q_sum = zero
     for i in range(n):
@@ -667,14 +684,16 @@ def td3_update(
 
     a2_t = _actor_forward(actor_t, s2_t, ha, low, high)[3]
     for k in range(a2_t.shape[0]):
+        lo, hi = low[k], high[k]  # values, not loads, in the selects (see _actor_backward)
         for i in range(n):
             x = a2_t[k, i] + smoothing[i, k]
-            a2_t[k, i] = low[k] if x < low[k] else (high[k] if x > high[k] else x)
+            a2_t[k, i] = lo if x < lo else (hi if x > hi else x)
     x2_t = _stack(s2_t, a2_t)
     q1t = _critic_forward(critic1_t, x2_t, hc)[2]
     q2t = _critic_forward(critic2_t, x2_t, hc)[2]
     for i in range(n):
-        q1t[i] = q1t[i] if q1t[i] < q2t[i] else q2t[i]  # min(Q1', Q2')
+        q1, q2 = q1t[i], q2t[i]
+        q1t[i] = q1 if q1 < q2 else q2  # min(Q1', Q2')
     y = _targets(rewards, terminated, idx, q1t, gamma)
     x_t = _stack(s_t, a_t)
     loss1 = _critic_step(critic1, m_critic1, v_critic1, critic_step, critic_lr, x_t, y, hc)
