@@ -297,10 +297,18 @@ def _critic_q1(theta, s, a, n_hidden):
 @helper
 def _stack(s_t, a_t):
     """The critic's input x_t = [s, a] (obs + act, B) of s_t (obs, B) and a_t (act, B)."""
-    n_obs = s_t.shape[0]
-    x_t = np.empty((n_obs + a_t.shape[0], s_t.shape[1]), s_t.dtype)
-    x_t[:n_obs] = s_t
-    x_t[n_obs:] = a_t
+    n_obs, n = s_t.shape
+    x_t = np.empty((n_obs + a_t.shape[0], n), s_t.dtype)
+    # explicit loops: slice assignment compiled numba's general broadcasting copy (5,153
+    # lines of assembly at float32, the most of any helper here; these loops: 498)
+    for p in range(n_obs):
+        xp, sp = x_t[p], s_t[p]
+        for i in range(n):
+            xp[i] = sp[i]
+    for k in range(a_t.shape[0]):
+        xk, ak = x_t[n_obs + k], a_t[k]
+        for i in range(n):
+            xk[i] = ak[i]
     return x_t
 
 
