@@ -75,3 +75,29 @@ def test_learner_digest_is_the_same_for_the_same_run_and_differs_for_another() -
     first = mod.digest(*case)
     assert len(first) == 16 and first == mod.digest(*case)
     assert mod.digest(*case[:4], 1.5) != first
+
+
+@pytest.mark.parametrize("edit", [None, ("ADAM_EPS = 1e-8", "ADAM_EPS = 1e-7")],
+                         ids=["same-arithmetic", "other-arithmetic"])  # fmt: skip
+def test_update_ab_times_two_kernel_files_and_sees_whether_they_compute_the_same(
+    edit, tmp_path
+) -> None:
+    """Side B is a copy of kernels.py: as it is (the same losses, bit for bit) or with
+    another Adam epsilon (other losses): update_ab.py's check of a speed-only change."""
+    kernels = ROOT / "amr_ray" / "learner" / "kernels.py"
+    source = kernels.read_text()
+    if edit is not None:
+        assert source.count(edit[0]) == 1
+        source = source.replace(*edit)
+    other = tmp_path / "kernels_b.py"
+    other.write_text(source)
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "update_ab.py"), str(kernels), str(other),
+           "--envs", "Reacher-v5", "--updates", "20", "--blocks", "2", "--warmup", "50",
+           "--json"]  # fmt: skip
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-4000:]
+    out = json.loads(p.stdout)
+    assert out["env"] == "Reacher-v5" and out["precision"] == "float32"
+    assert out["same_losses"] is (edit is None)
+    assert 0 < out["a_min_us"] <= out["a_median_us"] and 0 < out["b_min_us"] <= out["b_median_us"]
+    assert out["a_over_b"] > 0
