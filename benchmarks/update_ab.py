@@ -5,8 +5,9 @@
 
 Each file is loaded as a module of its own (its imports, jit.py among them, come from the
 `amr_ray` Python imports) and its `_replay_update` run in a compiled loop (no Python, no
-dispatch between updates) on the paper's sizes: batch 32, actor 30 and critic 50 hidden
-units, the env's observation and action sizes, a 10,000-row replay of random rows and a
+dispatch between updates) at the agent's default settings (`AgentConfig`: the paper's
+batch 32, actor 30 and critic 50 hidden units, replay of 10,000, gamma, tau and learning
+rates), the env's own observation and action sizes, a replay full of random rows and a
 different random minibatch at every update. The two sides alternate in blocks, `--blocks`
 of `--updates` each, timed in thread CPU time, so a change in the host's pace falls on both
 (this VM's pace moves by up to 2x within minutes: compare the ratio, not the times across
@@ -31,9 +32,10 @@ import time
 import numba as nb
 import numpy as np
 
-# (observation, action) sizes of the paper's envs (gymnasium's v5)
-SIZES = {"Reacher-v5": (10, 2), "Swimmer-v5": (8, 2), "HalfCheetah-v5": (17, 6), "Ant-v5": (105, 8)}
-BATCH, ACTOR_HIDDEN, CRITIC_HIDDEN, REPLAY = 32, 30, 50, 10_000
+from amr_ray.config import AgentConfig
+from amr_ray.learner.ddpg import make_env
+
+CFG = AgentConfig()  # the defaults: the paper's settings (SPEC.md section 1)
 
 
 def load(path: str, name: str):
@@ -50,14 +52,15 @@ def update_loop(kernels):
 
     @nb.njit(nogil=True)
     def loop(n, actor, critic, actor_t, critic_t, ma, va, mc, vc, obs, actions, rewards,
-             next_obs, terminated, batches, ha, hc, low, high):  # fmt: skip
+             next_obs, terminated, batches, ha, hc, low, high, gamma, tau, actor_lr,
+             critic_lr):  # fmt: skip
         loss = 0.0
         for t in range(n):
             idx = batches[t % batches.shape[0]]
             loss = update(
                 actor, critic, actor_t, critic_t, ma, va, mc, vc, t + 1,
                 obs, actions, rewards, next_obs, terminated, idx,
-                ha, hc, low, high, 0.9, 0.01, 1e-3, 2e-3,
+                ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
             )[0]  # fmt: skip
         return loss
 
@@ -66,21 +69,25 @@ def update_loop(kernels):
 
 def agent_state(kernels, env: str, dtype, seed: int = 0) -> tuple:
     """Networks, Adam moments and a random replay memory: the loop's arguments after n."""
-    n_obs, n_act = SIZES[env]
+    with make_env(env, CFG) as e:
+        n_obs, n_act = e.observation_space.shape[0], e.action_space.shape[0]
+        low, high = e.action_space.low.astype(dtype), e.action_space.high.astype(dtype)
+    ha, hc, replay = CFG.actor_hidden, CFG.critic_hidden, CFG.buffer_size
     rng = np.random.default_rng(seed)
-    actor = (0.1 * rng.standard_normal(kernels.mlp_size(n_obs, ACTOR_HIDDEN, n_act))).astype(dtype)
-    critic = 0.1 * rng.standard_normal(kernels.mlp_size(n_obs + n_act, CRITIC_HIDDEN, 1))
+    actor = (0.1 * rng.standard_normal(kernels.mlp_size(n_obs, ha, n_act))).astype(dtype)
+    critic = 0.1 * rng.standard_normal(kernels.mlp_size(n_obs + n_act, hc, 1))
     critic = critic.astype(dtype)
-    obs = rng.standard_normal((REPLAY, n_obs)).astype(dtype)
-    next_obs = rng.standard_normal((REPLAY, n_obs)).astype(dtype)
-    actions = rng.uniform(-1.0, 1.0, (REPLAY, n_act)).astype(dtype)
-    rewards = rng.standard_normal((REPLAY, 1)).astype(dtype)
-    terminated = np.zeros((REPLAY, 1), dtype)
-    batches = rng.integers(0, REPLAY, (997, BATCH))  # 997: prime, so no block repeats them
-    low, high = -np.ones(n_act, dtype), np.ones(n_act, dtype)
+    obs = rng.standard_normal((replay, n_obs)).astype(dtype)
+    next_obs = rng.standard_normal((replay, n_obs)).astype(dtype)
+    actions = rng.uniform(-1.0, 1.0, (replay, n_act)).astype(dtype)
+    rewards = rng.standard_normal((replay, 1)).astype(dtype)
+    terminated = np.zeros((replay, 1), dtype)
+    # 997 minibatches: a prime, so blocks of round sizes do not repeat them in step
+    batches = rng.integers(0, replay, (997, CFG.batch_size))
     moments = [np.zeros_like(x) for x in (actor, actor, critic, critic)]
     return (actor, critic, actor.copy(), critic.copy(), *moments, obs, actions, rewards,
-            next_obs, terminated, batches, ACTOR_HIDDEN, CRITIC_HIDDEN, low, high)  # fmt: skip
+            next_obs, terminated, batches, ha, hc, low, high,
+            CFG.gamma, CFG.tau, CFG.actor_lr, CFG.critic_lr)  # fmt: skip
 
 
 def compare(loops, states, updates: int, blocks: int) -> dict:
