@@ -342,8 +342,9 @@ def test_a_kernel_waits_for_the_precompiler_then_loads_its_code(tmp_path, monkey
 
 
 def test_float32_tanh_is_within_one_ulp():
-    """jit.tanh at float32 (the actor's output, computed through float64 exp) against tanh
-    correctly rounded to float32; at float64 it is libm's (the golden check of a run)."""
+    """jit.tanh at float32 (the actor's output, computed by a series in float64 arithmetic)
+    against tanh correctly rounded to float32; at float64 it is libm's (the golden check of a
+    run)."""
     import numba
 
     from amr_ray.learner.jit import tanh

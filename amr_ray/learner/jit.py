@@ -16,6 +16,7 @@ used (next to the sources, then the user-wide numba cache).
 
 from __future__ import annotations
 
+import math
 import os
 from typing import ClassVar
 
@@ -137,15 +138,22 @@ def tanh(x):
     """tanh(x) of a float32 or float64 scalar, in compiled code.
 
     float64: np.tanh itself (libm's), so float64 runs stay bit for bit what they were.
-    float32: 1 - 2 / (exp(2x) + 1) computed in float64 (relative error ~1e-12 for
-    |x| >= 2**-12) and rounded to float32, and x itself below that (tanh x = x to within
-    x**2/3 < 2**-25 relative, under float32's half ulp): within one float32 ulp of tanh
-    (tests/test_kernels.py), and ~2.5x faster than libm's tanh, which measured ~3 us per
-    batch of the paper's HalfCheetah actor (32 x 6 outputs) on this project's host."""
+    float32: computed in float64 arithmetic with no call in it, so that a loop of them
+    vectorises (libm's exp or tanh is a scalar call per element: ~2 us per batch of the
+    paper's HalfCheetah actor, 32 x 6 outputs, of a ~30 us update). With t = -2|x| / 64
+    (|x| clamped at 10, where tanh rounds to 1 in float32), e = exp(t) - 1 by its Taylor
+    series to t**12 (truncation < 2e-16 relative on [-0.3125, 0]), six doublings
+    e <- e (2 + e) to exp(-2|x|) - 1 (as expm1: no cancellation near 0), then
+    tanh|x| = -e / (2 + e) and x's sign (NaN stays NaN, -0 stays -0). Relative error ~1e-15,
+    ten million times under float32's half ulp, so the float32 result is tanh correctly
+    rounded but for inputs within ~1e-15 of a rounding midpoint: within one ulp always
+    (tests/test_kernels.py: 0 ulps on its 160,006 inputs)."""
     return np.tanh(x)
 
 
-@overload(tanh, jit_options={"no_cpython_wrapper": True})
+# (numpy's error model: python's checks each division for a zero divisor, a branch that keeps
+# a loop of tanh from vectorising)
+@overload(tanh, jit_options={"no_cpython_wrapper": True, "error_model": "numpy"})
 def _tanh(x):
     from numba import types
 
@@ -153,9 +161,26 @@ def _tanh(x):
 
         def tanh32(x):
             v = np.float64(x)
-            if abs(v) < 2.0**-12:
-                return x
-            return np.float32(1.0 - 2.0 / (np.exp(v + v) + 1.0))
+            a = abs(v)
+            a = 10.0 if a > 10.0 else a  # (a select: NaN passes through)
+            t = a * (-2.0 / 64.0)
+            # expm1(t) = t sum_k t**k / (k + 1)!, by Horner's rule (written out: a loop over
+            # a tuple of the constants kept the element loop from vectorising)
+            p = 1.0 / 479001600.0
+            p = p * t + 1.0 / 39916800.0
+            p = p * t + 1.0 / 3628800.0
+            p = p * t + 1.0 / 362880.0
+            p = p * t + 1.0 / 40320.0
+            p = p * t + 1.0 / 5040.0
+            p = p * t + 1.0 / 720.0
+            p = p * t + 1.0 / 120.0
+            p = p * t + 1.0 / 24.0
+            p = p * t + 1.0 / 6.0
+            p = p * t + 0.5
+            e = (p * t + 1.0) * t  # exp(t) - 1
+            for _ in range(6):
+                e = e * (2.0 + e)  # exp(2t) - 1 from exp(t) - 1
+            return np.float32(math.copysign(-e / (2.0 + e), v))
 
         return tanh32
     return lambda x: np.tanh(x)
