@@ -82,6 +82,13 @@ def _relu(z):
     return zero if z <= zero else z
 
 
+@helper
+def _gate(w, z):
+    """w where the unit is active (z > 0), else 0: a ReLU's backward, as a select."""
+    zero = like(0.0, w)
+    return w if z > zero else zero
+
+
 # -- the two matrix products that carry the work, unrolled by 4 ------------------------------
 # Layout: a batch of vectors is held transposed, one row per feature and one column per batch
 # row (`x_t` is (features, B)), so that the forward passes' inner loops run along the batch:
@@ -240,11 +247,22 @@ def _actor_forward(theta, s_t, n_hidden, low, high):
         uk = u_t[k]
         for i in range(n):
             uk[i] = b2[k]
-        for j in range(n_hidden):  # sum_j h[:, j] W2[j, k] from b2[k], in j order
+        # sum_j h[:, j] W2[j, k] from b2[k], in j order, four terms per pass over the batch
+        # (each added in turn, as a loop of one term per pass: the same sum bit for bit)
+        j = 0
+        while j + 4 <= n_hidden:
+            w0, w1 = w2[j * n_act + k], w2[(j + 1) * n_act + k]
+            w2_, w3 = w2[(j + 2) * n_act + k], w2[(j + 3) * n_act + k]
+            h0, h1, h2, h3 = h_t[j], h_t[j + 1], h_t[j + 2], h_t[j + 3]
+            for i in range(n):
+                uk[i] = (((uk[i] + h0[i] * w0) + h1[i] * w1) + h2[i] * w2_) + h3[i] * w3
+            j += 4
+        while j < n_hidden:
             w = w2[j * n_act + k]
             hj = h_t[j]
             for i in range(n):
                 uk[i] += hj[i] * w
+            j += 1
         scale = half * (high[k] - low[k])
         for i in range(n):
             uk[i] = tanh(uk[i])
@@ -326,13 +344,25 @@ def _critic_forward(theta, x_t, n_hidden):
         for i in range(n):
             z_t[j, i] = b1[j]
     _xw_acc(z_t, x_t, w1)
+    for j in range(n_hidden):
+        zj, hj = z_t[j], h_t[j]
+        for i in range(n):
+            hj[i] = _relu(zj[i])
     for i in range(n):
         q[i] = b2[0]
-    for j in range(n_hidden):  # sum_j h[:, j] W2[j] from b2, in j order
-        w = w2[j]
+    # sum_j h[:, j] W2[j] from b2, in j order, four terms per pass (as in _actor_forward)
+    j = 0
+    while j + 4 <= n_hidden:
+        w0, w1, w2_, w3 = w2[j], w2[j + 1], w2[j + 2], w2[j + 3]
+        h0, h1, h2, h3 = h_t[j], h_t[j + 1], h_t[j + 2], h_t[j + 3]
         for i in range(n):
-            h_t[j, i] = _relu(z_t[j, i])
-            q[i] += h_t[j, i] * w
+            q[i] = (((q[i] + h0[i] * w0) + h1[i] * w1) + h2[i] * w2_) + h3[i] * w3
+        j += 4
+    while j < n_hidden:
+        w, hj = w2[j], h_t[j]
+        for i in range(n):
+            q[i] += hj[i] * w
+        j += 1
     return z_t, h_t, q
 
 
@@ -408,12 +438,21 @@ def _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, q, ha, hc, low, hi
         dk = du_t[k]
         for i in range(n):
             dk[i] = zero
-        for j in range(hc):
-            w = dq * cw2[j]
-            c = cw1[(n_obs + k) * hc + j]
-            zj = zc_t[j]
+        o = (n_obs + k) * hc
+        j = 0
+        while j + 4 <= hc:  # four units per pass, each term added in turn (as one per pass)
+            w0, w1, w2_, w3 = dq * cw2[j], dq * cw2[j + 1], dq * cw2[j + 2], dq * cw2[j + 3]
+            c0, c1, c2, c3 = cw1[o + j], cw1[o + j + 1], cw1[o + j + 2], cw1[o + j + 3]
+            z0, z1, z2, z3 = zc_t[j], zc_t[j + 1], zc_t[j + 2], zc_t[j + 3]
             for i in range(n):
-                dk[i] += (w if zj[i] > zero else zero) * c
+                d = (dk[i] + _gate(w0, z0[i]) * c0) + _gate(w1, z1[i]) * c1
+                dk[i] = (d + _gate(w2_, z2[i]) * c2) + _gate(w3, z3[i]) * c3
+            j += 4
+        while j < hc:
+            w, c, zj = dq * cw2[j], cw1[o + j], zc_t[j]
+            for i in range(n):
+                dk[i] += _gate(w, zj[i]) * c
+            j += 1
         scale = half * (high[k] - low[k])
         uk = u_t[k]
         for i in range(n):
@@ -424,11 +463,19 @@ def _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, q, ha, hc, low, hi
         dj = d_t[j]
         for i in range(n):
             dj[i] = zero
-        for k in range(n_act):
-            w = w2[j * n_act + k]
-            dk = du_t[k]
+        o = j * n_act
+        k = 0
+        while k + 4 <= n_act:  # four actions per pass, each term added in turn
+            w0, w1, w2_, w3 = w2[o + k], w2[o + k + 1], w2[o + k + 2], w2[o + k + 3]
+            d0, d1, d2, d3 = du_t[k], du_t[k + 1], du_t[k + 2], du_t[k + 3]
+            for i in range(n):
+                dj[i] = (((dj[i] + d0[i] * w0) + d1[i] * w1) + d2[i] * w2_) + d3[i] * w3
+            k += 4
+        while k < n_act:
+            w, dk = w2[o + k], du_t[k]
             for i in range(n):
                 dj[i] += dk[i] * w
+            k += 1
         zj = z1_t[j]
         for i in range(n):
             # dj[i] read before the select: LLVM keeps a load under a condition as a branch
