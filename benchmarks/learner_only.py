@@ -2,6 +2,7 @@
 
     python benchmarks/learner_only.py --env Reacher-v5            # us per step, fused step
     python benchmarks/learner_only.py --env Reacher-v5 --unfused  # the four calls instead
+    python benchmarks/learner_only.py --env Reacher-v5 --no-updates  # all but the update
 
 The real trial loop (`AgentRun.run_episode`, AMR on, one update per step once learning has
 started) with `env.step` replaced by a stand-in that returns stored observations: what is
@@ -9,6 +10,9 @@ timed is everything a step costs but the simulator (the act, the AMR features, t
 write, the update, the loop's Python). Prints the median and minimum over `--episodes`
 episodes of `--steps-per-episode` steps each (their `EpisodeRecord.wall_s`), after two
 warm-up episodes. The share of the raw simulator's rate this leaves is raw / (raw + this).
+With `--no-updates` replay never warms (learning_starts = buffer_size, past the run's
+steps): the step without its update, whose difference from the default is the update's cost
+in the loop.
 
 To compare two commits, run it with each checkout first on PYTHONPATH (with this project
 installed editable, the working directory alone does not choose the checkout: the JSON's
@@ -26,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from amr_ray.config import load_config
+from amr_ray.config import AgentConfig, load_config
 from amr_ray.learner.ddpg import AgentRun
 
 
@@ -56,16 +60,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=15)
     p.add_argument("--steps-per-episode", type=int, default=200)
     p.add_argument("--unfused", action="store_true", help="DDPGAgent.observe's four calls")
+    p.add_argument("--no-updates", action="store_true", help="replay never warms: no update")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     n = args.steps_per_episode
+    if args.no_updates and (args.episodes + 2) * n >= AgentConfig().buffer_size:
+        p.error("--no-updates: the run's steps must stay under the replay's size")
     cfg = load_config(
         None,
         [
             f"env={args.env}",
             f"agent.episodes={args.episodes + 2}",
             f"agent.max_episode_steps={n}",
-            f"agent.learning_starts={n}",
+            f"agent.learning_starts={'buffer_full' if args.no_updates else n}",
             "agent.eval_every=0",
         ],
     )
@@ -84,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         "amr_ray": str(Path(amr_ray.__file__).parent),
         "env": args.env,
         "fused": getattr(run.agent, "fused", False),
+        "updates": run.agent.updates,
         "median_us_per_step": round(statistics.median(us), 2),
         "min_us_per_step": round(min(us), 2),
         "episodes": args.episodes,
@@ -95,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{out['env']} {'fused' if out['fused'] else 'four calls'}: median"
             f" {out['median_us_per_step']} us/step, min {out['min_us_per_step']}"
-            f" ({args.episodes} episodes of {n} steps)"
+            f" ({args.episodes} episodes of {n} steps{', no updates' if args.no_updates else ''})"
         )
     return 0
 

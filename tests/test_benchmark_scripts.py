@@ -47,6 +47,33 @@ def test_learner_only_benchmark_times_the_learner_without_the_simulator(extra) -
     assert 0 < out["min_us_per_step"] <= out["median_us_per_step"]
 
 
+def test_learner_only_benchmark_without_updates_times_the_step_but_its_update() -> None:
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "learner_only.py"), "--env", "Pendulum-v1",
+           "--episodes", "2", "--steps-per-episode", "20", "--json"]  # fmt: skip
+    outs = []
+    for extra in ([], ["--no-updates"]):
+        p = subprocess.run(cmd + extra, capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert p.returncode == 0, p.stderr[-4000:]
+        outs.append(json.loads(p.stdout))
+    # learning_starts 20: of the 4 episodes x 20 steps (2 warm-up, 2 timed), steps 20-80 update
+    assert outs[0]["updates"] == 61 and outs[1]["updates"] == 0
+
+
+def test_roofline_counts_an_update_and_its_floor_on_this_core() -> None:
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "roofline.py"), "--envs", "Pendulum-v1",
+           "--updates", "200", "--blocks", "2", "--json"]  # fmt: skip
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-4000:]
+    out = json.loads(p.stdout)
+    # Pendulum: 3 observations, 1 action, hidden 30 / 50, batch 32, per minibatch row:
+    # actor forward 3*30 + 30*1 (twice), critic forward 4*50 + 50 (three times), critic
+    # backward 50 + 50 + 4*50, actor backward 1*50 + 2*30*1 + 3*30
+    assert out["mul_adds"] == 32 * (2 * 120 + 3 * 250 + 300 + 200)
+    # no update beats the rate of independent multiply-adds in L1
+    assert 0 < out["at_peak_us"] < out["update_min_us"] <= out["update_median_us"]
+    assert 0 < out["share_of_attainable"] < 1
+
+
 def test_in_loop_benchmark_splits_a_learning_step_into_the_simulator_and_the_rest() -> None:
     cmd = [sys.executable, str(ROOT / "benchmarks" / "in_loop.py"), "--env", "Pendulum-v1",
            "--steps", "300", "--rounds", "2", "--json"]  # fmt: skip
