@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from amr_ray.config import from_dict, load_config, to_dict
-from amr_ray.evolution.genetics import member_key, study_key
+from amr_ray.evolution.genetics import GENOME_SIZES, member_key, study_key
 from amr_ray.results.run_writer import ResultsWriter
 from amr_ray.results.schema import results_uri
 
@@ -32,10 +32,12 @@ def experiment(
     baseline: int = 2,
     episodes: int = 5,
     storage: str = "./results",
+    amr_kind: str = "network",
 ) -> dict[str, Any]:
     cfg = load_config(
         None,
         [
+            f"amr.kind={amr_kind}",
             f"name={name}",
             f"env={env}",
             f"storage={storage}",
@@ -159,12 +161,14 @@ def write_run(
     fail: tuple[str, ...] = (),
     finish: bool = True,
     actor_of: Callable[[dict[str, Any]], dict[str, Any] | None] | None = None,
+    amr_kind: str = "network",
 ) -> WrittenRun:
     """Write a run through `ResultsWriter` as the Tune callback would.
 
     `written_generations` < `generations` and `partial_last` (trials of the next generation)
     leave a run in progress; `fail` keys crash after two episodes. `actor_of(config)` gives
-    a trial's final actor for its last report (default: none).
+    a trial's final actor for its last report (default: none). `amr_kind` 'affine' writes a
+    run of the affine search (amr.kind: genomes (c, k)).
     """
     exp = experiment(
         name,
@@ -174,12 +178,14 @@ def write_run(
         baseline=baseline,
         episodes=episodes,
         storage=storage,
+        amr_kind=amr_kind,
     )
     out = WrittenRun(results=results_uri(storage, name), exp=exp)
     writer = ResultsWriter(out.results, run_id=RUN_ID, experiment=exp, status_interval_s=0.0)
     writer.setup()
     rng = np.random.default_rng(7)
-    genomes = {j: list(rng.uniform(-1, 1, 25)) for j in range(population)}
+    size = GENOME_SIZES[amr_kind]
+    genomes = {j: list(rng.uniform(-1, 1, size)) for j in range(population)}
     parents: dict[int, list[str]] = {j: [] for j in range(population)}
     n_gen = generations if written_generations is None else written_generations
     for g in range(n_gen + (1 if partial_last else 0)):

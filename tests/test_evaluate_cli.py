@@ -191,6 +191,34 @@ def test_logged_controls_are_fitted_to_the_source_trials(source: Path, tmp_path:
                                str(tmp_path), "--affine"))  # fmt: skip
 
 
+def test_an_affine_source_runs_no_affine_arm(tmp_path: Path) -> None:
+    """An affine genome (amr.kind 'affine') is its own affine fit: the affine arm would repeat
+    the AMR arm's trials, so the plan leaves it out, says so, and resumes with --affine."""
+    from amr_ray.analysis.evaluation import EvaluationPlan, logged_controls
+
+    assert logged_controls(["realised", "affine"], "network") == ("affine", "realised")
+    assert logged_controls(["realised", "affine"], "affine") == ("realised",)
+    write_run(str(tmp_path), generations=3, population=4, baseline=2, episodes=5,
+              amr_kind="affine")  # fmt: skip
+    source = tmp_path / "reacher-test" / "results"
+    ev = evaluate.resolve(
+        _args(str(source), "--top", "2", "--seeds", "3", "--affine", "--realised")
+    )
+    spec = ev.spec
+    # amr, shift and realised per genome and seed, baseline and random per seed
+    assert spec.controls == ("realised",) and spec.trials == 3 * 2 * 3 + 2 * 3
+    assert all(len(g.genome) == 2 and g.affine_gain is None for g in spec.genomes)
+    assert ev.cfg.controls.affine  # as asked: the config records it
+    assert {m.arm for m in EvaluationPlan(spec).members} == {
+        "amr", "shift", "realised", "baseline", "random"
+    }  # fmt: skip
+    (line,) = [x for x in evaluate.describe(ev) if "controls.affine" in x]
+    assert "not run" in line
+    evaluate._write_manifest(ev)
+    assert evaluate.resolve(_args(str(source), "--resume", "--affine")).spec == spec
+    assert evaluate.resolve(_args(str(source), "--resume")).spec == spec
+
+
 def test_an_augmented_source_is_evaluated_on_raw_fitness(source: Path) -> None:
     ev = evaluate.resolve(_args(str(source), "--set", "ga.fitness=augmented", "--shifts", "1,2"))
     assert ev.measure == "score"  # the sweep must not choose on r' (it holds the shift)

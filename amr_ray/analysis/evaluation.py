@@ -451,6 +451,16 @@ def fit_affine(n: np.ndarray, rho: np.ndarray, a: np.ndarray) -> tuple[float, fl
     return k, ma - k * mr
 
 
+def logged_controls(requested: Sequence[str], amr_kind: str) -> tuple[str, ...]:
+    """The logged controls an evaluate plan runs of those `requested` (LOGGED_CONTROLS'
+    order): all of them, but 'affine' for genomes of amr.kind 'affine'. Such a genome is an
+    affine reward (c, k) already, so its affine fit is the genome again and the arm's trials
+    would be the AMR arm's, score for score (the affine search's held-out stages ran it:
+    60 of each stage's 350 trials, docs/results.md)."""
+    skip = ("affine",) if amr_kind == "affine" else ()
+    return tuple(c for c in LOGGED_CONTROLS if c in requested and c not in skip)
+
+
 def with_logged_controls(
     spec: EvaluationSpec,
     episodes: pd.DataFrame,

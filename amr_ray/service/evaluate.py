@@ -350,6 +350,7 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
     from amr_ray.analysis.evaluation import (
         LOGGED_CONTROLS,
         PlanError,
+        logged_controls,
         plan_spec,
         with_logged_controls,
     )
@@ -396,7 +397,8 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
             exclude=skipped,
             genome_size=GENOME_SIZES[src.amr.kind],  # amr.kind 'affine': genomes (c, k)
         )
-        logged = [c for c in LOGGED_CONTROLS if getattr(cfg.controls, c)]
+        requested = [c for c in LOGGED_CONTROLS if getattr(cfg.controls, c)]
+        logged = logged_controls(requested, src.amr.kind)
         if logged:
             spec = with_logged_controls(
                 spec,
@@ -412,6 +414,8 @@ def plan_new(args: argparse.Namespace) -> Evaluation:
     source = {"name": info.name, "run_id": info.run_id, "results": info.uri, "env_id": src.env}
     if population is not None:
         source["population"] = population
+    if len(logged) < len(requested):  # an affine genome's affine arm: for the console line
+        source["controls_not_run"] = [c for c in requested if c not in logged]
     if damaged:  # --allow-damaged: what the plan could not consider, for its console lines
         source["skipped_trials"] = skipped
         source["damaged_files"] = len(damaged)
@@ -471,6 +475,9 @@ def plan_resume(args: argparse.Namespace, plan: RunPlan) -> Evaluation:
     if not isinstance(record, dict) or "spec" not in record:
         raise ConfigError("config error: --resume: this run is not an evaluate run")
     spec = EvaluationSpec.from_dict(record["spec"])
+    # --affine / --realised as asked (the config), not as run: an affine source's plan runs
+    # no affine arm (logged_controls)
+    asked = config.get("controls") or {}
     recorded = {
         "generation": spec.generation,
         "top": spec.top,
@@ -478,7 +485,7 @@ def plan_resume(args: argparse.Namespace, plan: RunPlan) -> Evaluation:
         "measure": spec.measure,
         "shifts": list(spec.shifts),
         "selection_seeds": len(spec.selection_seeds) if spec.shifts else None,
-        **{c: c in spec.controls for c in ("affine", "realised")},
+        **{c: bool(asked.get(c)) or c in spec.controls for c in ("affine", "realised")},
         "freeze": list(spec.freeze),
     }
     changed = [
@@ -583,6 +590,11 @@ def describe(ev: Evaluation) -> Sequence[str]:
             )
             + ")"
             for g in s.genomes
+        ),
+        *(
+            f"amr-ray: controls.{c}: not run, an affine genome's affine fit is the genome itself"
+            " (its trials would be the AMR arm's)"
+            for c in ev.source.get("controls_not_run") or []
         ),
         *_skipped_line(ev.source),
     ]
