@@ -332,38 +332,46 @@ def _stack(s_t, a_t):
 
 @helper
 def _critic_forward(theta, x_t, n_hidden):
-    """Q(x) for a batch x_t = [s, a] (obs + act, B), transposed. Returns (z_t, h_t, q),
-    q (B,): z = x W1 + b1, h = relu(z), q = h W2 + b2."""
+    """Q(x) for a batch x_t = [s, a] (obs + act, B), transposed. Returns (z_t, q), q (B,):
+    z = x W1 + b1, q = relu(z) W2 + b2. (h = relu(z) is not stored: of the three critic
+    passes of an update only the critic's own backward needs it, `_hidden` there.)"""
     n_in, n = x_t.shape
     dt = theta.dtype
     w1, b1, w2, b2 = _unpack(theta, n_in, n_hidden, np.int64(1))
     z_t = np.empty((n_hidden, n), dt)
-    h_t = np.empty((n_hidden, n), dt)
     q = np.empty(n, dt)
     for j in range(n_hidden):
         for i in range(n):
             z_t[j, i] = b1[j]
     _xw_acc(z_t, x_t, w1)
-    for j in range(n_hidden):
-        zj, hj = z_t[j], h_t[j]
-        for i in range(n):
-            hj[i] = _relu(zj[i])
     for i in range(n):
         q[i] = b2[0]
-    # sum_j h[:, j] W2[j] from b2, in j order, four terms per pass (as in _actor_forward)
+    # sum_j relu(z[:, j]) W2[j] from b2, in j order, four terms per pass (as _actor_forward)
     j = 0
     while j + 4 <= n_hidden:
         w0, w1, w2_, w3 = w2[j], w2[j + 1], w2[j + 2], w2[j + 3]
-        h0, h1, h2, h3 = h_t[j], h_t[j + 1], h_t[j + 2], h_t[j + 3]
+        z0, z1, z2, z3 = z_t[j], z_t[j + 1], z_t[j + 2], z_t[j + 3]
         for i in range(n):
-            q[i] = (((q[i] + h0[i] * w0) + h1[i] * w1) + h2[i] * w2_) + h3[i] * w3
+            d = (q[i] + _relu(z0[i]) * w0) + _relu(z1[i]) * w1
+            q[i] = (d + _relu(z2[i]) * w2_) + _relu(z3[i]) * w3
         j += 4
     while j < n_hidden:
-        w, hj = w2[j], h_t[j]
+        w, zj = w2[j], z_t[j]
         for i in range(n):
-            q[i] += hj[i] * w
+            q[i] += _relu(zj[i]) * w
         j += 1
-    return z_t, h_t, q
+    return z_t, q
+
+
+@helper
+def _hidden(z_t):
+    """h = relu(z) of a layer's pre-activations z_t (units, B)."""
+    h_t = np.empty_like(z_t)
+    for j in range(z_t.shape[0]):
+        zj, hj = z_t[j], h_t[j]
+        for i in range(z_t.shape[1]):
+            hj[i] = _relu(zj[i])
+    return h_t
 
 
 @inlined
@@ -375,9 +383,9 @@ def _td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, h
 
 # -- backward passes -----------------------------------------------------------------------------
 @helper
-def _critic_backward(critic, x_t, z_t, h_t, q, y, hc):
+def _critic_backward(critic, x_t, z_t, q, y, hc):
     """Gradient of L = mean((q - y)^2) w.r.t. the flat critic vector, and L, given the forward
-    pass (z_t, h_t, q) of x_t = [s, a] (transposed). Per row: dq = 2 (q - y) / B,
+    pass (z_t, q) of x_t = [s, a] (transposed). Per row: dq = 2 (q - y) / B,
     dW2 = h^T dq, db2 = dq, dz = dq W2^T * (z > 0), dW1 = [s, a]^T dz, db1 = dz."""
     n_in, n = x_t.shape
     w2 = _unpack(critic, n_in, hc, np.int64(1))[2]
@@ -392,7 +400,7 @@ def _critic_backward(critic, x_t, z_t, h_t, q, y, hc):
         loss += err * err
         dq[i] = err * scale
         g_b2[0] += dq[i]
-    _dots_acc(g_w2, h_t, dq.reshape((1, n)))
+    _dots_acc(g_w2, _hidden(z_t), dq.reshape((1, n)))
     # dz along the batch, as the forward pass holds z: a loop along the units read z_t
     # strided and branched on each unit's sign, a branch that random replay rows make
     # unpredictable (~6 us of a Reacher update, against the same rows every time); along the
@@ -565,7 +573,8 @@ def actor_forward(theta, s, n_hidden, low, high):
 @entry
 def critic_forward(theta, x, n_hidden):
     """Q(x) for x = [s, a] (B, obs+act). Returns (z, h, q) with q (B, 1)."""
-    z_t, h_t, q = _critic_forward(theta, _rows(x), n_hidden)
+    z_t, q = _critic_forward(theta, _rows(x), n_hidden)
+    h_t = _hidden(z_t)
     return _rows(z_t), _rows(h_t), q.reshape((q.shape[0], 1))
 
 
@@ -603,8 +612,8 @@ def td_error(actor_t, critic, critic_t, s, a, r, s2, terminated, ha, hc, low, hi
 def critic_grad(critic, x, y, hc):
     """Gradient of L = mean((Q(x) - y)^2) w.r.t. the flat critic vector, and L; y (B, 1)."""
     x_t = _rows(x)
-    z_t, h_t, q = _critic_forward(critic, x_t, hc)
-    return _critic_backward(critic, x_t, z_t, h_t, q, y.reshape(y.shape[0]), hc)
+    z_t, q = _critic_forward(critic, x_t, hc)
+    return _critic_backward(critic, x_t, z_t, q, y.reshape(y.shape[0]), hc)
 
 
 @entry
@@ -612,7 +621,7 @@ def actor_grad(actor, critic, s, ha, hc, low, high):
     """Gradient of J = -mean(Q(s, mu(s))) w.r.t. the flat actor vector, and J."""
     s_t = _rows(s)
     z1_t, h_t, u_t, a_t = _actor_forward(actor, s_t, ha, low, high)
-    zc_t, _, q = _critic_forward(critic, _stack(s_t, a_t), hc)
+    zc_t, q = _critic_forward(critic, _stack(s_t, a_t), hc)
     return _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, q, ha, hc, low, high)
 
 
@@ -642,8 +651,8 @@ def _targets(rewards, terminated, idx, q_next, gamma):
 @helper
 def _critic_step(critic, m, v, step, lr, x_t, y, hc):
     """The critic's Adam step on mean (y - Q(x))^2; returns the loss."""
-    z_t, h_t, q = _critic_forward(critic, x_t, hc)
-    grad, loss = _critic_backward(critic, x_t, z_t, h_t, q, y, hc)
+    z_t, q = _critic_forward(critic, x_t, hc)
+    grad, loss = _critic_backward(critic, x_t, z_t, q, y, hc)
     _adam_step(critic, grad, m, v, step, lr)
     return loss
 
@@ -652,7 +661,7 @@ def _critic_step(critic, m, v, step, lr, x_t, y, hc):
 def _actor_step(actor, critic, m, v, step, lr, s_t, ha, hc, low, high):
     """The actor's Adam step on -mean Q(s, mu(s)) (with `critic` as it is now); returns -J."""
     z1_t, h_t, u_t, mu_t = _actor_forward(actor, s_t, ha, low, high)
-    zc_t, _, qc = _critic_forward(critic, _stack(s_t, mu_t), hc)
+    zc_t, qc = _critic_forward(critic, _stack(s_t, mu_t), hc)
     grad, loss = _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, qc, ha, hc, low, high)
     _adam_step(actor, grad, m, v, step, lr)
     return loss
@@ -687,7 +696,7 @@ def _replay_update(
     s_t, a_t, s2_t = _gather(obs, actions, next_obs, idx)
     # y = r' + gamma (1 - terminated) Q'(s', mu'(s'))
     a2_t = _actor_forward(actor_t, s2_t, ha, low, high)[3]
-    q2 = _critic_forward(critic_t, _stack(s2_t, a2_t), hc)[2]
+    q2 = _critic_forward(critic_t, _stack(s2_t, a2_t), hc)[1]
     y = _targets(rewards, terminated, idx, q2, gamma)
     # critic: Adam step on mean (y - Q(s, a))^2
     critic_loss = _critic_step(critic, m_critic, v_critic, step, critic_lr, _stack(s_t, a_t), y, hc)
@@ -744,8 +753,8 @@ def td3_update(
             x = a2_t[k, i] + smoothing[i, k]
             a2_t[k, i] = lo if x < lo else (hi if x > hi else x)
     x2_t = _stack(s2_t, a2_t)
-    q1t = _critic_forward(critic1_t, x2_t, hc)[2]
-    q2t = _critic_forward(critic2_t, x2_t, hc)[2]
+    q1t = _critic_forward(critic1_t, x2_t, hc)[1]
+    q2t = _critic_forward(critic2_t, x2_t, hc)[1]
     for i in range(n):
         q1, q2 = q1t[i], q2t[i]
         q1t[i] = q1 if q1 < q2 else q2  # min(Q1', Q2')
