@@ -541,18 +541,31 @@ def _soft_update(target, source, tau):
 
 @helper
 def _gather(obs, actions, next_obs, idx):
-    """The minibatch (s, a, s') of the replay rows `idx`, transposed: s_t (obs, B) etc."""
+    """The minibatch of the replay rows `idx` as the critic's inputs, transposed:
+    x_t = [s, a] and x2_t = [s', .] (obs + act, B), x2_t's action rows left for mu'(s').
+    The first rows of each (x_t[:obs]) are s_t and s2_t, the actor's inputs: written here
+    where the critic reads them, so no pass copies [s, a] together (`_stack`)."""
     n = idx.shape[0]
-    s_t = np.empty((obs.shape[1], n), obs.dtype)
-    a_t = np.empty((actions.shape[1], n), actions.dtype)
-    s2_t = np.empty((next_obs.shape[1], n), next_obs.dtype)
+    n_obs = obs.shape[1]
+    x_t = np.empty((n_obs + actions.shape[1], n), obs.dtype)
+    x2_t = np.empty((n_obs + actions.shape[1], n), obs.dtype)
     for i in range(n):
-        for p in range(obs.shape[1]):
-            s_t[p, i] = obs[idx[i], p]
-            s2_t[p, i] = next_obs[idx[i], p]
+        for p in range(n_obs):
+            x_t[p, i] = obs[idx[i], p]
+            x2_t[p, i] = next_obs[idx[i], p]
         for k in range(actions.shape[1]):
-            a_t[k, i] = actions[idx[i], k]
-    return s_t, a_t, s2_t
+            x_t[n_obs + k, i] = actions[idx[i], k]
+    return x_t, x2_t
+
+
+@helper
+def _put_actions(x_t, a_t):
+    """x_t's action rows (those after the observation's) = a_t (act, B)."""
+    n_obs = x_t.shape[0] - a_t.shape[0]
+    for k in range(a_t.shape[0]):
+        xk, ak = x_t[n_obs + k], a_t[k]
+        for i in range(x_t.shape[1]):
+            xk[i] = ak[i]
 
 
 @helper
@@ -658,10 +671,14 @@ def _critic_step(critic, m, v, step, lr, x_t, y, hc):
 
 
 @helper
-def _actor_step(actor, critic, m, v, step, lr, s_t, ha, hc, low, high):
-    """The actor's Adam step on -mean Q(s, mu(s)) (with `critic` as it is now); returns -J."""
+def _actor_step(actor, critic, m, v, step, lr, x_t, ha, hc, low, high):
+    """The actor's Adam step on -mean Q(s, mu(s)) (with `critic` as it is now); returns -J.
+    x_t is the critic's input [s, .] (obs + act, B): its action rows are overwritten with
+    mu(s) (the critic's steps, which read a there, are done)."""
+    s_t = x_t[: x_t.shape[0] - low.shape[0]]
     z1_t, h_t, u_t, mu_t = _actor_forward(actor, s_t, ha, low, high)
-    zc_t, qc = _critic_forward(critic, _stack(s_t, mu_t), hc)
+    _put_actions(x_t, mu_t)
+    zc_t, qc = _critic_forward(critic, x_t, hc)
     grad, loss = _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, qc, ha, hc, low, high)
     _adam_step(actor, grad, m, v, step, lr)
     return loss
@@ -693,16 +710,17 @@ def _replay_update(
     ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
 ):  # fmt: skip
     """`replay_update`, for compiled callers (step.py)."""
-    s_t, a_t, s2_t = _gather(obs, actions, next_obs, idx)
+    x_t, x2_t = _gather(obs, actions, next_obs, idx)  # [s, a] and [s', .]
+    n_obs = obs.shape[1]
     # y = r' + gamma (1 - terminated) Q'(s', mu'(s'))
-    a2_t = _actor_forward(actor_t, s2_t, ha, low, high)[3]
-    q2 = _critic_forward(critic_t, _stack(s2_t, a2_t), hc)[1]
+    _put_actions(x2_t, _actor_forward(actor_t, x2_t[:n_obs], ha, low, high)[3])
+    q2 = _critic_forward(critic_t, x2_t, hc)[1]
     y = _targets(rewards, terminated, idx, q2, gamma)
     # critic: Adam step on mean (y - Q(s, a))^2
-    critic_loss = _critic_step(critic, m_critic, v_critic, step, critic_lr, _stack(s_t, a_t), y, hc)
-    # actor: Adam step on -mean Q(s, mu(s)), with the critic just updated
+    critic_loss = _critic_step(critic, m_critic, v_critic, step, critic_lr, x_t, y, hc)
+    # actor: Adam step on -mean Q(s, mu(s)), with the critic just updated (x_t's a rows: mu)
     actor_loss = _actor_step(
-        actor, critic, m_actor, v_actor, step, actor_lr, s_t, ha, hc, low, high
+        actor, critic, m_actor, v_actor, step, actor_lr, x_t, ha, hc, low, high
     )
     # targets
     _soft_update(critic_t, critic, tau)
@@ -744,28 +762,27 @@ def td3_update(
     when it was not updated.
     """
     n = idx.shape[0]
-    s_t, a_t, s2_t = _gather(obs, actions, next_obs, idx)
+    x_t, x2_t = _gather(obs, actions, next_obs, idx)  # [s, a] and [s', .]
 
-    a2_t = _actor_forward(actor_t, s2_t, ha, low, high)[3]
+    a2_t = _actor_forward(actor_t, x2_t[: obs.shape[1]], ha, low, high)[3]
     for k in range(a2_t.shape[0]):
         lo, hi = low[k], high[k]  # values, not loads, in the selects (see _actor_backward)
         for i in range(n):
             x = a2_t[k, i] + smoothing[i, k]
             a2_t[k, i] = lo if x < lo else (hi if x > hi else x)
-    x2_t = _stack(s2_t, a2_t)
+    _put_actions(x2_t, a2_t)
     q1t = _critic_forward(critic1_t, x2_t, hc)[1]
     q2t = _critic_forward(critic2_t, x2_t, hc)[1]
     for i in range(n):
         q1, q2 = q1t[i], q2t[i]
         q1t[i] = q1 if q1 < q2 else q2  # min(Q1', Q2')
     y = _targets(rewards, terminated, idx, q1t, gamma)
-    x_t = _stack(s_t, a_t)
     loss1 = _critic_step(critic1, m_critic1, v_critic1, critic_step, critic_lr, x_t, y, hc)
     loss2 = _critic_step(critic2, m_critic2, v_critic2, critic_step, critic_lr, x_t, y, hc)
     actor_loss = np.nan
     if update_actor:
         actor_loss = _actor_step(
-            actor, critic1, m_actor, v_actor, actor_step, actor_lr, s_t, ha, hc, low, high
+            actor, critic1, m_actor, v_actor, actor_step, actor_lr, x_t, ha, hc, low, high
         )
         _soft_update(critic1_t, critic1, tau)
         _soft_update(critic2_t, critic2, tau)
