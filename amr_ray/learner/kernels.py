@@ -132,11 +132,16 @@ def _xw_acc(z_t, x_t, w):
 
 
 @helper
-def _xtd_acc(g, x_t, d):
-    """G += x.T @ d for x_t (k, B) (x transposed), d (B, nh) and the first k rows of a flat G
-    (rows of nh). Four batch rows per pass over a row of G (as `_xw_acc`)."""
+def _xtd_acc(g, x_t, d_t):
+    """G += x.T @ d for x_t (k, B) and d_t (nh, B) (both transposed) and the first k rows of a
+    flat G (rows of nh). Four batch rows per pass over a row of G (as `_xw_acc`), along the
+    units: so d is copied to rows (B, nh) first, where those passes read it contiguously."""
     k, n = x_t.shape
-    nh = d.shape[1]
+    nh = d_t.shape[0]
+    d = np.empty((n, nh), d_t.dtype)
+    for i in range(n):
+        for j in range(nh):
+            d[i, j] = d_t[j, i]
     for p in range(k):
         o = p * nh
         xp = x_t[p]
@@ -416,11 +421,7 @@ def _critic_backward(critic, x_t, z_t, q, y, hc):
         for i in range(n):  # in batch order
             acc += dj[i]
         g_b1[j] = acc
-    dz = np.empty((n, hc), critic.dtype)  # row-major: _xtd_acc's loop runs along the units
-    for i in range(n):
-        for j in range(hc):
-            dz[i, j] = dz_t[j, i]
-    _xtd_acc(g_w1, x_t, dz)
+    _xtd_acc(g_w1, x_t, dz_t)
     return grad, loss / like(n, critic)
 
 
@@ -502,12 +503,13 @@ def _actor_backward(actor, critic, s_t, z1_t, h_t, u_t, zc_t, q, ha, hc, low, hi
             acc += dk[i]
         g_b2[k] = acc
     _dots_acc(g_w2, h_t, du_t)
-    dz1 = np.empty((n, ha), dt)  # row-major, for _xtd_acc
-    for i in range(n):
-        for j in range(ha):
-            dz1[i, j] = d_t[j, i]
-            g_b1[j] += dz1[i, j]
-    _xtd_acc(g_w1, s_t, dz1)
+    for j in range(ha):
+        acc = g_b1[j]
+        dj = d_t[j]
+        for i in range(n):  # in batch order
+            acc += dj[i]
+        g_b1[j] = acc
+    _xtd_acc(g_w1, s_t, d_t)
     return grad, -q_sum / like(n, actor)
 
 
