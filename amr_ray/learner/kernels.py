@@ -686,24 +686,6 @@ def _actor_step(actor, critic, m, v, step, lr, x_t, ha, hc, low, high):
     return loss
 
 
-@entry
-def replay_update(
-    actor, critic, actor_t, critic_t,
-    m_actor, v_actor, m_critic, v_critic, step,
-    obs, actions, rewards, next_obs, terminated, idx,
-    ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
-):  # fmt: skip
-    """One DDPG update (Algorithm 1) on the replay rows `idx`: critic, then actor, then both
-    targets. `rewards` holds the (augmented) reward r', `rewards` and `terminated` are (N, 1).
-    Returns (critic_loss, actor_loss)."""
-    return _replay_update(
-        actor, critic, actor_t, critic_t,
-        m_actor, v_actor, m_critic, v_critic, step,
-        obs, actions, rewards, next_obs, terminated, idx,
-        ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
-    )  # fmt: skip
-
-
 @helper
 def _replay_update(
     actor, critic, actor_t, critic_t,
@@ -711,7 +693,10 @@ def _replay_update(
     obs, actions, rewards, next_obs, terminated, idx,
     ha, hc, low, high, gamma, tau, actor_lr, critic_lr,
 ):  # fmt: skip
-    """`replay_update`, for compiled callers (step.py)."""
+    """One DDPG update (Algorithm 1) on the replay rows `idx`: critic, then actor, then both
+    targets. `rewards` holds the (augmented) reward r', `rewards` and `terminated` are (N, 1).
+    Returns (critic_loss, actor_loss). (`replay_update` is this, for Python; compiled
+    callers, step.py, call this.)"""
     x_t, x2_t = _gather(obs, actions, next_obs, idx)  # [s, a] and [s', .]
     n_obs = obs.shape[1]
     # y = r' + gamma (1 - terminated) Q'(s', mu'(s'))
@@ -728,6 +713,10 @@ def _replay_update(
     _soft_update(critic_t, critic, tau)
     _soft_update(actor_t, actor, tau)
     return critic_loss, actor_loss
+
+
+# what Python calls: the same function, with the wrappers and the disk cache of an entry
+replay_update = entry(_replay_update.py_func)
 
 
 def ddpg_update(
