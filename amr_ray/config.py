@@ -304,7 +304,8 @@ class ControlsConfig(_Section):
     affine: bool = Field(
         False,
         description="A control fitted to each genome's logged (source) trial: r' = (1 + k) r + c"
-        " by least squares of beta*A on r. `--affine` overrides.",
+        " by least squares of beta*A on r (not run for an `amr.kind: affine` source: the fit is"
+        " the genome itself). `--affine` overrides.",
     )
     realised: bool = Field(
         False,
