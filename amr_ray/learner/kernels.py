@@ -83,6 +83,17 @@ def _relu(z):
 
 
 @helper
+def _hidden(z_t):
+    """h = relu(z) of a layer's pre-activations z_t (units, B)."""
+    h_t = np.empty_like(z_t)
+    for j in range(z_t.shape[0]):
+        zj, hj = z_t[j], h_t[j]
+        for i in range(z_t.shape[1]):
+            hj[i] = _relu(zj[i])
+    return h_t
+
+
+@helper
 def _gate(w, z):
     """w where the unit is active (z > 0), else 0: a ReLU's backward, as a select."""
     zero = like(0.0, w)
@@ -237,16 +248,13 @@ def _actor_forward(theta, s_t, n_hidden, low, high):
     dt = theta.dtype
     w1, b1, w2, b2 = _unpack(theta, n_obs, n_hidden, n_act)
     z1_t = np.empty((n_hidden, n), dt)
-    h_t = np.empty((n_hidden, n), dt)
     u_t = np.empty((n_act, n), dt)
     a_t = np.empty((n_act, n), dt)
     for j in range(n_hidden):
         for i in range(n):
             z1_t[j, i] = b1[j]
     _xw_acc(z1_t, s_t, w1)
-    for j in range(n_hidden):
-        for i in range(n):
-            h_t[j, i] = _relu(z1_t[j, i])
+    h_t = _hidden(z1_t)
     one, half = like(1.0, theta), like(0.5, theta)
     for k in range(n_act):
         uk = u_t[k]
@@ -328,11 +336,18 @@ def _stack(s_t, a_t):
         xp, sp = x_t[p], s_t[p]
         for i in range(n):
             xp[i] = sp[i]
+    _put_actions(x_t, a_t)
+    return x_t
+
+
+@helper
+def _put_actions(x_t, a_t):
+    """x_t's action rows (those after the observation's) = a_t (act, B)."""
+    n_obs = x_t.shape[0] - a_t.shape[0]
     for k in range(a_t.shape[0]):
         xk, ak = x_t[n_obs + k], a_t[k]
-        for i in range(n):
+        for i in range(x_t.shape[1]):
             xk[i] = ak[i]
-    return x_t
 
 
 @helper
@@ -366,17 +381,6 @@ def _critic_forward(theta, x_t, n_hidden):
             q[i] += _relu(zj[i]) * w
         j += 1
     return z_t, q
-
-
-@helper
-def _hidden(z_t):
-    """h = relu(z) of a layer's pre-activations z_t (units, B)."""
-    h_t = np.empty_like(z_t)
-    for j in range(z_t.shape[0]):
-        zj, hj = z_t[j], h_t[j]
-        for i in range(z_t.shape[1]):
-            hj[i] = _relu(zj[i])
-    return h_t
 
 
 @inlined
@@ -558,16 +562,6 @@ def _gather(obs, actions, next_obs, idx):
         for k in range(actions.shape[1]):
             x_t[n_obs + k, i] = actions[idx[i], k]
     return x_t, x2_t
-
-
-@helper
-def _put_actions(x_t, a_t):
-    """x_t's action rows (those after the observation's) = a_t (act, B)."""
-    n_obs = x_t.shape[0] - a_t.shape[0]
-    for k in range(a_t.shape[0]):
-        xk, ak = x_t[n_obs + k], a_t[k]
-        for i in range(x_t.shape[1]):
-            xk[i] = ak[i]
 
 
 @helper
