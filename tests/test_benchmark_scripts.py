@@ -15,13 +15,18 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_results_store_benchmark_measures_every_step_locally_and_on_s3() -> None:
-    pytest.importorskip("moto.server")
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "results_store.py"), "--populations", "1",
-           "--generations", "1", "--episodes", "3", "--where", "local,s3", "--json"]  # fmt: skip
+def _run_json(script: str, *args: str) -> dict:
+    """benchmarks/<script> run with `args` (--json among them): the JSON object it prints."""
+    cmd = [sys.executable, str(ROOT / "benchmarks" / script), *args]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stderr[-4000:]
-    report = json.loads(p.stdout)
+    return json.loads(p.stdout)
+
+
+def test_results_store_benchmark_measures_every_step_locally_and_on_s3() -> None:
+    pytest.importorskip("moto.server")
+    report = _run_json("results_store.py", "--populations", "1", "--generations", "1",
+                       "--episodes", "3", "--where", "local,s3", "--json")  # fmt: skip
     assert report["build"]["trials"] == 12  # 1 population x 1 generation x 12 trials
     local = [s["step"] for s in report["local"]]
     s3 = [s["step"] for s in report["s3"]]
@@ -38,33 +43,25 @@ def test_results_store_benchmark_measures_every_step_locally_and_on_s3() -> None
 
 @pytest.mark.parametrize("extra", [[], ["--unfused"]], ids=["fused", "four-calls"])
 def test_learner_only_benchmark_times_the_learner_without_the_simulator(extra) -> None:
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "learner_only.py"), "--env", "Pendulum-v1",
-           "--episodes", "2", "--steps-per-episode", "20", "--json", *extra]  # fmt: skip
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-4000:]
-    out = json.loads(p.stdout)
+    out = _run_json("learner_only.py", "--env", "Pendulum-v1", "--episodes", "2",
+                    "--steps-per-episode", "20", "--json", *extra)  # fmt: skip
     assert out["fused"] is (not extra)
     assert 0 < out["min_us_per_step"] <= out["median_us_per_step"]
 
 
 def test_learner_only_benchmark_without_updates_times_the_step_but_its_update() -> None:
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "learner_only.py"), "--env", "Pendulum-v1",
-           "--episodes", "2", "--steps-per-episode", "20", "--json"]  # fmt: skip
-    outs = []
-    for extra in ([], ["--no-updates"]):
-        p = subprocess.run(cmd + extra, capture_output=True, text=True, timeout=300, cwd=ROOT)
-        assert p.returncode == 0, p.stderr[-4000:]
-        outs.append(json.loads(p.stdout))
+    outs = [
+        _run_json("learner_only.py", "--env", "Pendulum-v1", "--episodes", "2",
+                  "--steps-per-episode", "20", "--json", *extra)
+        for extra in ([], ["--no-updates"])
+    ]  # fmt: skip
     # learning_starts 20: of the 4 episodes x 20 steps (2 warm-up, 2 timed), steps 20-80 update
     assert outs[0]["updates"] == 61 and outs[1]["updates"] == 0
 
 
 def test_roofline_counts_an_update_and_its_floor_on_this_core() -> None:
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "roofline.py"), "--envs", "Pendulum-v1",
-           "--updates", "200", "--blocks", "2", "--json"]  # fmt: skip
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-4000:]
-    out = json.loads(p.stdout)
+    out = _run_json("roofline.py", "--envs", "Pendulum-v1", "--updates", "200", "--blocks", "2",
+                    "--json")  # fmt: skip
     # Pendulum: 3 observations, 1 action, hidden 30 / 50, batch 32, per minibatch row:
     # actor forward 3*30 + 30*1 (twice), critic forward 4*50 + 50 (three times), critic
     # backward 50 + 50 + 4*50, actor backward 1*50 + 2*30*1 + 3*30
@@ -75,11 +72,8 @@ def test_roofline_counts_an_update_and_its_floor_on_this_core() -> None:
 
 
 def test_in_loop_benchmark_splits_a_learning_step_into_the_simulator_and_the_rest() -> None:
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "in_loop.py"), "--env", "Pendulum-v1",
-           "--steps", "300", "--rounds", "2", "--json"]  # fmt: skip
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-4000:]
-    out = json.loads(p.stdout)
+    out = _run_json("in_loop.py", "--env", "Pendulum-v1", "--steps", "300", "--rounds", "2",
+                    "--json")  # fmt: skip
     assert out["fused"] is True and len(out["per_round"]) == 2
     for r in out["per_round"]:
         assert 0 < r["sim_us"] < r["step_us"] and 0 < r["raw_sim_us"] <= r["raw_us"]
@@ -118,12 +112,8 @@ def test_update_ab_times_two_kernel_files_and_sees_whether_they_compute_the_same
         source = source.replace(*edit)
     other = tmp_path / "kernels_b.py"
     other.write_text(source)
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "update_ab.py"), str(kernels), str(other),
-           "--envs", "Reacher-v5", "--updates", "20", "--blocks", "2", "--warmup", "50",
-           "--json"]  # fmt: skip
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-4000:]
-    out = json.loads(p.stdout)
+    out = _run_json("update_ab.py", str(kernels), str(other), "--envs", "Reacher-v5",
+                    "--updates", "20", "--blocks", "2", "--warmup", "50", "--json")  # fmt: skip
     assert out["env"] == "Reacher-v5" and out["precision"] == "float32"
     assert out["same_losses"] is (edit is None)
     assert 0 < out["a_min_us"] <= out["a_median_us"] and 0 < out["b_min_us"] <= out["b_median_us"]
